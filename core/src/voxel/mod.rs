@@ -1,0 +1,3 @@
+//! Voxelisation at scale `v` with feature averaging, as MinkowskiEngine quantises.
+//!
+//! (Being written.)

@@ -1,0 +1,3 @@
+//! Scan and label input/output in the formats of datasets and users' tools.
+//!
+//! (Being written.)

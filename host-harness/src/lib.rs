@@ -1,0 +1,9 @@
+//! # trav-host: the desktop side of `trav`
+//!
+//! Reads scans in the formats robots and datasets use, runs the `trav-core` engine on them,
+//! and holds the float reference network the integer core is validated against. This crate
+//! may allocate and use `std`; nothing here is flashed onto a robot.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+pub mod cli;
+pub mod io;

@@ -1,7 +1,13 @@
-//! The `trav` command line: one module per subcommand.
+//! The `trav` command line: one module per subcommand, each with its `Args` and `run`.
+//!
+//! This module only dispatches; it holds no pipeline logic.
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
+
+pub mod features;
+pub mod infer;
+pub mod voxelize;
 
 /// Traversability of LiDAR scans.
 #[derive(Parser, Debug)]
@@ -12,10 +18,28 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-enum Command {}
+enum Command {
+    /// Per-point features (n_z, Z) of a scan as an N x 2 float32 .npy (NaN rows for dropped points).
+    Features(features::Args),
+    /// Counts of points kept and dropped, 3 cm cells and voxels at a voxel size.
+    Voxelize(voxelize::Args),
+    /// Per-point traversability probabilities and labels of a scan.
+    Infer(infer::Args),
+}
 
 /// Parses the command line and runs the subcommand; errors are printed, not panicked.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    match cli.command {}
+    let result = match cli.command {
+        Command::Features(a) => features::run(&a),
+        Command::Voxelize(a) => voxelize::run(&a),
+        Command::Infer(a) => infer::run(&a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("trav: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

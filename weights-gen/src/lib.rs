@@ -3,8 +3,23 @@
 //! Reads MinkowskiEngine checkpoints (`torch.save(model.state_dict())` `.pth` files) and
 //! safetensors without Python, validates them against a [`trav_core::model::MinkUNetConfig`],
 //! and writes the data the core and the float reference consume.
+//!
+//! - [`load()`]: either format, by content; [`load_detailed`] adds dtypes and notes.
+//! - [`pth`]: the `.pth` zip reader on top of the strict [`pickle`] VM.
+//! - [`safetensors`]: reader and (F32 / F16) writer.
+//! - [`validate()`](validate::validate) and [`detect_architecture`].
+//! - [`synthetic`]: deterministic weights for tests and benchmarks.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 pub mod checkpoint;
+pub mod dtype;
+pub mod load;
+pub mod pickle;
+pub mod pth;
+pub mod safetensors;
+pub mod validate;
 
 pub use checkpoint::{Checkpoint, Tensor};
+pub use dtype::DType;
+pub use load::{Format, Loaded, load, load_detailed};
+pub use validate::{ValidationError, detect_architecture, expected_keys, validate};

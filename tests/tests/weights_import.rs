@@ -1,0 +1,308 @@
+//! Checkpoint import: real `.pth` files written by torch (tests/fixtures/weights/, made by
+//! tools/weights-fixtures/make_pth_fixtures.py, values in expected.json as torch reads them),
+//! safetensors round trips, validation errors, corrupt inputs, and the MinkowskiEngine
+//! golden checkpoints once they exist.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde_json::Value;
+use trav_core::model::MinkUNetConfig;
+use trav_tests::fixture;
+use trav_weights_gen::{
+    Checkpoint, DType, Format, Tensor, ValidationError, detect_architecture, load, load_detailed,
+    safetensors, validate,
+};
+
+fn weights(name: &str) -> PathBuf {
+    fixture(&format!("weights/{name}"))
+}
+
+fn expected() -> Value {
+    let s = std::fs::read_to_string(weights("expected.json")).unwrap();
+    serde_json::from_str(&s).unwrap()
+}
+
+fn as_usizes(v: &Value) -> Vec<usize> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap() as usize)
+        .collect()
+}
+
+/// Every float tensor of `file` equals torch's values exactly (they are f32, or f16/bf16/f64
+/// values torch itself converted to f32), and the int64 buffers are skipped.
+fn check_against_torch(file: &str, ck: &Checkpoint) {
+    let exp = expected();
+    let exp = exp[file].as_object().unwrap();
+    let mut float_keys = 0;
+    for (key, e) in exp {
+        if key.starts_with("__") {
+            continue;
+        }
+        if e["dtype"] == "int64" {
+            assert!(ck.get(key).is_none(), "{file}: {key} should be skipped");
+            continue;
+        }
+        float_keys += 1;
+        let t = ck
+            .get(key)
+            .unwrap_or_else(|| panic!("{file}: {key} missing"));
+        assert_eq!(t.shape, as_usizes(&e["shape"]), "{file}: {key}");
+        assert!(t.is_consistent());
+        if let Some(data) = e.get("data") {
+            let want: Vec<f32> = data
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect();
+            assert_eq!(t.data, want, "{file}: {key}");
+        } else {
+            let first: Vec<f32> = e["first"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect();
+            assert_eq!(&t.data[..first.len()], first.as_slice(), "{file}: {key}");
+            let sum: f64 = t.data.iter().map(|&x| f64::from(x)).sum();
+            let want = e["sum"].as_f64().unwrap();
+            assert!(
+                (sum - want).abs() <= 1e-9 * want.abs().max(1.0),
+                "{file}: {key} sum"
+            );
+        }
+    }
+    assert_eq!(ck.tensors.len(), float_keys, "{file}: no extra tensors");
+}
+
+#[test]
+fn torch_written_pth_files_load_with_torchs_values() {
+    for (file, dtype) in [
+        ("tiny_f32.pth", DType::F32),
+        ("tiny_f16.pth", DType::F16),
+        ("tiny_bf16.pth", DType::BF16),
+        ("tiny_f64.pth", DType::F64),
+        ("tiny_proto4.pth", DType::F32),
+        ("deflated.pth", DType::F32),
+        ("noncontig.pth", DType::F32),
+    ] {
+        let l = load_detailed(&weights(file)).unwrap_or_else(|e| panic!("{file}: {e:#}"));
+        assert_eq!(l.format, Format::Pth);
+        assert_eq!(l.distinct_dtypes(), vec![dtype], "{file}");
+        check_against_torch(file, &l.checkpoint);
+    }
+}
+
+#[test]
+fn non_contiguous_views_are_materialised_row_major() {
+    let c = load(&weights("noncontig.pth")).unwrap();
+    // base = arange(24).reshape(2, 3, 4) * 0.5 - 3; transposed = base.transpose(0, 2).
+    let base = |i: usize, j: usize, k: usize| ((i * 12 + j * 4 + k) as f32) * 0.5 - 3.0;
+    let t = c.get("transposed").unwrap();
+    assert_eq!(t.shape, vec![4, 3, 2]);
+    assert_eq!(t.data[1], base(1, 0, 0));
+    assert_eq!(t.data[2 * 6 + 3], base(1, 1, 2));
+    assert_eq!(c.get("scalar").unwrap().data, vec![base(1, 2, 1)]);
+    assert_eq!(
+        c.get("column").unwrap().data,
+        vec![base(1, 0, 3), base(1, 1, 3), base(1, 2, 3)]
+    );
+    assert_eq!(
+        c.get("expanded").unwrap().data,
+        vec![1.5, 1.5, 1.5, -2.0, -2.0, -2.0]
+    );
+}
+
+#[test]
+fn wrapped_and_data_parallel_checkpoints_are_unwrapped_and_say_so() {
+    let l = load_detailed(&weights("wrapped.pth")).unwrap();
+    check_against_torch("wrapped.pth", &l.checkpoint);
+    assert!(
+        l.notes
+            .iter()
+            .any(|n| n.contains("`state_dict`") && n.contains("epoch")),
+        "{:?}",
+        l.notes
+    );
+    let l = load_detailed(&weights("dataparallel.pth")).unwrap();
+    check_against_torch("dataparallel.pth", &l.checkpoint);
+    assert!(
+        l.notes.iter().any(|n| n.contains("module.")),
+        "{:?}",
+        l.notes
+    );
+    assert!(
+        l.checkpoint
+            .tensors
+            .keys()
+            .all(|k| !k.starts_with("module."))
+    );
+}
+
+fn tiny_minkunet_config() -> MinkUNetConfig {
+    let exp = expected();
+    let c = &exp["tiny_minkunet.pth"]["__config__"];
+    let arr8 = |v: &Value| -> [usize; 8] { as_usizes(v).try_into().unwrap() };
+    MinkUNetConfig {
+        layers: arr8(&c["layers"]).map(|x| x as u8),
+        planes: arr8(&c["planes"]).map(|x| x as u16),
+        init_dim: c["init_dim"].as_u64().unwrap() as u16,
+        in_channels: c["in_channels"].as_u64().unwrap() as u16,
+        out_channels: c["out_channels"].as_u64().unwrap() as u16,
+    }
+}
+
+#[test]
+fn tiny_minkunet_pth_loads_validates_and_is_detected() {
+    let l = load_detailed(&weights("tiny_minkunet.pth")).unwrap();
+    check_against_torch("tiny_minkunet.pth", &l.checkpoint);
+    let cfg = tiny_minkunet_config();
+    assert_eq!(detect_architecture(&l.checkpoint), Some(("custom", cfg)));
+    assert_eq!(validate(&l.checkpoint, &cfg), Ok(()));
+    // Against 34C every key is mis-shaped or missing; the error lists them, no panic.
+    let e = validate(&l.checkpoint, &MinkUNetConfig::MINKUNET34C).unwrap_err();
+    assert!(e.len() > 100, "{e}");
+}
+
+#[test]
+fn missing_extra_and_misshaped_keys_are_all_named() {
+    let mut c = load(&weights("tiny_minkunet.pth")).unwrap();
+    let cfg = tiny_minkunet_config();
+    c.tensors
+        .remove("block5.0.downsample.1.bn.running_var")
+        .unwrap();
+    c.insert("head.extra.weight", Tensor::new(vec![2], vec![0.0, 1.0]));
+    let k = c.tensors.get_mut("convtr6p4s2.kernel").unwrap();
+    k.shape = vec![8, 8, 2];
+    k.data.truncate(8 * 8 * 2);
+    let e: ValidationError = validate(&c, &cfg).unwrap_err();
+    assert_eq!(e.missing, vec!["block5.0.downsample.1.bn.running_var"]);
+    assert_eq!(e.unexpected, vec!["head.extra.weight"]);
+    assert_eq!(
+        e.misshaped,
+        vec![(
+            "convtr6p4s2.kernel".to_owned(),
+            vec![8, 8, 4],
+            vec![8, 8, 2]
+        )]
+    );
+    let s = e.to_string();
+    for needle in [
+        "1 missing, 1 unexpected, 1 mis-shaped",
+        "missing:     block5.0.downsample.1.bn.running_var",
+        "unexpected:  head.extra.weight",
+        "convtr6p4s2.kernel: expected [8, 8, 4], found [8, 8, 2]",
+    ] {
+        assert!(s.contains(needle), "{needle} not in:\n{s}");
+    }
+}
+
+#[test]
+fn pth_to_safetensors_round_trips_in_f32_and_f16() {
+    let src = load(&weights("tiny_minkunet.pth")).unwrap();
+    let dir = std::env::temp_dir().join(format!("trav-weights-import-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let md = BTreeMap::from([("arch".to_owned(), "custom".to_owned())]);
+    for dtype in [DType::F32, DType::F16] {
+        let out = dir.join(format!("rt_{dtype}.safetensors"));
+        safetensors::write(&src, &out, dtype, &md).unwrap();
+        let l = load_detailed(&out).unwrap();
+        assert_eq!(l.format, Format::Safetensors);
+        assert_eq!(l.metadata, md);
+        assert_eq!(l.distinct_dtypes(), vec![dtype]);
+        assert_eq!(
+            l.checkpoint.tensors.keys().collect::<Vec<_>>(),
+            src.tensors.keys().collect::<Vec<_>>()
+        );
+        for (k, t) in &src.tensors {
+            let r = l.checkpoint.get(k).unwrap();
+            assert_eq!(r.shape, t.shape, "{k}");
+            if dtype == DType::F32 {
+                assert_eq!(r.data, t.data, "{k}");
+            } else {
+                for (a, b) in r.data.iter().zip(&t.data) {
+                    // f16 has an 11-bit significand: relative error <= 2^-11 (normals), plus
+                    // the subnormal spacing 2^-24 near zero.
+                    assert!((a - b).abs() <= b.abs() * 4.9e-4 + 6e-8, "{k}: {a} vs {b}");
+                }
+            }
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn truncated_or_corrupt_files_are_errors_not_panics() {
+    let good = std::fs::read(weights("tiny_f32.pth")).unwrap();
+    let dir = std::env::temp_dir().join(format!("trav-weights-corrupt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("bad.pth");
+    for cut in [4, 100, good.len() / 2, good.len() - 22] {
+        std::fs::write(&p, &good[..cut]).unwrap();
+        assert!(load(&p).is_err(), "truncated at {cut}");
+    }
+    // A flipped byte in a stored entry fails its CRC check.
+    let l = trav_weights_gen::pth::parse(&good).unwrap();
+    assert!(!l.checkpoint.tensors.is_empty());
+    let mut bad = good.clone();
+    let at = bad.windows(2).position(|w| w == [0x80, 0x02]).unwrap();
+    bad[at + 2] = b'i';
+    std::fs::write(&p, &bad).unwrap();
+    assert!(load(&p).is_err());
+    // Valid archives whose pickle has an opcode torch never emits, or a global outside the
+    // whitelist (os.system): named errors, nothing executed.
+    let e = format!("{:#}", load(&weights("bad_opcode.pth")).unwrap_err());
+    assert!(e.contains("unsupported pickle opcode INST (0x69)"), "{e}");
+    let e = format!("{:#}", load(&weights("evil_global.pth")).unwrap_err());
+    assert!(e.contains("`os.system` is not allowed"), "{e}");
+    // Legacy (non-zip) torch format: a clear message.
+    let e = format!("{:#}", load(&weights("legacy.pth")).unwrap_err());
+    assert!(e.contains("legacy"), "{e}");
+    std::fs::write(&p, b"not a checkpoint at all").unwrap();
+    assert!(load(&p).is_err());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// MinkowskiEngine golden fixtures (`tests/fixtures/minkowski/<name>/model.pth` +
+/// `meta.json`), when they exist: load, validate against the architecture in meta.json,
+/// and detection finds it.
+#[test]
+fn minkowski_golden_checkpoints_load_validate_and_are_detected() {
+    let root = fixture("minkowski");
+    let Ok(dirs) = std::fs::read_dir(&root) else {
+        eprintln!("no {} yet: skipped", root.display());
+        return;
+    };
+    let mut seen = 0;
+    for d in dirs.flatten() {
+        let pth = d.path().join("model.pth");
+        let meta = d.path().join("meta.json");
+        if !pth.exists() || !meta.exists() {
+            continue;
+        }
+        let ck = load(&pth).unwrap_or_else(|e| panic!("{}: {e:#}", pth.display()));
+        let (name, cfg) = detect_architecture(&ck).unwrap();
+        validate(&ck, &cfg).unwrap_or_else(|e| panic!("{}: {e}", pth.display()));
+        let m: Value = serde_json::from_str(&std::fs::read_to_string(&meta).unwrap()).unwrap();
+        if let Some(arch) = m
+            .get("arch")
+            .or_else(|| m.get("architecture"))
+            .and_then(Value::as_str)
+            && let Some(fam) = MinkUNetConfig::by_name(arch)
+        {
+            assert_eq!(
+                (cfg.layers, cfg.planes, cfg.init_dim),
+                (fam.layers, fam.planes, fam.init_dim)
+            );
+            assert!(
+                name == arch || (arch == "MinkUNet34" && name == "MinkUNet34C"),
+                "{name} vs {arch}"
+            );
+        }
+        seen += 1;
+    }
+    eprintln!("{seen} MinkowskiEngine golden checkpoint(s) checked");
+}

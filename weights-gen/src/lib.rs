@@ -14,9 +14,11 @@
 pub mod checkpoint;
 pub mod dtype;
 pub mod load;
+pub mod metadata;
 pub mod pickle;
 pub mod pth;
 pub mod safetensors;
+pub mod synthetic;
 pub mod validate;
 
 pub use checkpoint::{Checkpoint, Tensor};

@@ -1,0 +1,263 @@
+//! Element-wise int8 kernels: residual add, channel concatenation with requantisation, the
+//! sigmoid lookup table and the integer threshold.
+//!
+//! All of them are memory-bound streams; the "optimised" forms are the same arithmetic as
+//! [`super::reference`] written over zipped iterators (no per-element bounds checks), which
+//! LLVM vectorises where it can. Must not: allocate, panic, or use float (except the two
+//! documented offline builders [`build_sigmoid_lut`] and [`prob_threshold_u8`]).
+
+use super::{INPUT_OFFSET_RANGE, need};
+use crate::Error;
+use crate::quant::{Requant, clamp_i8, requantize, sat_i8};
+
+/// Largest [`AddParams::left_shift`].
+pub const MAX_ADD_LEFT_SHIFT: u8 = 20;
+
+/// Parameters of a residual addition (CMSIS `arm_elementwise_add_s8`):
+///
+/// `out = clamp(requant_out(requant_a((a + a_offset) << left_shift)
+///                        + requant_b((b + b_offset) << left_shift)) + output_offset)`.
+///
+/// The left shift (CMSIS uses 20) keeps precision while both inputs are brought to a common
+/// scale; the two rescaled values are added with saturation. Fused ReLU: `act_min =
+/// output_offset`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct AddParams {
+    /// Added to `a` (`-a_zero_point`), in [`INPUT_OFFSET_RANGE`].
+    pub a_offset: i32,
+    /// Scale of `a` into the common scale.
+    pub a_requant: Requant,
+    /// Added to `b` (`-b_zero_point`), in [`INPUT_OFFSET_RANGE`].
+    pub b_offset: i32,
+    /// Scale of `b` into the common scale.
+    pub b_requant: Requant,
+    /// Pre-shift of both inputs, `0..=MAX_ADD_LEFT_SHIFT`.
+    pub left_shift: u8,
+    /// Scale from the common scale to the output.
+    pub out_requant: Requant,
+    /// Output zero point.
+    pub output_offset: i32,
+    /// Lower clamp.
+    pub act_min: i8,
+    /// Upper clamp.
+    pub act_max: i8,
+}
+
+impl AddParams {
+    pub(crate) fn validate(&self, a: usize, b: usize, out: usize) -> Result<(), Error> {
+        if !INPUT_OFFSET_RANGE.contains(&self.a_offset)
+            || !INPUT_OFFSET_RANGE.contains(&self.b_offset)
+        {
+            return Err(Error::InvalidConfig {
+                what: "add: input offset outside -256..=256",
+            });
+        }
+        if self.left_shift > MAX_ADD_LEFT_SHIFT {
+            return Err(Error::InvalidConfig {
+                what: "add: left_shift > 20",
+            });
+        }
+        if !(self.a_requant.is_valid() && self.b_requant.is_valid() && self.out_requant.is_valid())
+        {
+            return Err(Error::InvalidConfig {
+                what: "requant shift outside -31..=30",
+            });
+        }
+        if self.act_min > self.act_max {
+            return Err(Error::InvalidConfig {
+                what: "act_min > act_max",
+            });
+        }
+        if a != b {
+            return Err(Error::ShapeMismatch);
+        }
+        need("output", out, Some(a))
+    }
+}
+
+/// Residual addition of two equally long `i8` tensors, see [`AddParams`]. Writes
+/// `output[..a.len()]`. Bit-exact with [`super::reference::add_s8_ref`].
+///
+/// # Errors
+/// `InvalidConfig` for offsets, shifts or clamps out of range; `ShapeMismatch` if
+/// `a.len() != b.len()`; `BufferTooSmall` if `output` is shorter.
+///
+/// # Examples
+/// ```
+/// use trav_core::kernels::{add_s8, AddParams};
+/// use trav_core::quant::{quantize_multiplier, Requant};
+/// let p = AddParams {
+///     a_offset: 0, a_requant: quantize_multiplier(0.5), b_offset: 0,
+///     b_requant: quantize_multiplier(0.5), left_shift: 20,
+///     out_requant: quantize_multiplier(1.0 / f64::from(1u32 << 20)), output_offset: 0,
+///     act_min: -128, act_max: 127,
+/// };
+/// let mut out = [0i8; 3];
+/// add_s8(&p, &[10, -10, 100], &[20, -30, 100], &mut out)?;
+/// assert_eq!(out, [15, -20, 100]);
+/// # Ok::<(), trav_core::Error>(())
+/// ```
+pub fn add_s8(p: &AddParams, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<(), Error> {
+    p.validate(a.len(), b.len(), output.len())?;
+    for ((y, &x1), &x2) in output.iter_mut().zip(a).zip(b) {
+        let u = (i32::from(x1) + p.a_offset) << p.left_shift;
+        let v = (i32::from(x2) + p.b_offset) << p.left_shift;
+        let s = requantize(u, p.a_requant).saturating_add(requantize(v, p.b_requant));
+        *y = clamp_i8(
+            requantize(s, p.out_requant).saturating_add(p.output_offset),
+            p.act_min,
+            p.act_max,
+        );
+    }
+    Ok(())
+}
+
+/// Parameters of a channel concatenation: each input is requantised to the output scale,
+/// `out = sat_i8(requant_x(x + x_offset) + output_offset)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ConcatParams {
+    /// Added to `a`, in [`INPUT_OFFSET_RANGE`].
+    pub a_offset: i32,
+    /// Scale of `a` relative to the output (`s_a / s_out`).
+    pub a_requant: Requant,
+    /// Added to `b`, in [`INPUT_OFFSET_RANGE`].
+    pub b_offset: i32,
+    /// Scale of `b` relative to the output.
+    pub b_requant: Requant,
+    /// Output zero point.
+    pub output_offset: i32,
+}
+
+impl ConcatParams {
+    pub(crate) fn validate(
+        &self,
+        n: usize,
+        a: usize,
+        ca: usize,
+        b: usize,
+        cb: usize,
+        out: usize,
+    ) -> Result<(), Error> {
+        if !INPUT_OFFSET_RANGE.contains(&self.a_offset)
+            || !INPUT_OFFSET_RANGE.contains(&self.b_offset)
+        {
+            return Err(Error::InvalidConfig {
+                what: "concat: input offset outside -256..=256",
+            });
+        }
+        if !(self.a_requant.is_valid() && self.b_requant.is_valid()) {
+            return Err(Error::InvalidConfig {
+                what: "requant shift outside -31..=30",
+            });
+        }
+        if ca == 0 || cb == 0 {
+            return Err(Error::InvalidConfig {
+                what: "concat: channel counts must be >= 1",
+            });
+        }
+        need("a", a, n.checked_mul(ca))?;
+        need("b", b, n.checked_mul(cb))?;
+        need(
+            "output",
+            out,
+            ca.checked_add(cb).and_then(|c| c.checked_mul(n)),
+        )
+    }
+}
+
+#[inline(always)]
+fn rescale_into(dst: &mut [i8], src: &[i8], off: i32, q: Requant, out_off: i32) {
+    for (y, &x) in dst.iter_mut().zip(src) {
+        *y = sat_i8(requantize(i32::from(x) + off, q).saturating_add(out_off));
+    }
+}
+
+/// Concatenates `a` (`[n][ca]`) and `b` (`[n][cb]`) along channels into `output`
+/// (`[n][ca + cb]`), requantising both to the output scale (MinkowskiEngine `cat` in the
+/// decoder). Bit-exact with [`super::reference::concat_channels_s8_ref`].
+///
+/// # Errors
+/// `InvalidConfig` for offsets or shifts out of range or a zero channel count;
+/// `BufferTooSmall` for short slices.
+pub fn concat_channels_s8(
+    p: &ConcatParams,
+    n: usize,
+    a: &[i8],
+    ca: usize,
+    b: &[i8],
+    cb: usize,
+    output: &mut [i8],
+) -> Result<(), Error> {
+    p.validate(n, a.len(), ca, b.len(), cb, output.len())?;
+    let rows = output
+        .chunks_exact_mut(ca + cb)
+        .zip(a.chunks_exact(ca))
+        .zip(b.chunks_exact(cb));
+    for ((out, ra), rb) in rows.take(n) {
+        let (oa, ob) = out.split_at_mut(ca);
+        rescale_into(oa, ra, p.a_offset, p.a_requant, p.output_offset);
+        rescale_into(ob, rb, p.b_offset, p.b_requant, p.output_offset);
+    }
+    Ok(())
+}
+
+/// Builds the table `lut[q + 128] = round(255 * sigmoid(logit_scale * (q - zero_point)))`
+/// for every `i8` logit `q` (offline helper: uses `f64`, run in `weights-gen` or at start-up;
+/// the result is a plain table the inference path only indexes). A non-finite scale is
+/// treated as 0, which gives `sigmoid(0)`: every entry 128.
+pub fn build_sigmoid_lut(logit_scale: f64, zero_point: i32) -> [u8; 256] {
+    let mut lut = [0u8; 256];
+    let scale = if logit_scale.is_finite() {
+        logit_scale
+    } else {
+        0.0
+    };
+    for (i, e) in lut.iter_mut().enumerate() {
+        let q = i as i32 - 128;
+        let x = scale * f64::from(q.saturating_sub(zero_point));
+        let s = 1.0 / (1.0 + libm::exp(-x));
+        *e = libm::round(255.0 * s).clamp(0.0, 255.0) as u8;
+    }
+    lut
+}
+
+/// Applies a 256-entry table to `i8` logits: `probs[i] = lut[logits[i] + 128]`
+/// (integer-only). Writes `probs[..logits.len()]`.
+///
+/// # Errors
+/// `BufferTooSmall` if `probs` is shorter than `logits`.
+pub fn sigmoid_lut_u8(lut: &[u8; 256], logits: &[i8], probs: &mut [u8]) -> Result<(), Error> {
+    need("probs", probs.len(), Some(logits.len()))?;
+    for (p, &q) in probs.iter_mut().zip(logits) {
+        // (q as u8) ^ 0x80 == q + 128 for every i8, always < 256.
+        *p = lut.get(usize::from((q as u8) ^ 0x80)).copied().unwrap_or(0);
+    }
+    Ok(())
+}
+
+/// The `u8` threshold for a real probability threshold `p` (offline helper, `f64`):
+/// `round(255 * p)` clamped to `0..=255`. Because the table rounds `255 * sigmoid` the same
+/// way, `sigmoid >= p` implies `prob_u8 >= prob_threshold_u8(p)` (monotone rounding); the
+/// converse holds up to half a step (1/510).
+pub fn prob_threshold_u8(p: f64) -> u8 {
+    if p.is_nan() {
+        128
+    } else {
+        libm::round(255.0 * p).clamp(0.0, 255.0) as u8
+    }
+}
+
+/// Labels in the integer domain: `labels[i] = (probs[i] >= threshold) as u8`. Writes
+/// `labels[..probs.len()]`.
+///
+/// # Errors
+/// `BufferTooSmall` if `labels` is shorter than `probs`.
+pub fn threshold_u8(probs: &[u8], threshold: u8, labels: &mut [u8]) -> Result<(), Error> {
+    need("labels", labels.len(), Some(probs.len()))?;
+    for (l, &p) in labels.iter_mut().zip(probs) {
+        *l = u8::from(p >= threshold);
+    }
+    Ok(())
+}

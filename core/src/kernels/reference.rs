@@ -1,0 +1,213 @@
+//! Naive reference kernels: the oracle for the optimised kernels and for the host harness.
+//!
+//! Written as the definitions read (plain nested loops over MinkowskiEngine's weight layout
+//! `[K][C_in][C_out]`), with no packing, tiling or reordering, so that they are easy to check
+//! by eye. They are slow on purpose and must stay simple; they must not allocate, use float
+//! or panic (they validate exactly like the optimised kernels).
+
+use super::{
+    AddParams, ConcatParams, ConvDims, ConvParams, NONE, PerChannelQuant, need, validate_conv,
+};
+use crate::Error;
+use crate::quant::{clamp_i8, requantize, sat_i8};
+
+fn at<T: Copy + Default>(s: &[T], i: usize) -> T {
+    s.get(i).copied().unwrap_or_default()
+}
+
+/// `Σ_j Σ_ci (in[nbr[o][j]][ci] + off) * w[j][ci][co]` over present neighbours, plus bias.
+/// `nbr = None` means the identity map (k = 1, output `o` reads input `o`).
+fn acc_ref(
+    p: &ConvParams,
+    d: &ConvDims,
+    weights: &[i8],
+    bias: &[i32],
+    nbr: Option<&[u32]>,
+    input: &[i8],
+    o: usize,
+    co: usize,
+) -> i32 {
+    let mut acc = at(bias, co);
+    for j in 0..d.k {
+        let src = match nbr {
+            Some(nbr) => at(nbr, o * d.k + j),
+            None => o as u32,
+        };
+        if src == NONE {
+            continue;
+        }
+        let src = src as usize;
+        for ci in 0..d.c_in {
+            let x = i32::from(at(input, src * d.c_in + ci)) + p.input_offset;
+            let w = i32::from(at(weights, (j * d.c_in + ci) * d.c_out + co));
+            acc = acc.wrapping_add(x.wrapping_mul(w));
+        }
+    }
+    acc
+}
+
+/// Reference sparse convolution (see [`super::sparse_conv_s8`]); `weights` in
+/// MinkowskiEngine's layout `[K][C_in][C_out]`.
+///
+/// # Errors
+/// The same as [`super::sparse_conv_s8`], plus `BufferTooSmall` for `weights` shorter than
+/// `K * C_in * C_out`.
+#[allow(clippy::too_many_arguments)]
+pub fn sparse_conv_s8_ref(
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    weights: &[i8],
+    bias: &[i32],
+    nbr: &[u32],
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    validate_conv(p, Some(q), d, bias, Some(nbr), input.len(), output.len())?;
+    need(
+        "weights",
+        weights.len(),
+        d.k.checked_mul(d.c_in).and_then(|x| x.checked_mul(d.c_out)),
+    )?;
+    for o in 0..d.n_out {
+        for co in 0..d.c_out {
+            let acc = acc_ref(p, d, weights, bias, Some(nbr), input, o, co);
+            let r = requantize(acc, at(q.requant, co)).saturating_add(p.output_offset);
+            if let Some(y) = output.get_mut(o * d.c_out + co) {
+                *y = clamp_i8(r, p.act_min, p.act_max);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reference dense pointwise convolution (see [`super::conv1x1_s8`]); `weights` as
+/// `[C_in][C_out]`, `d.k` must be 1 and `d.n_in == d.n_out`.
+///
+/// # Errors
+/// As [`super::conv1x1_s8`].
+pub fn conv1x1_s8_ref(
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    weights: &[i8],
+    bias: &[i32],
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    if d.k != 1 || d.n_in != d.n_out {
+        return Err(Error::InvalidConfig {
+            what: "conv1x1: k must be 1 and n_in == n_out",
+        });
+    }
+    validate_conv(p, Some(q), d, bias, None, input.len(), output.len())?;
+    need("weights", weights.len(), d.c_in.checked_mul(d.c_out))?;
+    for o in 0..d.n_out {
+        for co in 0..d.c_out {
+            let acc = acc_ref(p, d, weights, bias, None, input, o, co);
+            let r = requantize(acc, at(q.requant, co)).saturating_add(p.output_offset);
+            if let Some(y) = output.get_mut(o * d.c_out + co) {
+                *y = clamp_i8(r, p.act_min, p.act_max);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reference pointwise convolution to raw `i32` accumulators (bias included, no requant),
+/// see [`super::conv1x1_s8_s32`].
+///
+/// # Errors
+/// As [`super::conv1x1_s8_s32`].
+pub fn conv1x1_s8_s32_ref(
+    input_offset: i32,
+    d: &ConvDims,
+    weights: &[i8],
+    bias: &[i32],
+    input: &[i8],
+    output: &mut [i32],
+) -> Result<(), Error> {
+    if d.k != 1 || d.n_in != d.n_out {
+        return Err(Error::InvalidConfig {
+            what: "conv1x1: k must be 1 and n_in == n_out",
+        });
+    }
+    let p = ConvParams {
+        input_offset,
+        ..ConvParams::PLAIN
+    };
+    validate_conv(&p, None, d, bias, None, input.len(), output.len())?;
+    need("weights", weights.len(), d.c_in.checked_mul(d.c_out))?;
+    for o in 0..d.n_out {
+        for co in 0..d.c_out {
+            if let Some(y) = output.get_mut(o * d.c_out + co) {
+                *y = acc_ref(&p, d, weights, bias, None, input, o, co);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reference residual add, see [`super::add_s8`].
+///
+/// # Errors
+/// As [`super::add_s8`].
+pub fn add_s8_ref(p: &AddParams, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<(), Error> {
+    p.validate(a.len(), b.len(), output.len())?;
+    let n = output.len().min(a.len()).min(b.len());
+    for i in 0..n {
+        let x = (i32::from(at(a, i)) + p.a_offset) << p.left_shift;
+        let y = (i32::from(at(b, i)) + p.b_offset) << p.left_shift;
+        let s = requantize(x, p.a_requant).saturating_add(requantize(y, p.b_requant));
+        let r = requantize(s, p.out_requant).saturating_add(p.output_offset);
+        if let Some(o) = output.get_mut(i) {
+            *o = clamp_i8(r, p.act_min, p.act_max);
+        }
+    }
+    Ok(())
+}
+
+/// Reference channel concatenation, see [`super::concat_channels_s8`].
+///
+/// # Errors
+/// As [`super::concat_channels_s8`].
+pub fn concat_channels_s8_ref(
+    p: &ConcatParams,
+    n: usize,
+    a: &[i8],
+    ca: usize,
+    b: &[i8],
+    cb: usize,
+    output: &mut [i8],
+) -> Result<(), Error> {
+    p.validate(n, a.len(), ca, b.len(), cb, output.len())?;
+    let c = ca + cb;
+    for v in 0..n {
+        for ch in 0..c {
+            let r = if ch < ca {
+                requantize(i32::from(at(a, v * ca + ch)) + p.a_offset, p.a_requant)
+            } else {
+                requantize(i32::from(at(b, v * cb + ch - ca)) + p.b_offset, p.b_requant)
+            };
+            if let Some(o) = output.get_mut(v * c + ch) {
+                *o = sat_i8(r.saturating_add(p.output_offset));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Reference table lookup, see [`super::sigmoid_lut_u8`].
+///
+/// # Errors
+/// As [`super::sigmoid_lut_u8`].
+pub fn sigmoid_lut_u8_ref(lut: &[u8; 256], logits: &[i8], probs: &mut [u8]) -> Result<(), Error> {
+    need("probs", probs.len(), Some(logits.len()))?;
+    for i in 0..logits.len() {
+        let idx = (i32::from(at(logits, i)) + 128) as usize;
+        if let Some(p) = probs.get_mut(i) {
+            *p = at(lut, idx);
+        }
+    }
+    Ok(())
+}

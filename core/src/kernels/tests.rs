@@ -1,0 +1,882 @@
+//! Optimised kernels against their references, bit for bit (tract's `MMMKernel!` ->
+//! `test_mmm_kernel!` pattern): [`kernel_tests!`] generates, for one case type, a fixed
+//! edge-case test and a proptest over random shapes, values and parameters. Plus a few
+//! hand-computed values, so that a bug shared by both paths cannot hide.
+
+extern crate std;
+
+use super::reference::*;
+use super::*;
+use crate::quant::{Requant, requantize};
+use core::fmt::Debug;
+use proptest::prelude::*;
+use std::vec;
+use std::vec::Vec;
+
+/// One kernel invocation: everything both paths need, owned.
+trait KernelCase: Debug + Sized + Clone {
+    type Out: PartialEq + Debug;
+    fn run_opt(&self) -> Self::Out;
+    fn run_ref(&self) -> Self::Out;
+    fn edge_cases() -> Vec<Self>;
+    fn strategy() -> BoxedStrategy<Self>;
+}
+
+macro_rules! kernel_tests {
+    ($name:ident, $case:ty, $cases:expr) => {
+        mod $name {
+            use super::*;
+
+            #[test]
+            fn edge_cases_bit_exact() {
+                let cases = <$case as KernelCase>::edge_cases();
+                assert!(!cases.is_empty());
+                for c in cases {
+                    assert_eq!(c.run_opt(), c.run_ref(), "case {c:?}");
+                }
+            }
+
+            proptest! {
+                #![proptest_config(ProptestConfig::with_cases($cases))]
+                #[test]
+                fn random_bit_exact(c in <$case as KernelCase>::strategy()) {
+                    prop_assert_eq!(c.run_opt(), c.run_ref());
+                }
+            }
+        }
+    };
+}
+
+/// SplitMix64: deterministic case expansion from a proptest-chosen seed.
+#[derive(Clone, Debug)]
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn i8(&mut self) -> i8 {
+        self.next() as i8
+    }
+    fn below(&mut self, n: u64) -> u64 {
+        if n == 0 { 0 } else { self.next() % n }
+    }
+    fn range(&mut self, lo: i64, hi: i64) -> i64 {
+        lo + self.below((hi - lo + 1) as u64) as i64
+    }
+    fn i8s(&mut self, n: usize) -> Vec<i8> {
+        (0..n).map(|_| self.i8()).collect()
+    }
+}
+
+/// Random requant: mostly scales that keep outputs inside i8 for the given reduction
+/// length, sometimes anything valid.
+fn random_requant(r: &mut Rng, reduction: usize) -> Requant {
+    let multiplier = r.range(1 << 30, i64::from(i32::MAX)) as i32;
+    if r.below(8) == 0 {
+        return Requant {
+            multiplier,
+            shift: r.range(-31, 30) as i8,
+        };
+    }
+    // accumulators are around sqrt(reduction) * 128 * 64: bring them to ~ +-100.
+    let bits = (64 - ((reduction as u64).max(1) * 128 * 64).leading_zeros()) as i64 / 2 + 6;
+    Requant {
+        multiplier,
+        shift: (-bits + r.range(-3, 3)).clamp(-31, 30) as i8,
+    }
+}
+
+const SENTINEL: i8 = 0x55;
+
+#[derive(Clone, Debug)]
+struct ConvCase {
+    p: ConvParams,
+    requant: Vec<Requant>,
+    d: ConvDims,
+    weights: Vec<i8>,
+    bias: Vec<i32>,
+    nbr: Vec<u32>,
+    input: Vec<i8>,
+}
+
+impl ConvCase {
+    fn random(r: &mut Rng, k: usize, n_in: usize, n_out: usize, c_in: usize, c_out: usize) -> Self {
+        let present_pct = r.below(101);
+        let nbr = (0..n_out * k)
+            .map(|_| {
+                if n_in > 0 && r.below(100) < present_pct {
+                    r.below(n_in as u64) as u32
+                } else {
+                    NONE
+                }
+            })
+            .collect();
+        let act_a = r.i8();
+        let act_b = r.i8();
+        let p = ConvParams {
+            input_offset: r.range(-256, 256) as i32,
+            output_offset: r.range(-128, 127) as i32,
+            act_min: act_a.min(act_b),
+            act_max: act_a.max(act_b),
+        };
+        let p = match r.below(3) {
+            0 => ConvParams {
+                act_min: -128,
+                act_max: 127,
+                ..p
+            },
+            1 => ConvParams {
+                act_min: sat(p.output_offset),
+                act_max: 127,
+                ..p
+            }, // ReLU
+            _ => p,
+        };
+        let reduction = k * c_in;
+        ConvCase {
+            p,
+            requant: (0..c_out).map(|_| random_requant(r, reduction)).collect(),
+            d: ConvDims {
+                n_in,
+                n_out,
+                k,
+                c_in,
+                c_out,
+            },
+            weights: r.i8s(k * c_in * c_out),
+            bias: (0..c_out)
+                .map(|_| r.range(-(1 << 20), 1 << 20) as i32)
+                .collect(),
+            nbr,
+            input: r.i8s(n_in * c_in),
+        }
+    }
+
+    fn q(&self) -> PerChannelQuant<'_> {
+        PerChannelQuant {
+            requant: &self.requant,
+        }
+    }
+
+    fn packed(&self) -> Result<Vec<i8>, Error> {
+        let mut packed = vec![SENTINEL; packed_conv_len(self.d.k, self.d.c_in, self.d.c_out)];
+        pack_conv_weights(
+            self.d.k,
+            self.d.c_in,
+            self.d.c_out,
+            &self.weights,
+            &mut packed,
+        )?;
+        Ok(packed)
+    }
+
+    fn out_buf(&self) -> Vec<i8> {
+        vec![SENTINEL; self.d.n_out * self.d.c_out + 3]
+    }
+}
+
+fn sat(x: i32) -> i8 {
+    crate::quant::sat_i8(x)
+}
+
+fn conv_strategy(ks: &'static [usize], dense: bool) -> BoxedStrategy<ConvCase> {
+    (
+        any::<u64>(),
+        0..ks.len(),
+        0usize..=40,
+        0usize..=40,
+        1usize..=70,
+        1usize..=70,
+    )
+        .prop_map(move |(seed, ki, n_in, n_out, c_in, c_out)| {
+            let k = ks.get(ki).copied().unwrap_or(1);
+            let mut r = Rng(seed);
+            let n_in = if dense { n_out } else { n_in };
+            ConvCase::random(&mut r, k, n_in, n_out, c_in, c_out)
+        })
+        .boxed()
+}
+
+fn conv_edge_cases(k: usize) -> Vec<ConvCase> {
+    let mut r = Rng(7);
+    let mut cases = Vec::new();
+    // zero voxels, one voxel, channel counts around the panel width
+    cases.push(ConvCase::random(&mut r, k, 0, 0, 3, 5));
+    cases.push(ConvCase::random(&mut r, k, 1, 1, 1, 1));
+    for &(ci, co) in &[(1, 15), (2, 16), (3, 17), (16, 33), (70, 70), (4, 1)] {
+        cases.push(ConvCase::random(&mut r, k, 9, 9, ci, co));
+    }
+    // no neighbours at all, and all-NONE rows between full rows
+    let mut c = ConvCase::random(&mut r, k, 5, 6, 7, 19);
+    c.nbr.iter_mut().for_each(|n| *n = NONE);
+    cases.push(c.clone());
+    c.nbr.iter_mut().enumerate().for_each(|(i, n)| {
+        *n = if (i / k) % 2 == 0 {
+            (i % 5) as u32
+        } else {
+            NONE
+        }
+    });
+    cases.push(c);
+    // saturating sums: inputs at the rails, weights -128, extreme offsets and requants
+    for &(x, off) in &[(127i8, 256i32), (-128, -256), (-128, 256), (127, 0)] {
+        let mut c = ConvCase::random(&mut r, k, 4, 4, 70, 20);
+        c.input.iter_mut().for_each(|v| *v = x);
+        c.weights.iter_mut().for_each(|w| *w = -128);
+        c.nbr
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, n)| *n = (i % 4) as u32);
+        c.p.input_offset = off;
+        c.bias.iter_mut().for_each(|b| *b = i32::from(x) << 12);
+        for (i, q) in c.requant.iter_mut().enumerate() {
+            *q = match i % 4 {
+                0 => Requant {
+                    multiplier: i32::MAX,
+                    shift: 30,
+                },
+                1 => Requant {
+                    multiplier: i32::MAX,
+                    shift: -31,
+                },
+                2 => Requant::IDENTITY,
+                _ => Requant {
+                    multiplier: 1 << 30,
+                    shift: -20,
+                },
+            };
+        }
+        cases.push(c);
+    }
+    // every clamp: degenerate interval, ReLU, full range
+    for &(lo, hi, oo) in &[
+        (5i8, 5i8, 0i32),
+        (-3, -3, 127),
+        (-128, 127, -128),
+        (0, 127, 0),
+    ] {
+        let mut c = ConvCase::random(&mut r, k, 6, 6, 8, 18);
+        c.p.act_min = lo;
+        c.p.act_max = hi;
+        c.p.output_offset = oo;
+        cases.push(c);
+    }
+    cases
+}
+
+#[derive(Clone, Debug)]
+struct SparseConv(ConvCase);
+
+impl KernelCase for SparseConv {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self) -> Self::Out {
+        let c = &self.0;
+        let packed = c.packed()?;
+        let mut out = c.out_buf();
+        sparse_conv_s8(
+            &c.p,
+            &c.q(),
+            &c.d,
+            &packed,
+            &c.bias,
+            &c.nbr,
+            &c.input,
+            &mut out,
+        )?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let c = &self.0;
+        let mut out = c.out_buf();
+        sparse_conv_s8_ref(
+            &c.p,
+            &c.q(),
+            &c.d,
+            &c.weights,
+            &c.bias,
+            &c.nbr,
+            &c.input,
+            &mut out,
+        )?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        [1, 8, 27, 125]
+            .iter()
+            .flat_map(|&k| conv_edge_cases(k))
+            .map(SparseConv)
+            .collect()
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        conv_strategy(&[1, 8, 27, 125], false)
+            .prop_map(SparseConv)
+            .boxed()
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Conv1x1(ConvCase);
+
+impl KernelCase for Conv1x1 {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self) -> Self::Out {
+        let c = &self.0;
+        let packed = c.packed()?;
+        let mut out = c.out_buf();
+        conv1x1_s8(&c.p, &c.q(), &c.d, &packed, &c.bias, &c.input, &mut out)?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let c = &self.0;
+        let mut out = c.out_buf();
+        conv1x1_s8_ref(&c.p, &c.q(), &c.d, &c.weights, &c.bias, &c.input, &mut out)?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        conv_edge_cases(1)
+            .into_iter()
+            .filter(|c| c.d.n_in == c.d.n_out)
+            .map(Conv1x1)
+            .collect()
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        conv_strategy(&[1], true).prop_map(Conv1x1).boxed()
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Conv1x1S32(ConvCase);
+
+impl KernelCase for Conv1x1S32 {
+    type Out = Result<Vec<i32>, Error>;
+    fn run_opt(&self) -> Self::Out {
+        let c = &self.0;
+        let packed = c.packed()?;
+        let mut out = vec![0x5555_5555; c.d.n_out * c.d.c_out + 1];
+        conv1x1_s8_s32(c.p.input_offset, &c.d, &packed, &c.bias, &c.input, &mut out)?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let c = &self.0;
+        let mut out = vec![0x5555_5555; c.d.n_out * c.d.c_out + 1];
+        conv1x1_s8_s32_ref(
+            c.p.input_offset,
+            &c.d,
+            &c.weights,
+            &c.bias,
+            &c.input,
+            &mut out,
+        )?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        Conv1x1::edge_cases()
+            .into_iter()
+            .map(|c| Conv1x1S32(c.0))
+            .collect()
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        conv_strategy(&[1], true).prop_map(Conv1x1S32).boxed()
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Add {
+    p: AddParams,
+    a: Vec<i8>,
+    b: Vec<i8>,
+}
+
+impl Add {
+    fn random(r: &mut Rng, n: usize) -> Self {
+        let left_shift = r.range(0, 20) as u8;
+        let (lo, hi) = (r.i8(), r.i8());
+        let output_offset = r.range(-128, 127) as i32;
+        let q = |r: &mut Rng, s: i64| Requant {
+            multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
+            shift: s.clamp(-31, 30) as i8,
+        };
+        let (sa, sb, so) = (r.range(-3, 0), r.range(-3, 0), r.range(-2, 2));
+        let a_requant = q(r, sa);
+        let b_requant = q(r, sb);
+        let out_requant = q(r, -i64::from(left_shift) + so);
+        Add {
+            p: AddParams {
+                a_offset: r.range(-256, 256) as i32,
+                a_requant,
+                b_offset: r.range(-256, 256) as i32,
+                b_requant,
+                left_shift,
+                out_requant,
+                output_offset,
+                act_min: if r.below(2) == 0 {
+                    lo.min(hi)
+                } else {
+                    sat(output_offset)
+                },
+                act_max: if r.below(2) == 0 { lo.max(hi) } else { 127 },
+            },
+            a: r.i8s(n),
+            b: r.i8s(n),
+        }
+        .fix_clamp()
+    }
+    fn fix_clamp(mut self) -> Self {
+        if self.p.act_min > self.p.act_max {
+            core::mem::swap(&mut self.p.act_min, &mut self.p.act_max);
+        }
+        self
+    }
+}
+
+impl KernelCase for Add {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self) -> Self::Out {
+        let mut out = vec![SENTINEL; self.a.len() + 2];
+        add_s8(&self.p, &self.a, &self.b, &mut out)?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let mut out = vec![SENTINEL; self.a.len() + 2];
+        add_s8_ref(&self.p, &self.a, &self.b, &mut out)?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        let mut r = Rng(11);
+        let mut v = vec![Add::random(&mut r, 0), Add::random(&mut r, 1)];
+        let mut c = Add::random(&mut r, 256);
+        c.a = (0..256).map(|i: i32| (i - 128) as i8).collect();
+        c.b = c.a.iter().rev().copied().collect();
+        v.push(c.clone());
+        c.p.a_requant = Requant {
+            multiplier: i32::MAX,
+            shift: 30,
+        };
+        c.p.b_requant = Requant {
+            multiplier: i32::MAX,
+            shift: 30,
+        };
+        c.p.a_offset = 256;
+        c.p.b_offset = 256;
+        v.push(c.clone());
+        c.p.a_offset = -256;
+        c.p.b_offset = -256;
+        v.push(c);
+        v
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        (any::<u64>(), 0usize..=300)
+            .prop_map(|(s, n)| Add::random(&mut Rng(s), n))
+            .boxed()
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Concat {
+    p: ConcatParams,
+    n: usize,
+    a: Vec<i8>,
+    ca: usize,
+    b: Vec<i8>,
+    cb: usize,
+}
+
+impl Concat {
+    fn random(r: &mut Rng, n: usize, ca: usize, cb: usize) -> Self {
+        let q = |r: &mut Rng| Requant {
+            multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
+            shift: r.range(-2, 1) as i8,
+        };
+        Concat {
+            p: ConcatParams {
+                a_offset: r.range(-256, 256) as i32,
+                a_requant: q(r),
+                b_offset: r.range(-256, 256) as i32,
+                b_requant: q(r),
+                output_offset: r.range(-128, 127) as i32,
+            },
+            n,
+            a: r.i8s(n * ca),
+            ca,
+            b: r.i8s(n * cb),
+            cb,
+        }
+    }
+}
+
+impl KernelCase for Concat {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self) -> Self::Out {
+        let mut out = vec![SENTINEL; self.n * (self.ca + self.cb) + 1];
+        concat_channels_s8(
+            &self.p, self.n, &self.a, self.ca, &self.b, self.cb, &mut out,
+        )?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let mut out = vec![SENTINEL; self.n * (self.ca + self.cb) + 1];
+        concat_channels_s8_ref(
+            &self.p, self.n, &self.a, self.ca, &self.b, self.cb, &mut out,
+        )?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        let mut r = Rng(13);
+        vec![
+            Concat::random(&mut r, 0, 1, 1),
+            Concat::random(&mut r, 1, 1, 1),
+            Concat::random(&mut r, 5, 96, 32),
+            Concat::random(&mut r, 3, 0, 4), // rejected by both
+        ]
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        (any::<u64>(), 0usize..=40, 1usize..=70, 1usize..=70)
+            .prop_map(|(s, n, ca, cb)| Concat::random(&mut Rng(s), n, ca, cb))
+            .boxed()
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Lut {
+    lut: [u8; 256],
+    logits: Vec<i8>,
+}
+
+impl KernelCase for Lut {
+    type Out = Result<Vec<u8>, Error>;
+    fn run_opt(&self) -> Self::Out {
+        let mut out = vec![0xAA; self.logits.len() + 1];
+        sigmoid_lut_u8(&self.lut, &self.logits, &mut out)?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let mut out = vec![0xAA; self.logits.len() + 1];
+        sigmoid_lut_u8_ref(&self.lut, &self.logits, &mut out)?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        let lut = build_sigmoid_lut(0.0625, -3);
+        vec![
+            Lut {
+                lut,
+                logits: vec![],
+            },
+            Lut {
+                lut,
+                logits: (-128..=127).map(|x| x as i8).collect(),
+            },
+        ]
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        (any::<u64>(), 0usize..=500)
+            .prop_map(|(s, n)| {
+                let mut r = Rng(s);
+                let mut lut = [0u8; 256];
+                lut.iter_mut().for_each(|e| *e = r.next() as u8);
+                Lut {
+                    lut,
+                    logits: r.i8s(n),
+                }
+            })
+            .boxed()
+    }
+}
+
+kernel_tests!(sparse_conv_s8_vs_ref, SparseConv, 96);
+kernel_tests!(conv1x1_s8_vs_ref, Conv1x1, 128);
+kernel_tests!(conv1x1_s8_s32_vs_ref, Conv1x1S32, 128);
+kernel_tests!(add_s8_vs_ref, Add, 256);
+kernel_tests!(concat_channels_s8_vs_ref, Concat, 256);
+kernel_tests!(sigmoid_lut_u8_vs_ref, Lut, 256);
+
+// ---- hand-computed values (catch bugs both paths would share) ----
+
+fn run_sparse(c: &ConvCase) -> Result<Vec<i8>, Error> {
+    SparseConv(c.clone()).run_opt()
+}
+
+#[test]
+fn sparse_conv_hand_computed() {
+    // 3 inputs, 2 outputs, k = 3, c_in = 2, c_out = 2, identity requant.
+    let c = ConvCase {
+        p: ConvParams {
+            input_offset: 1,
+            output_offset: -2,
+            act_min: -128,
+            act_max: 127,
+        },
+        requant: vec![Requant::IDENTITY; 2],
+        d: ConvDims {
+            n_in: 3,
+            n_out: 2,
+            k: 3,
+            c_in: 2,
+            c_out: 2,
+        },
+        // w[j][ci][co]
+        weights: vec![1, 0, 0, 1, 2, 0, 0, 2, -1, 0, 0, -1],
+        bias: vec![10, -10],
+        nbr: vec![0, 1, 2, NONE, 2, NONE],
+        input: vec![1, 2, 3, 4, 5, 6],
+    };
+    // x + 1: rows (2,3), (4,5), (6,7)
+    // o0: co0 = 10 + 2 + 2*4 - 6 = 14 -> 12; co1 = -10 + 3 + 2*5 - 7 = -4 -> -6
+    // o1: only j = 1 -> row 2: co0 = 10 + 2*6 = 22 -> 20; co1 = -10 + 2*7 = 4 -> 2
+    let want = vec![12, -6, 20, 2, SENTINEL, SENTINEL, SENTINEL];
+    assert_eq!(run_sparse(&c).unwrap(), want);
+    assert_eq!(SparseConv(c).run_ref().unwrap(), want);
+}
+
+#[test]
+fn all_none_rows_give_requantised_bias() {
+    let mut r = Rng(3);
+    let mut c = ConvCase::random(&mut r, 27, 4, 3, 5, 20);
+    c.nbr.iter_mut().for_each(|n| *n = NONE);
+    let out = run_sparse(&c).unwrap();
+    for o in 0..3 {
+        for co in 0..20 {
+            let want = crate::quant::requant_clamp(
+                c.bias[co],
+                c.requant[co],
+                c.p.output_offset,
+                c.p.act_min,
+                c.p.act_max,
+            );
+            assert_eq!(out[o * 20 + co], want);
+        }
+    }
+}
+
+#[test]
+fn saturating_sums_hit_the_rails() {
+    let mut r = Rng(5);
+    let mut c = ConvCase::random(&mut r, 125, 2, 2, 70, 3);
+    c.p = ConvParams::PLAIN;
+    c.requant = vec![Requant::IDENTITY; 3];
+    c.bias = vec![0; 3];
+    c.weights.iter_mut().for_each(|w| *w = -128);
+    c.nbr.iter_mut().for_each(|n| *n = 0);
+    c.input = vec![127; 140];
+    assert!(run_sparse(&c).unwrap()[..6].iter().all(|&y| y == -128));
+    c.input = vec![-128; 140];
+    assert!(run_sparse(&c).unwrap()[..6].iter().all(|&y| y == 127));
+    // the accumulator itself is exact: 125 * 70 * (-128)^2 fits i32
+    let mut acc = vec![0; 7];
+    let d = ConvDims {
+        n_in: 2,
+        n_out: 2,
+        k: 1,
+        c_in: 70,
+        c_out: 3,
+    };
+    let mut pk = vec![0; packed_conv_len(1, 70, 3)];
+    pack_conv_weights(1, 70, 3, &c.weights[..210], &mut pk).unwrap();
+    conv1x1_s8_s32(0, &d, &pk, &[5, 6, 7], &c.input, &mut acc).unwrap();
+    assert_eq!(
+        acc[..6],
+        [70 * 16384 + 5, 70 * 16384 + 6, 70 * 16384 + 7].repeat(2)[..]
+    );
+}
+
+#[test]
+fn errors_are_reported_not_panics() {
+    let mut r = Rng(9);
+    let c = ConvCase::random(&mut r, 8, 4, 4, 3, 5);
+    let mut bad = c.clone();
+    bad.nbr[3] = 4; // == n_in
+    assert!(matches!(run_sparse(&bad), Err(Error::InvalidConfig { .. })));
+    let mut bad = c.clone();
+    bad.p.input_offset = 257;
+    assert!(matches!(run_sparse(&bad), Err(Error::InvalidConfig { .. })));
+    let mut bad = c.clone();
+    bad.p.act_min = 1;
+    bad.p.act_max = 0;
+    assert!(matches!(run_sparse(&bad), Err(Error::InvalidConfig { .. })));
+    let mut bad = c.clone();
+    bad.requant[4].shift = 31;
+    assert!(matches!(run_sparse(&bad), Err(Error::InvalidConfig { .. })));
+    let mut bad = c.clone();
+    bad.requant.pop();
+    assert!(matches!(
+        run_sparse(&bad),
+        Err(Error::BufferTooSmall {
+            what: "requant",
+            ..
+        })
+    ));
+    let mut bad = c.clone();
+    bad.input.pop();
+    assert!(matches!(
+        run_sparse(&bad),
+        Err(Error::BufferTooSmall { what: "input", .. })
+    ));
+    let mut bad = c.clone();
+    bad.nbr.pop();
+    assert!(matches!(
+        run_sparse(&bad),
+        Err(Error::BufferTooSmall { what: "nbr", .. })
+    ));
+    let mut bad = c.clone();
+    bad.bias.pop();
+    assert!(matches!(
+        run_sparse(&bad),
+        Err(Error::BufferTooSmall { what: "bias", .. })
+    ));
+    // output too small
+    let packed = c.packed().unwrap();
+    let mut out = vec![0; 19];
+    let e = sparse_conv_s8(
+        &c.p,
+        &c.q(),
+        &c.d,
+        &packed,
+        &c.bias,
+        &c.nbr,
+        &c.input,
+        &mut out,
+    );
+    assert_eq!(
+        e,
+        Err(Error::BufferTooSmall {
+            what: "output",
+            needed: 20
+        })
+    );
+    // packed too small
+    let mut out = vec![0; 20];
+    let e = sparse_conv_s8(
+        &c.p,
+        &c.q(),
+        &c.d,
+        &packed[1..],
+        &c.bias,
+        &c.nbr,
+        &c.input,
+        &mut out,
+    );
+    assert!(matches!(
+        e,
+        Err(Error::BufferTooSmall {
+            what: "packed weights",
+            ..
+        })
+    ));
+    // accumulator bound: k * c_in too long
+    let d = ConvDims {
+        n_in: 0,
+        n_out: 0,
+        k: 125,
+        c_in: 1000,
+        c_out: 1,
+    };
+    let e = sparse_conv_s8(&c.p, &c.q(), &d, &[], &[0], &[], &[], &mut []);
+    assert!(matches!(e, Err(Error::InvalidConfig { .. })));
+    // zero dims
+    let d = ConvDims { c_in: 0, ..c.d };
+    assert!(matches!(
+        sparse_conv_s8(
+            &c.p,
+            &c.q(),
+            &d,
+            &packed,
+            &c.bias,
+            &c.nbr,
+            &c.input,
+            &mut out
+        ),
+        Err(Error::InvalidConfig { .. })
+    ));
+    // add: length mismatch
+    let a = Add::random(&mut r, 4);
+    assert_eq!(
+        add_s8(&a.p, &a.a, &a.b[..3], &mut [0; 4]),
+        Err(Error::ShapeMismatch)
+    );
+    assert!(matches!(
+        add_s8(&a.p, &a.a, &a.b, &mut [0; 3]),
+        Err(Error::BufferTooSmall {
+            what: "output",
+            needed: 4
+        })
+    ));
+}
+
+#[test]
+fn pack_layout_is_panel_major() {
+    // k = 2, c_in = 1, c_out = 17: two panels of 16
+    let w: Vec<i8> = (0..34).map(|i| i as i8).collect();
+    let mut p = vec![SENTINEL; packed_conv_len(2, 1, 17)];
+    assert_eq!(p.len(), 2 * 2 * 16);
+    pack_conv_weights(2, 1, 17, &w, &mut p).unwrap();
+    assert_eq!(&p[..16], &w[..16]); // panel 0, j 0
+    assert_eq!(&p[16..32], &w[17..33]); // panel 0, j 1
+    assert_eq!(p[32], 16); // panel 1, j 0, co 16
+    assert!(p[33..48].iter().all(|&x| x == 0));
+    assert_eq!(p[48], 33); // panel 1, j 1, co 16
+}
+
+#[test]
+fn add_hand_computed_with_fused_relu() {
+    let p = AddParams {
+        a_offset: 3,
+        a_requant: Requant::IDENTITY,
+        b_offset: 0,
+        b_requant: crate::quant::quantize_multiplier(0.5),
+        left_shift: 0,
+        out_requant: Requant::IDENTITY,
+        output_offset: -10,
+        act_min: -10,
+        act_max: 127,
+    };
+    let mut out = [0i8; 4];
+    add_s8(&p, &[1, -20, 100, 127], &[4, 3, 100, 127], &mut out).unwrap();
+    // (1+3) + 2 - 10 = -4; (-17) + 2 (1.5 -> 2) - 10 = -25 -> -10; 103 + 50 - 10 = 143 -> 127
+    assert_eq!(out, [-4, -10, 127, 127]);
+    assert_eq!(requantize(3, p.b_requant), 2);
+}
+
+#[test]
+fn sigmoid_lut_is_monotone_and_thresholds_agree() {
+    let lut = build_sigmoid_lut(0.1, 5);
+    assert!(lut.windows(2).all(|w| w[0] <= w[1]));
+    assert_eq!(lut[(5 + 128) as usize], 128); // sigmoid(0) = 0.5 -> 127.5 -> 128
+    assert_eq!(lut[0], 0); // sigmoid(-13.3) * 255 = 4e-4
+    assert_eq!(lut[255], 255);
+    assert_eq!(build_sigmoid_lut(f64::NAN, 0), [128u8; 256]);
+    let t = prob_threshold_u8(0.5);
+    assert_eq!(t, 128);
+    assert_eq!(prob_threshold_u8(-1.0), 0);
+    assert_eq!(prob_threshold_u8(2.0), 255);
+    let logits: Vec<i8> = (-128..=127).map(|x| x as i8).collect();
+    let mut probs = vec![0u8; 256];
+    sigmoid_lut_u8(&lut, &logits, &mut probs).unwrap();
+    let mut labels = vec![9u8; 256];
+    threshold_u8(&probs, t, &mut labels).unwrap();
+    for (&q, &l) in logits.iter().zip(&labels) {
+        // integer label == float decision sigmoid(0.1 (q - 5)) >= 0.5  <=>  q >= 5
+        assert_eq!(l, u8::from(q >= 5), "q={q}");
+    }
+    assert!(threshold_u8(&probs, t, &mut labels[..10]).is_err());
+    assert!(sigmoid_lut_u8(&lut, &logits, &mut probs[..10]).is_err());
+}
+
+#[test]
+fn random_conv_cases_are_mostly_unsaturated() {
+    // guards the generator: bit-exactness on all-clamped outputs would prove little.
+    let (mut inside, mut total) = (0usize, 0usize);
+    for seed in 0..40 {
+        let mut r = Rng(seed);
+        let mut c = ConvCase::random(&mut r, 27, 30, 30, 16, 16);
+        c.p.act_min = -128;
+        c.p.act_max = 127;
+        let out = SparseConv(c.clone()).run_ref().unwrap();
+        let out = &out[..30 * 16];
+        inside += out.iter().filter(|&&y| y > -128 && y < 127).count();
+        total += out.len();
+    }
+    assert!(inside * 2 > total, "{inside} of {total} unsaturated");
+}

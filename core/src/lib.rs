@@ -43,9 +43,11 @@
 #![deny(clippy::indexing_slicing)]
 
 pub mod error;
+pub mod kernels;
 pub mod model;
 pub mod point;
 pub mod preprocess;
+pub mod quant;
 pub mod sparse;
 pub mod voxel;
 

@@ -248,7 +248,7 @@ fn real_label_files_map_with_the_documented_traversable_share() {
 
     let r = LabelMap::for_dataset("rellis3d").unwrap();
     let scan = read_scan(&data(RELLIS_104)).unwrap();
-    let labels = scan.labels.unwrap();
+    let labels = scan.labels.clone().unwrap();
     let s = r.stats(&labels);
     assert_eq!(s.unknown, 0);
     let returns: Vec<u32> = scan
@@ -272,7 +272,7 @@ fn real_label_files_map_with_the_documented_traversable_share() {
         100.0 * s.traversable_share_of_labelled()
     );
     assert!(s.traversable > 0 && s.not_traversable > 0);
-    let targets = r.to_targets(&labels);
+    let targets = scan.targets(&r).unwrap();
     assert_eq!(
         targets.iter().filter(|t| **t == Some(true)).count(),
         s.traversable

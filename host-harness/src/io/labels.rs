@@ -64,6 +64,19 @@ const BUNDLED: [(&str, &str); 3] = [
 /// The dataset names [`LabelMap::for_dataset`] knows (canonical spellings).
 pub const DATASETS: [&str; 3] = ["semantickitti", "rellis3d", "semanticusl"];
 
+/// The bundled dataset whose label ids a scan path most likely uses, from its layout: a
+/// RELLIS-3D folder (`os1_cloud_node_kitti_bin`) gives `rellis3d`, a SemanticKITTI one
+/// (`velodyne`) gives `semantickitti` (SemanticUSL shares its ids and classes); otherwise
+/// `None`.
+pub fn dataset_for_path(scan: &Path) -> Option<&'static str> {
+    let dir = scan.parent()?.file_name()?.to_str()?;
+    match dir {
+        super::scan::RELLIS_SCAN_DIR => Some("rellis3d"),
+        super::scan::KITTI_SCAN_DIR => Some("semantickitti"),
+        _ => None,
+    }
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct FileEntry {
@@ -264,6 +277,15 @@ mod tests {
         assert_eq!(r.classify(33), Class::Traversable);
         assert_eq!(r.classify(19), Class::NotTraversable);
         assert!(LabelMap::for_dataset("nuscenes").is_err());
+    }
+
+    #[test]
+    fn dataset_is_guessed_from_the_layout() {
+        let r = Path::new("/r/00000/os1_cloud_node_kitti_bin/000104.bin");
+        assert_eq!(dataset_for_path(r), Some("rellis3d"));
+        let k = Path::new("/k/sequences/00/velodyne/000000.bin");
+        assert_eq!(dataset_for_path(k), Some("semantickitti"));
+        assert_eq!(dataset_for_path(Path::new("/x/cloud.ply")), None);
     }
 
     #[test]

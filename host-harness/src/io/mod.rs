@@ -19,6 +19,6 @@ mod scalar;
 pub mod scan;
 
 pub use dataset::{Layout, ScanEntry, SequenceFilter, walk};
-pub use labels::{Class, LabelMap, LabelStats};
+pub use labels::{Class, LabelMap, LabelStats, dataset_for_path};
 pub use ply::{PlyColumn, write_ply};
 pub use scan::{Scan, read_labels, read_scan};

@@ -68,6 +68,12 @@ impl Scan {
             .count()
     }
 
+    /// Per-point targets of the labels under `map` (`Some(true)` traversable, `Some(false)`
+    /// not, `None` ignored), or `None` when the scan has no labels.
+    pub fn targets(&self, map: &super::labels::LabelMap) -> Option<Vec<Option<bool>>> {
+        self.labels.as_deref().map(|l| map.to_targets(l))
+    }
+
     /// Attaches labels read from `path`.
     ///
     /// # Errors

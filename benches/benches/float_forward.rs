@@ -1,0 +1,52 @@
+//! Float MinkUNet34C forward time per voxel size on a bundled KITTI scan, with synthetic
+//! weights (`trav_host::reference::synthetic`). Few samples: at 5 cm one forward pass takes
+//! seconds. Geometry (levels, kernel maps) is built outside the timed loop; the forward pass
+//! and `macs` are printed for GMAC/s.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use std::time::Duration;
+use trav_core::Point;
+use trav_core::model::MinkUNetConfig;
+use trav_host::reference::{FloatModel, Geometry, macs, synthetic, voxelize_owned};
+
+const VOXELS: [f64; 5] = [0.05, 0.1, 0.2, 0.35, 0.5];
+
+fn kitti_points() -> Vec<Point> {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/semantickitti/sequences/00/velodyne/000000.bin");
+    let bytes = std::fs::read(path).unwrap();
+    bytes
+        .chunks_exact(16)
+        .map(|c| {
+            let f = |k: usize| f32::from_le_bytes([c[k], c[k + 1], c[k + 2], c[k + 3]]);
+            Point::new(f(0), f(4), f(8))
+        })
+        .filter(|p| {
+            let (x, y, z) = (f64::from(p.x), f64::from(p.y), f64::from(p.z));
+            p.is_finite() && !p.is_no_return() && (x * x + y * y + z * z).sqrt() <= 45.0
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let pts = kitti_points();
+    // Plausible features: n_z-like constant, Z from z.
+    let feats: Vec<[f32; 2]> = pts.iter().map(|p| [0.9, (p.z + 3.0) / 6.0]).collect();
+    let cfg = MinkUNetConfig::MINKUNET34C;
+    let model = FloatModel::from_checkpoint(cfg, &synthetic::checkpoint(&cfg, None)).unwrap();
+    let mut group = c.benchmark_group("float_forward_34c");
+    group.sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(1));
+    for v in VOXELS {
+        let vox = voxelize_owned(&pts, &feats, v).unwrap();
+        let geom = Geometry::build(&vox.coords).unwrap();
+        let x = vox.feature_matrix();
+        println!("{v} m: {} voxels, {:.3} GMACs", geom.len(0), macs(&cfg, &geom) as f64 / 1e9);
+        group.bench_function(format!("{v}m"), |b| {
+            b.iter(|| model.forward(black_box(&geom), black_box(&x), false).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -2,6 +2,7 @@
 //! tools/weights-fixtures/make_pth_fixtures.py, values in expected.json as torch reads them),
 //! safetensors round trips, validation errors, corrupt inputs, and the MinkowskiEngine
 //! golden checkpoints once they exist.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;

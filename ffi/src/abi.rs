@@ -1,0 +1,303 @@
+//! The `extern "C"` functions: the only module with `unsafe`.
+//!
+//! Each function NULL-checks its pointers, turns them into references or slices (the only
+//! unsafe operations: `read_unaligned` / `write_unaligned` of small structs,
+//! `slice::from_raw_parts(_mut)` and one typed cast of arena bytes, [`cast_plain`]), calls the
+//! safe logic in [`crate::engine`], and writes outputs only when that returns `Ok`.
+//!
+//! Common safety contract of the pointer arguments (what C must guarantee): a non-NULL
+//! pointer points to memory valid for the documented length, input memory is not written
+//! by anyone during the call, output memory is not read or written by anyone else during the
+//! call, and no input or output overlaps the engine's workspace.
+#![allow(unsafe_code)]
+
+use core::ffi::{c_char, c_void};
+
+use crate::engine;
+use crate::status::{self, trav_status};
+use crate::types::{
+    TRAV_WORKSPACE_ALIGN, trav_capacities, trav_engine, trav_points, trav_run_stats, trav_settings,
+};
+use crate::workspace::{self, HEADER_BYTES};
+
+/// Types every initialised bit pattern of which is a valid value: integers and floats only,
+/// no references, no enums, no `bool`.
+///
+/// # Safety
+/// Implement it only for such types.
+pub(crate) unsafe trait Plain: Copy {}
+
+// SAFETY: `repr(C)` struct of three `u32`.
+unsafe impl Plain for trav_core::voxel::Slot {}
+// SAFETY: `repr(C)` struct of three `i32`.
+unsafe impl Plain for trav_core::voxel::VoxelCoord {}
+// SAFETY: `repr(C)` struct of three `f32`.
+unsafe impl Plain for trav_core::Point {}
+// SAFETY: a struct of one `f64` and two `u32` (Rust layout: fields at distinct offsets, any
+// padding byte is ignored), so any initialised bytes of its size form a valid value.
+unsafe impl Plain for trav_core::preprocess::Neighbour {}
+
+const _: () = assert!(core::mem::size_of::<trav_core::preprocess::Neighbour>() == 16);
+const _: () = assert!(core::mem::align_of::<trav_core::preprocess::Neighbour>() <= 16);
+const _: () = assert!(core::mem::size_of::<trav_core::voxel::Slot>() == 12);
+
+/// `bytes` as a slice of `T`, or `None` when it is misaligned for `T` or not a whole number of
+/// `T`s.
+pub(crate) fn cast_plain<T: Plain>(bytes: &mut [u8]) -> Option<&mut [T]> {
+    let size = core::mem::size_of::<T>();
+    if size == 0 || bytes.len() % size != 0 || bytes.as_ptr().align_offset(align_of::<T>()) != 0 {
+        return None;
+    }
+    let n = bytes.len() / size;
+    // SAFETY: the pointer is aligned for `T` (checked), `n * size_of::<T>()` bytes from it lie
+    // inside `bytes`, which is initialised (`u8`s) and exclusively borrowed for the returned
+    // lifetime; `T: Plain` makes every initialised bit pattern a valid `T`.
+    Some(unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<T>(), n) })
+}
+
+/// Reads `*p` (any alignment), or `ERR_NULL`.
+///
+/// # Safety
+/// A non-NULL `p` points to a readable, initialised `T`.
+unsafe fn read_in<T: Copy>(p: *const T) -> Result<T, trav_status> {
+    if p.is_null() {
+        return Err(trav_status::ErrNull);
+    }
+    // SAFETY: non-NULL and readable per this function's contract; unaligned reads are fine.
+    Ok(unsafe { p.read_unaligned() })
+}
+
+/// The whole arena of an initialised engine, after checking its header.
+///
+/// # Safety
+/// A non-NULL `engine` came from `trav_engine_init`, and its workspace is still valid and not
+/// otherwise borrowed.
+unsafe fn arena<'a>(engine: *mut trav_engine) -> Result<&'a mut [u8], trav_status> {
+    if engine.is_null() {
+        return Err(trav_status::ErrNull);
+    }
+    let base = engine.cast::<u8>();
+    if base.align_offset(TRAV_WORKSPACE_ALIGN) != 0 {
+        return Err(trav_status::ErrInvalidArgument);
+    }
+    let len = {
+        // SAFETY: an engine's workspace starts with its `HEADER_BYTES`-byte header
+        // (initialised by `trav_engine_init`); this shared borrow ends with the block.
+        let head = unsafe { core::slice::from_raw_parts(base.cast_const(), HEADER_BYTES) };
+        engine::arena_len(head)?
+    };
+    if len < HEADER_BYTES || isize::try_from(len).is_err() {
+        return Err(trav_status::ErrInvalidArgument);
+    }
+    // SAFETY: `trav_engine_init` checked that the workspace holds `len` bytes (recorded in the
+    // header), zeroed them, and the caller keeps them valid and unaliased during the call.
+    Ok(unsafe { core::slice::from_raw_parts_mut(base, len) })
+}
+
+/// The string describing a status code. Any `int32_t` is accepted: a value no code has gets
+/// "unknown trav_status code". The string is static; never free it.
+#[unsafe(no_mangle)]
+pub extern "C" fn trav_status_str(status: i32) -> *const c_char {
+    status::describe(status).as_ptr()
+}
+
+/// The ABI version of the library, `(major << 16) | minor`; compare it with the header's
+/// `TRAV_ABI_VERSION` at start-up (same major, library minor >= header minor).
+#[unsafe(no_mangle)]
+pub extern "C" fn trav_abi_version() -> u32 {
+    crate::ABI_VERSION
+}
+
+/// The default settings: the authors' final code (45 m crop, 3 cm cells, hybrid normals over
+/// 0.15 m / 40 neighbours, NaN points skipped, 0.05 m voxels, the model's own threshold).
+#[unsafe(no_mangle)]
+pub extern "C" fn trav_settings_default() -> trav_settings {
+    trav_settings::DEFAULT
+}
+
+/// Bytes of workspace `trav_engine_init` needs for `capacities` (a multiple of
+/// `TRAV_WORKSPACE_ALIGN`). Returns 0 when `capacities` is NULL, when a capacity is 0 or above
+/// `TRAV_MAX_CAPACITY` (`UINT32_MAX - 4`), or when the size does not fit in `size_t` (`PTRDIFF_MAX`).
+///
+/// # Safety
+/// A non-NULL `capacities` points to a readable `trav_capacities`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_workspace_size(capacities: *const trav_capacities) -> usize {
+    // SAFETY: forwarded contract of this function.
+    match unsafe { read_in(capacities) } {
+        Ok(caps) => workspace::bytes(&caps).unwrap_or(0),
+        Err(_) => 0,
+    }
+}
+
+/// Initialises an engine in the caller's workspace `mem` of `mem_len` bytes and writes its
+/// handle (equal to `mem`) to `*engine_out`.
+///
+/// `mem` must be aligned to `TRAV_WORKSPACE_ALIGN` and at least
+/// `trav_workspace_size(capacities)` bytes long; that many bytes are zeroed and then owned by
+/// the engine until the caller reuses the memory (there is nothing to free). `capacities` and
+/// `settings` are copied.
+///
+/// Errors, in the order checked (nothing is written on error, not even `mem`):
+/// `ERR_NULL` (any pointer NULL), `ERR_WORKSPACE_MISALIGNED`, `ERR_INVALID_ARGUMENT` (a
+/// capacity or setting out of range), `ERR_WORKSPACE_TOO_SMALL`.
+///
+/// # Safety
+/// Non-NULL pointers point to valid memory: `mem` to `mem_len` writable bytes, `capacities`
+/// and `settings` to readable structs, `engine_out` to a writable pointer.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_engine_init(
+    mem: *mut c_void,
+    mem_len: usize,
+    capacities: *const trav_capacities,
+    settings: *const trav_settings,
+    engine_out: *mut *mut trav_engine,
+) -> trav_status {
+    if mem.is_null() || engine_out.is_null() {
+        return trav_status::ErrNull;
+    }
+    // SAFETY: forwarded contract of this function.
+    let (caps, settings) = match unsafe { (read_in(capacities), read_in(settings)) } {
+        (Ok(c), Ok(s)) => (c, s),
+        _ => return trav_status::ErrNull,
+    };
+    if mem.align_offset(TRAV_WORKSPACE_ALIGN) != 0 {
+        return trav_status::ErrWorkspaceMisaligned;
+    }
+    if caps.validate().is_err() || settings.to_config().is_err() {
+        return trav_status::ErrInvalidArgument;
+    }
+    let Some(needed) = workspace::bytes(&caps) else {
+        return trav_status::ErrInvalidArgument;
+    };
+    if mem_len < needed {
+        return trav_status::ErrWorkspaceTooSmall;
+    }
+    let base = mem.cast::<u8>();
+    // SAFETY: `mem` is valid for `mem_len >= needed` writable bytes (contract); zeroing them
+    // makes every byte initialised before a slice is formed over them.
+    unsafe { core::ptr::write_bytes(base, 0, needed) };
+    // SAFETY: as above; the bytes are initialised and not otherwise borrowed during this call.
+    let arena = unsafe { core::slice::from_raw_parts_mut(base, needed) };
+    if let Err(e) = engine::write_header(arena, &caps, &settings, needed) {
+        return e;
+    }
+    // SAFETY: `engine_out` is non-NULL and writable (contract); unaligned writes are fine.
+    unsafe { engine_out.write_unaligned(mem.cast::<trav_engine>()) };
+    trav_status::Ok
+}
+
+/// Runs the preprocessing (crop, 3 cm down-sample, normals, features) and the level-0
+/// voxelisation on one scan.
+///
+/// On success writes `2 * points->count` floats to `features_out`, the features `(n_z, Z)` of
+/// every input point in input order (NaN in both for a dropped point), and, when `stats_out`
+/// is not NULL, the statistics. `features_len` counts floats. On error nothing is written.
+///
+/// Errors, in the order checked: `ERR_NULL` (`engine`, `points` or `features_out` NULL),
+/// `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, `features_out` is not
+/// `float`-aligned), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL),
+/// `ERR_INVALID_ARGUMENT` (the point layout), `ERR_CAPACITY` (more than `max_points`),
+/// `ERR_BUFFER_TOO_SMALL`, then what the scan yields: `ERR_NON_FINITE` (reject policy),
+/// `ERR_NOTHING_IN_CROP`, `ERR_FLAT_SCAN`, `ERR_CAPACITY` (cells, voxels),
+/// `ERR_INVALID_ARGUMENT` (a coordinate beyond the voxel key range).
+///
+/// # Safety
+/// `engine` came from `trav_engine_init` and its workspace is valid; `points` points to a
+/// readable `trav_points` whose `data` holds `count * point_step` readable bytes;
+/// `features_out` points to `features_len` writable floats; a non-NULL `stats_out` points to a
+/// writable `trav_run_stats`; none of them overlaps another or the workspace.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_engine_features(
+    engine: *mut trav_engine,
+    points: *const trav_points,
+    features_out: *mut f32,
+    features_len: usize,
+    stats_out: *mut trav_run_stats,
+) -> trav_status {
+    if engine.is_null() || points.is_null() || features_out.is_null() {
+        return trav_status::ErrNull;
+    }
+    // SAFETY: forwarded contract of this function.
+    let arena = match unsafe { arena(engine) } {
+        Ok(a) => a,
+        Err(e) => return e,
+    };
+    if !features_out.is_aligned() || features_len > isize::MAX as usize / 4 {
+        return trav_status::ErrInvalidArgument;
+    }
+    // SAFETY: forwarded contract of this function.
+    let layout = match unsafe { read_in(points) } {
+        Ok(p) => p,
+        Err(e) => return e,
+    };
+    let byte_len = match layout.byte_len() {
+        Ok(n) => n,
+        Err(e) => return e,
+    };
+    // SAFETY: `data` is non-NULL (checked by `byte_len`) and holds `count * point_step =
+    // byte_len <= isize::MAX` readable bytes (contract), not written during the call.
+    let bytes = unsafe { core::slice::from_raw_parts(layout.data.cast::<u8>(), byte_len) };
+    // SAFETY: `features_out` is non-NULL, `float`-aligned (checked), holds `features_len`
+    // writable floats (contract, and `features_len * 4 <= isize::MAX`), unaliased.
+    let out = unsafe { core::slice::from_raw_parts_mut(features_out, features_len) };
+    match engine::features(arena, bytes, &layout, out) {
+        Ok(stats) => {
+            if !stats_out.is_null() {
+                // SAFETY: non-NULL and writable (contract); unaligned writes are fine.
+                unsafe { stats_out.write_unaligned(stats) };
+            }
+            trav_status::Ok
+        }
+        Err(e) => e,
+    }
+}
+
+#[cfg(all(not(test), not(feature = "panic-link-check")))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    trap()
+}
+
+/// Stops the program on a panic, which the link check proves unreachable.
+#[cfg(all(not(test), not(feature = "panic-link-check")))]
+fn trap() -> ! {
+    #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+    // SAFETY: `ud2` raises an invalid-opcode exception; it touches no memory.
+    unsafe {
+        core::arch::asm!("ud2", options(noreturn, nomem, nostack))
+    }
+    #[cfg(any(target_arch = "arm", target_arch = "aarch64"))]
+    // SAFETY: `udf #0` raises an undefined-instruction exception; it touches no memory.
+    unsafe {
+        core::arch::asm!("udf #0", options(noreturn, nomem, nostack))
+    }
+    #[cfg(any(target_arch = "riscv32", target_arch = "riscv64"))]
+    // SAFETY: `unimp` raises an illegal-instruction exception; it touches no memory.
+    unsafe {
+        core::arch::asm!("unimp", options(noreturn, nomem, nostack))
+    }
+    #[cfg(not(any(
+        target_arch = "x86",
+        target_arch = "x86_64",
+        target_arch = "arm",
+        target_arch = "aarch64",
+        target_arch = "riscv32",
+        target_arch = "riscv64"
+    )))]
+    loop {
+        core::hint::spin_loop();
+    }
+}
+
+#[cfg(all(not(test), feature = "panic-link-check"))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    unsafe extern "C" {
+        /// Deliberately defined nowhere: a release link with `--gc-sections` that still
+        /// references it has a reachable panic.
+        fn trav_panic_is_reachable() -> !;
+    }
+    // SAFETY: never actually runs: the C link fails while this call is reachable.
+    unsafe { trav_panic_is_reachable() }
+}

@@ -1,0 +1,393 @@
+//! The `repr(C)` types and constants of the C ABI, and their validation.
+//!
+//! Every field is a fixed-width integer, a `float` / `double` or a pointer, so any bit pattern
+//! that C hands in is a valid Rust value: nothing here is an `enum` read from C. Choices that
+//! look like enums (`normal_search`, `non_finite_policy`) are `uint32_t` checked against the
+//! `TRAV_*` constants.
+#![forbid(unsafe_code)]
+
+use core::ffi::c_void;
+
+use trav_core::preprocess::config::{
+    DEFAULT_CELL_SIZE, DEFAULT_CROP_RADIUS, DEFAULT_MAX_NN, DEFAULT_NORMAL_RADIUS, NonFinitePolicy,
+    NormalSearch, PreprocessConfig,
+};
+
+use crate::status::trav_status;
+
+/// Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
+pub const TRAV_WORKSPACE_ALIGN: usize = 16;
+
+/// Length of `trav_run_stats.voxels`: tensor-stride levels 1, 2, 4, 8 and 16.
+pub const TRAV_LEVELS: usize = 5;
+
+/// `trav_settings.normal_search`: Open3D hybrid search (radius, at most `max_nn` cells).
+pub const TRAV_NORMALS_HYBRID: u32 = 0;
+/// `trav_settings.normal_search`: the `max_nn` nearest cells, however far (the paper text).
+pub const TRAV_NORMALS_KNN: u32 = 1;
+
+/// `trav_settings.non_finite_policy`: drop NaN / infinite points and count them.
+pub const TRAV_NON_FINITE_SKIP: u32 = 0;
+/// `trav_settings.non_finite_policy`: fail the scan with `TRAV_STATUS_ERR_NON_FINITE`.
+pub const TRAV_NON_FINITE_REJECT: u32 = 1;
+
+/// The voxel size of the model this build would run (metres). Until the network lands it is
+/// the paper's finest scale; `trav_engine_run` will check `trav_settings.voxel_size` against
+/// the compiled-in model's.
+pub(crate) const DEFAULT_VOXEL_SIZE: f64 = 0.05;
+
+/// Largest capacity accepted for points, cells and voxels, `UINT32_MAX - 4` (indices are
+/// `uint32_t`; the top values are markers).
+pub const TRAV_MAX_CAPACITY: u32 = 0xFFFF_FFFB;
+
+const _: () = assert!(TRAV_MAX_CAPACITY == trav_core::preprocess::status::MAX_CELLS_LIMIT - 1);
+
+/// The sizes an engine is built for. A scan with more points, more 3 cm cells after the crop
+/// or more voxels fails with `TRAV_STATUS_ERR_CAPACITY`, never truncates.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct trav_capacities {
+    /// Most points in one scan (KITTI: about 130,000; an OS1-64: 131,072).
+    pub max_points: u32,
+    /// Most 3 cm down-sampling cells in one scan (at most `max_points` are ever needed).
+    pub max_cells: u32,
+    /// Most voxels at level 0 (at most `max_points` are ever needed).
+    pub max_voxels: u32,
+}
+
+impl trav_capacities {
+    /// Checks every capacity is in `1..=TRAV_MAX_CAPACITY`.
+    pub fn validate(&self) -> Result<(), trav_status> {
+        let ok = |c: u32| (1..=TRAV_MAX_CAPACITY).contains(&c);
+        if ok(self.max_points) && ok(self.max_cells) && ok(self.max_voxels) {
+            Ok(())
+        } else {
+            Err(trav_status::ErrInvalidArgument)
+        }
+    }
+}
+
+/// Settings fixed at `trav_engine_init`. Start from `trav_settings_default()` and change
+/// fields; the radii and the neighbour count are settings of the trained model and must be
+/// the ones it was trained with.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct trav_settings {
+    /// Keep points with range strictly below this, metres (> 0; `INFINITY` keeps every
+    /// finite point). Default 45.
+    pub crop_radius: f64,
+    /// Edge of the down-sampling cells, metres (finite, > 0). Default 0.03.
+    pub cell_size: f64,
+    /// Hybrid search radius of the normals, metres (finite, > 0; unused by the k-nearest
+    /// search). Default 0.15.
+    pub normal_radius: f64,
+    /// Voxel edge, metres (finite, > 0). Default 0.05. A placeholder until the network lands:
+    /// `trav_engine_run` will require it to equal the compiled-in model's.
+    pub voxel_size: f64,
+    /// Neighbour cap of the hybrid search, or `k` of the k-nearest search (1..=256).
+    /// Default 40.
+    pub max_nn: u32,
+    /// `TRAV_NORMALS_HYBRID` (default) or `TRAV_NORMALS_KNN`.
+    pub normal_search: u32,
+    /// `TRAV_NON_FINITE_SKIP` (default) or `TRAV_NON_FINITE_REJECT`.
+    pub non_finite_policy: u32,
+    /// Probability above which `trav_engine_run` labels a point traversable, in `[0, 1]`; a
+    /// negative value (default -1) uses the compiled-in model's own threshold. Validated now,
+    /// used once the network lands.
+    pub threshold_override: f32,
+    /// Must be zero (room for settings added later without changing the struct's size).
+    pub reserved: [u32; 4],
+}
+
+impl Default for trav_settings {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+impl trav_settings {
+    /// The authors' final code: 45 m, 3 cm, hybrid 0.15 m / 40, NaN points skipped.
+    pub const DEFAULT: Self = Self {
+        crop_radius: DEFAULT_CROP_RADIUS,
+        cell_size: DEFAULT_CELL_SIZE,
+        normal_radius: DEFAULT_NORMAL_RADIUS,
+        voxel_size: DEFAULT_VOXEL_SIZE,
+        max_nn: DEFAULT_MAX_NN,
+        normal_search: TRAV_NORMALS_HYBRID,
+        non_finite_policy: TRAV_NON_FINITE_SKIP,
+        threshold_override: -1.0,
+        reserved: [0; 4],
+    };
+
+    /// The core preprocessing configuration, after checking every field.
+    pub fn to_config(&self) -> Result<PreprocessConfig, trav_status> {
+        let normals = match self.normal_search {
+            TRAV_NORMALS_HYBRID => NormalSearch::Hybrid {
+                radius: self.normal_radius,
+                max_nn: self.max_nn,
+            },
+            TRAV_NORMALS_KNN => NormalSearch::Knn { k: self.max_nn },
+            _ => return Err(trav_status::ErrInvalidArgument),
+        };
+        let non_finite = match self.non_finite_policy {
+            TRAV_NON_FINITE_SKIP => NonFinitePolicy::Skip,
+            TRAV_NON_FINITE_REJECT => NonFinitePolicy::Reject,
+            _ => return Err(trav_status::ErrInvalidArgument),
+        };
+        let t = self.threshold_override;
+        let threshold_ok = t < 0.0 || (0.0..=1.0).contains(&t);
+        let voxel_ok = self.voxel_size.is_finite() && self.voxel_size > 0.0;
+        if !threshold_ok || !voxel_ok || self.reserved != [0; 4] {
+            return Err(trav_status::ErrInvalidArgument);
+        }
+        let config = PreprocessConfig {
+            crop_radius: self.crop_radius,
+            cell_size: self.cell_size,
+            normals,
+            non_finite,
+        };
+        config.validate().map_err(trav_status::from)?;
+        Ok(config)
+    }
+}
+
+/// A read-only point buffer in the ROS `sensor_msgs/PointCloud2` layout: `count` records of
+/// `point_step` bytes, x, y and z as little-endian `float` at the given byte offsets inside a
+/// record. KITTI `.bin` scans are `{ data, n, 16, 0, 4, 8 }`; so is an Ouster cloud exported as
+/// `(x, y, z, intensity)`. `data` needs no alignment. The buffer is read in place (no copy).
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct trav_points {
+    /// First byte of the first record; may be NULL only when `count` is 0.
+    pub data: *const c_void,
+    /// Number of records.
+    pub count: usize,
+    /// Bytes per record (> 0).
+    pub point_step: usize,
+    /// Byte offset of x inside a record (`x_offset + 4 <= point_step`).
+    pub x_offset: usize,
+    /// Byte offset of y inside a record.
+    pub y_offset: usize,
+    /// Byte offset of z inside a record.
+    pub z_offset: usize,
+}
+
+impl trav_points {
+    /// Bytes the records span (`count * point_step`), after checking the layout.
+    ///
+    /// Order of checks: `count == 0` (`ERR_EMPTY_SCAN`, `data` not looked at), NULL `data`
+    /// (`ERR_NULL`), the layout (`ERR_INVALID_ARGUMENT`: `point_step` 0, an offset + 4 past
+    /// the step, a byte length that overflows or exceeds `isize::MAX`).
+    pub fn byte_len(&self) -> Result<usize, trav_status> {
+        if self.count == 0 {
+            return Err(trav_status::ErrEmptyScan);
+        }
+        if self.data.is_null() {
+            return Err(trav_status::ErrNull);
+        }
+        if self.point_step == 0 {
+            return Err(trav_status::ErrInvalidArgument);
+        }
+        for off in [self.x_offset, self.y_offset, self.z_offset] {
+            match off.checked_add(4) {
+                Some(end) if end <= self.point_step => {}
+                _ => return Err(trav_status::ErrInvalidArgument),
+            }
+        }
+        match self.count.checked_mul(self.point_step) {
+            Some(n) if isize::try_from(n).is_ok() => Ok(n),
+            _ => Err(trav_status::ErrInvalidArgument),
+        }
+    }
+}
+
+/// What one call did. Written only on success (and only when the pointer is not NULL).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct trav_run_stats {
+    /// Points in the scan (`trav_points.count`).
+    pub points_in: u32,
+    /// Points kept by the crop (they have features and a voxel).
+    pub points_used: u32,
+    /// Points dropped for a NaN or infinite coordinate (skip policy).
+    pub dropped_non_finite: u32,
+    /// "No return" slots dropped (x = y = z = 0 exactly, as Ouster writes them).
+    pub dropped_no_return: u32,
+    /// Points dropped at or beyond the crop radius.
+    pub dropped_outside_crop: u32,
+    /// 3 cm down-sampling cells.
+    pub cells: u32,
+    /// Cells whose neighbourhood held fewer than 3 cells or whose solver output was not
+    /// finite: their normal is (0, 0, 1).
+    pub degenerate_cells: u32,
+    /// Voxels per tensor-stride level (1, 2, 4, 8, 16). `trav_engine_features` fills level 0
+    /// only and leaves the others 0; `trav_engine_run` will fill all five.
+    pub voxels: [u32; TRAV_LEVELS],
+    /// Reserved for `trav_engine_run`: points labelled traversable (0 from
+    /// `trav_engine_features`).
+    pub points_traversable: u32,
+    /// Reserved for `trav_engine_run`: the threshold it applied (0 from
+    /// `trav_engine_features`).
+    pub threshold: f32,
+    /// Zero (room for statistics added later without changing the struct's size).
+    pub reserved: [u32; 4],
+}
+
+/// The opaque engine: it lives at the start of the caller's workspace. Obtain one from
+/// `trav_engine_init`; it stays valid as long as that memory does. There is nothing to free.
+/// Not thread-safe: one call at a time per engine.
+pub struct trav_engine {
+    _private: [u8; 0],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_settings_are_the_core_defaults() {
+        let c = trav_settings::DEFAULT.to_config().unwrap();
+        assert_eq!(c, PreprocessConfig::new());
+    }
+
+    #[test]
+    fn bad_settings_are_invalid() {
+        let d = trav_settings::DEFAULT;
+        let bad = [
+            trav_settings {
+                crop_radius: 0.0,
+                ..d
+            },
+            trav_settings {
+                crop_radius: f64::NAN,
+                ..d
+            },
+            trav_settings {
+                cell_size: -1.0,
+                ..d
+            },
+            trav_settings {
+                normal_radius: f64::INFINITY,
+                ..d
+            },
+            trav_settings {
+                voxel_size: 0.0,
+                ..d
+            },
+            trav_settings {
+                voxel_size: f64::NAN,
+                ..d
+            },
+            trav_settings { max_nn: 0, ..d },
+            trav_settings { max_nn: 257, ..d },
+            trav_settings {
+                normal_search: 2,
+                ..d
+            },
+            trav_settings {
+                non_finite_policy: 2,
+                ..d
+            },
+            trav_settings {
+                threshold_override: 1.5,
+                ..d
+            },
+            trav_settings {
+                threshold_override: f32::NAN,
+                ..d
+            },
+            trav_settings {
+                reserved: [0, 0, 1, 0],
+                ..d
+            },
+        ];
+        for s in bad {
+            assert_eq!(s.to_config(), Err(trav_status::ErrInvalidArgument), "{s:?}");
+        }
+        let knn = trav_settings {
+            normal_search: TRAV_NORMALS_KNN,
+            max_nn: 6,
+            ..d
+        };
+        assert_eq!(knn.to_config().unwrap().normals, NormalSearch::Knn { k: 6 });
+        let t = trav_settings {
+            threshold_override: 0.42,
+            ..d
+        };
+        assert!(t.to_config().is_ok());
+    }
+
+    #[test]
+    fn point_layouts() {
+        let buf = [0u8; 64];
+        let p = trav_points {
+            data: buf.as_ptr().cast(),
+            count: 4,
+            point_step: 16,
+            x_offset: 0,
+            y_offset: 4,
+            z_offset: 8,
+        };
+        assert_eq!(p.byte_len(), Ok(64));
+        assert_eq!(
+            trav_points { count: 0, ..p }.byte_len(),
+            Err(trav_status::ErrEmptyScan)
+        );
+        let null = trav_points {
+            data: core::ptr::null(),
+            ..p
+        };
+        assert_eq!(null.byte_len(), Err(trav_status::ErrNull));
+        assert_eq!(
+            trav_points { count: 0, ..null }.byte_len(),
+            Err(trav_status::ErrEmptyScan)
+        );
+        let bad = [
+            trav_points { point_step: 0, ..p },
+            trav_points { z_offset: 13, ..p },
+            trav_points {
+                x_offset: usize::MAX,
+                ..p
+            },
+            trav_points {
+                point_step: 11,
+                ..p
+            },
+            trav_points {
+                count: usize::MAX,
+                ..p
+            },
+        ];
+        for b in bad {
+            assert_eq!(b.byte_len(), Err(trav_status::ErrInvalidArgument), "{b:?}");
+        }
+        assert_eq!(
+            trav_points {
+                point_step: 12,
+                ..p
+            }
+            .byte_len(),
+            Ok(48)
+        );
+    }
+
+    #[test]
+    fn capacities() {
+        let c = trav_capacities {
+            max_points: 10,
+            max_cells: 10,
+            max_voxels: 10,
+        };
+        assert!(c.validate().is_ok());
+        for bad in [
+            trav_capacities { max_points: 0, ..c },
+            trav_capacities { max_cells: 0, ..c },
+            trav_capacities {
+                max_voxels: u32::MAX,
+                ..c
+            },
+        ] {
+            assert_eq!(bad.validate(), Err(trav_status::ErrInvalidArgument));
+        }
+    }
+}

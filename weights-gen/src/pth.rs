@@ -275,13 +275,15 @@ pub fn materialise(t: &TensorRef, storage: &[u8], little_endian: bool) -> Result
     for _ in 0..numel {
         out.push(decode(pos)?);
         // Odometer increment, innermost dimension fastest.
+        // Wrapping: a size-1 dimension may carry any stride; positions actually read are
+        // bounded by `last`, checked above.
         for d in (0..rank).rev() {
             idx[d] += 1;
-            pos += t.stride[d];
+            pos = pos.wrapping_add(t.stride[d]);
             if idx[d] < t.size[d] {
                 break;
             }
-            pos -= t.stride[d] * t.size[d] as u64;
+            pos = pos.wrapping_sub(t.stride[d].wrapping_mul(t.size[d] as u64));
             idx[d] = 0;
         }
     }
@@ -410,6 +412,39 @@ mod tests {
             parse(&sample_archive("a", &p, zip::CompressionMethod::Stored)).unwrap_err()
         );
         assert!(e.contains("holds 24 bytes, expected 240"), "{e}");
+    }
+
+    #[test]
+    fn huge_stride_on_a_size_one_dimension_is_harmless() {
+        let p = P::default()
+            .odict()
+            .s("x")
+            .tensor("FloatStorage", "0", 6, 1, &[1, 2], &[i32::MAX as u32, 2])
+            .end_odict();
+        let l = parse(&sample_archive("a", &p, zip::CompressionMethod::Stored)).unwrap();
+        assert_eq!(l.checkpoint.get("x").unwrap().data, vec![1.0, 3.0]);
+    }
+
+    /// Single-byte mutations of a valid pickle and of a valid archive: errors or values,
+    /// never a panic.
+    #[test]
+    fn mutated_inputs_never_panic() {
+        let pkl = sample_pickle("");
+        let zipped = sample_archive("a", &pkl, zip::CompressionMethod::Deflated);
+        let mut state = 1u64;
+        for _ in 0..3000 {
+            state = crate::synthetic::splitmix64(state);
+            let mut p = pkl.clone();
+            let at = (state as usize) % p.len();
+            p[at] = (state >> 32) as u8;
+            let _ = pickle::parse(&p);
+            let stored = sample_archive("a", &p, zip::CompressionMethod::Stored);
+            let _ = parse(&stored);
+            let mut z = zipped.clone();
+            let at = ((state >> 16) as usize) % z.len();
+            z[at] = (state >> 40) as u8;
+            let _ = parse(&z);
+        }
     }
 
     #[test]

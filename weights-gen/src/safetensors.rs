@@ -330,6 +330,20 @@ mod tests {
     }
 
     #[test]
+    fn mutated_files_never_panic() {
+        let good = to_bytes(&sample(), DType::F16, &BTreeMap::new()).unwrap();
+        let mut state = 7u64;
+        for _ in 0..3000 {
+            state = crate::synthetic::splitmix64(state);
+            let mut b = good.clone();
+            let at = (state as usize) % b.len();
+            b[at] = (state >> 32) as u8;
+            let _ = parse(&b);
+            let _ = parse(&good[..at]);
+        }
+    }
+
+    #[test]
     fn rejects_malformed_files() {
         let f = |h: &str, d: &[u8]| parse(&raw(h, d)).is_err();
         let ok = r#"{"w":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}}"#;

@@ -1,16 +1,57 @@
-//! `trav voxelize` (being written).
+//! `trav voxelize`: counts of points kept and dropped (by reason), 3 cm cells and voxels at
+//! scale `v`.
+
+use super::features::{PreprocessArgs, preprocess, print_stats, read_points};
+use anyhow::Result;
+use std::path::PathBuf;
+use trav_core::voxel::{Slot, VoxelBuffers, VoxelCoord, voxelize};
 
 /// Arguments of `trav voxelize`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Scan file.
-    pub scan: std::path::PathBuf,
+    /// Scan file (`.bin` KITTI / RELLIS-3D, `.ply`, `.pcd`).
+    pub scan: PathBuf,
+    /// Voxel size `v`, metres (the paper: 0.05, 0.1, 0.2, 0.35, 0.5).
+    #[arg(long, default_value_t = 0.2)]
+    pub voxel: f64,
+    /// Preprocessing options.
+    #[command(flatten)]
+    pub pre: PreprocessArgs,
 }
 
 /// Runs `trav voxelize`.
 ///
 /// # Errors
-/// Not implemented yet.
-pub fn run(_args: &Args) -> anyhow::Result<()> {
-    anyhow::bail!("`trav voxelize` is not implemented yet")
+/// Reading the scan, preprocessing or voxelising it.
+pub fn run(args: &Args) -> Result<()> {
+    let config = args.pre.config();
+    let points = read_points(&args.scan)?;
+    let (features, stats, _) = preprocess(&points, &config)?;
+    let n = points.len();
+    let max_voxels = u32::try_from(n).unwrap_or(u32::MAX - 1);
+    let mut slots = vec![Slot::EMPTY; VoxelBuffers::slots_len(max_voxels)];
+    let mut coords = vec![VoxelCoord::default(); n];
+    let mut vfeat = vec![[0.0f32; 2]; n];
+    let mut counts = vec![0u32; n];
+    let mut p2v = vec![0u32; n];
+    let vs = voxelize(
+        &points,
+        &features,
+        args.voxel,
+        VoxelBuffers {
+            slots: &mut slots,
+            coords: &mut coords,
+            features: &mut vfeat,
+            counts: &mut counts,
+            point_to_voxel: &mut p2v,
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("voxelisation failed: {e}"))?;
+    println!("scan {}", args.scan.display());
+    print_stats(&stats, &config);
+    println!(
+        "voxels ({} m)           {:>9}  ({} points voxelised)",
+        args.voxel, vs.voxels, vs.voxelised
+    );
+    Ok(())
 }

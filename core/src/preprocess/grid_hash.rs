@@ -1,0 +1,694 @@
+//! Spatial hash over the down-sampled cells, for the normals' neighbour search.
+//!
+//! The cells' mean positions are bucketed on a coarse grid (bucket edge = the search radius,
+//! enlarged by one part in 10^6 so that floating-point rounding can never push a neighbour
+//! closer than the radius two buckets away), the buckets found through a [`KeyTable`], and the
+//! cells stored bucket by bucket (a counting sort, so within a bucket cells stay in index
+//! order) with their positions copied next to each other for cache-friendly scans.
+//!
+//! - Hybrid search (Open3D `SearchHybrid`): the 27 buckets around the query's bucket hold
+//!   every cell closer than the radius. Buckets whose box is farther than the radius are
+//!   skipped. Candidates with squared distance `< radius^2` (nanoflann's strict test, with the
+//!   distance summed `dx*dx + dy*dy + dz*dz` in that order like nanoflann's `L2_Adaptor`) are
+//!   offered to a bounded max-heap that keeps the `max_nn` nearest.
+//! - k nearest (Open3D `SearchKNN`): rings of buckets (Chebyshev shells) are scanned outwards
+//!   until `k` cells are held and the nearest unscanned cell is provably farther than the k-th.
+//!
+//! Neighbours are ordered by `(squared distance, cell index)`, so equal distances are broken
+//! the same way on every run. Nanoflann breaks them by tree traversal order instead; this only
+//! matters for exact ties at the `max_nn` boundary and for the summation order of the
+//! covariance (last-bit effects).
+//!
+//! No scan is all-pairs: a query touches at most 27 buckets (hybrid) or the shells it needs
+//! (k nearest).
+
+use super::table::{AXIS_LIMIT, KeyTable, pack};
+use crate::Error;
+
+/// One neighbour of a query cell.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Neighbour {
+    /// Squared distance to the query, `f64`.
+    pub d2: f64,
+    /// Cell index.
+    pub cell: u32,
+    /// Position of the cell in the grid's bucket-sorted arrays.
+    pub slot: u32,
+}
+
+impl Neighbour {
+    /// The all-zero neighbour (scratch initialiser).
+    pub const ZERO: Self = Self {
+        d2: 0.0,
+        cell: 0,
+        slot: 0,
+    };
+
+    #[inline]
+    fn before(&self, other: &Self) -> bool {
+        self.d2 < other.d2 || (self.d2 == other.d2 && self.cell < other.cell)
+    }
+}
+
+/// Keeps the `cap` smallest neighbours offered (a binary max-heap over borrowed scratch).
+pub struct Selector<'s> {
+    heap: &'s mut [Neighbour],
+    len: usize,
+}
+
+impl<'s> Selector<'s> {
+    /// A selector keeping at most `cap` neighbours (fewer if `scratch` is shorter).
+    pub fn new(scratch: &'s mut [Neighbour], cap: usize) -> Self {
+        let n = cap.min(scratch.len());
+        let (heap, _) = scratch.split_at_mut(n);
+        Self { heap, len: 0 }
+    }
+
+    /// Forgets every neighbour.
+    #[inline]
+    pub fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    /// Number of neighbours held.
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when none is held.
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// True when `cap` neighbours are held.
+    #[inline]
+    pub fn is_full(&self) -> bool {
+        self.len >= self.heap.len()
+    }
+
+    /// The farthest neighbour held.
+    #[inline]
+    pub fn worst(&self) -> Option<&Neighbour> {
+        if self.len == 0 {
+            None
+        } else {
+            self.heap.first()
+        }
+    }
+
+    /// True when `n` would be kept.
+    #[inline]
+    pub fn accepts(&self, n: &Neighbour) -> bool {
+        if !self.is_full() {
+            return !self.heap.is_empty();
+        }
+        self.heap.first().is_some_and(|w| n.before(w))
+    }
+
+    /// Offers a neighbour.
+    #[inline]
+    pub fn offer(&mut self, n: Neighbour) {
+        if self.len < self.heap.len() {
+            if let Some(slot) = self.heap.get_mut(self.len) {
+                *slot = n;
+            }
+            self.len += 1;
+            self.sift_up(self.len - 1);
+        } else if let Some(root) = self.heap.first_mut() {
+            if n.before(root) {
+                *root = n;
+                self.sift_down(0);
+            }
+        }
+    }
+
+    fn sift_up(&mut self, mut i: usize) {
+        while i > 0 {
+            let parent = (i - 1) / 2;
+            let (Some(&c), Some(&p)) = (self.heap.get(i), self.heap.get(parent)) else {
+                return;
+            };
+            if !p.before(&c) {
+                return;
+            }
+            self.heap.swap(i, parent); // both indices were just read: in bounds
+            i = parent;
+        }
+    }
+
+    fn sift_down(&mut self, mut i: usize) {
+        loop {
+            let l = 2 * i + 1;
+            if l >= self.len {
+                return;
+            }
+            let r = l + 1;
+            let (Some(&li), Some(&cur)) = (self.heap.get(l), self.heap.get(i)) else {
+                return;
+            };
+            let mut big = l;
+            let mut big_v = li;
+            if r < self.len {
+                if let Some(&rv) = self.heap.get(r) {
+                    if big_v.before(&rv) {
+                        big = r;
+                        big_v = rv;
+                    }
+                }
+            }
+            if !cur.before(&big_v) {
+                return;
+            }
+            self.heap.swap(i, big); // both indices were just read: in bounds
+            i = big;
+        }
+    }
+
+    /// The neighbours held, nearest first (ties by cell index).
+    pub fn sorted(&mut self) -> &[Neighbour] {
+        let len = self.len.min(self.heap.len());
+        let (held, _) = self.heap.split_at_mut(len);
+        held.sort_unstable_by(|a, b| a.d2.total_cmp(&b.d2).then(a.cell.cmp(&b.cell)));
+        self.len = 0; // the heap order is gone; `clear` is implied
+        held
+    }
+}
+
+/// Squared distance as nanoflann's `L2_Adaptor` sums it for three dimensions.
+#[inline]
+pub fn dist2(q: &[f64; 3], p: &[f64; 3]) -> f64 {
+    let d0 = q[0] - p[0];
+    let d1 = q[1] - p[1];
+    let d2 = q[2] - p[2];
+    d0 * d0 + d1 * d1 + d2 * d2
+}
+
+/// The cells bucketed for neighbour queries (see the module doc).
+pub struct BucketGrid<'a> {
+    table: KeyTable<'a>,
+    /// First slot of each bucket; bucket `b` ends where bucket `b + 1` starts (or at `n_cells`).
+    start: &'a [u32],
+    /// Cell index per slot.
+    sorted_cell: &'a [u32],
+    /// Cell position per slot.
+    sorted_pos: &'a [[f64; 3]],
+    origin: [f64; 3],
+    edge: f64,
+    n_cells: usize,
+}
+
+/// Buffers of a [`BucketGrid`]: two table slots and one entry of each other slice per cell.
+pub struct GridBuffers<'a> {
+    /// Table keys.
+    pub keys: &'a mut [u64],
+    /// Table values.
+    pub vals: &'a mut [u32],
+    /// Bucket of each cell.
+    pub bucket_of_cell: &'a mut [u32],
+    /// Bucket starts.
+    pub bucket_start: &'a mut [u32],
+    /// Cell index per slot.
+    pub sorted_cell: &'a mut [u32],
+    /// Cell position per slot.
+    pub sorted_pos: &'a mut [[f64; 3]],
+}
+
+/// Bucket coordinates are offset by one so that a position rounding just below the origin
+/// (a mean can exceed its members' bounds by an ulp) still packs.
+#[inline]
+fn bucket_coords(p: &[f64; 3], origin: &[f64; 3], edge: f64) -> [i64; 3] {
+    [
+        libm::floor((p[0] - origin[0]) / edge) as i64 + 1,
+        libm::floor((p[1] - origin[1]) / edge) as i64 + 1,
+        libm::floor((p[2] - origin[2]) / edge) as i64 + 1,
+    ]
+}
+
+impl<'a> BucketGrid<'a> {
+    /// Buckets `positions` (one per cell) on a grid of edge `edge` anchored at `origin`.
+    ///
+    /// # Errors
+    /// [`Error::BufferTooSmall`] when a buffer holds fewer than one entry per cell (two table
+    /// slots); [`Error::CoordinateOutOfRange`] when the cells span `2^21 - 2` buckets or more.
+    pub fn build(
+        positions: &[[f64; 3]],
+        origin: [f64; 3],
+        edge: f64,
+        buf: GridBuffers<'a>,
+    ) -> Result<Self, Error> {
+        let n = positions.len();
+        let needed = |what, len: usize, need: usize| {
+            if len < need {
+                Err(Error::BufferTooSmall {
+                    what,
+                    needed: u32::try_from(need).unwrap_or(u32::MAX),
+                })
+            } else {
+                Ok(())
+            }
+        };
+        needed("table_keys", buf.keys.len(), 2 * n)?;
+        needed("table_vals", buf.vals.len(), 2 * n)?;
+        needed("bucket_of_cell", buf.bucket_of_cell.len(), n)?;
+        needed("bucket_start", buf.bucket_start.len(), n)?;
+        needed("sorted_cell", buf.sorted_cell.len(), n)?;
+        needed("sorted_pos", buf.sorted_pos.len(), n)?;
+        if u32::try_from(n).is_err() {
+            return Err(Error::TooManyCells { max: u32::MAX });
+        }
+
+        let mut table = KeyTable::new(buf.keys, buf.vals, 2 * n);
+        let mut n_buckets: u32 = 0;
+        // Pass 1: bucket of every cell, bucket sizes (counted in `bucket_start`).
+        for (p, b_out) in positions.iter().zip(buf.bucket_of_cell.iter_mut()) {
+            let key = pack(bucket_coords(p, &origin, edge)).ok_or(Error::CoordinateOutOfRange)?;
+            let (b, new) = table.get_or_insert(key, n_buckets)?;
+            let count = buf
+                .bucket_start
+                .get_mut(b as usize)
+                .ok_or(Error::ShapeMismatch)?;
+            if new {
+                *count = 0;
+                n_buckets += 1;
+            }
+            *count += 1;
+            *b_out = b;
+        }
+        // Counts -> exclusive ends.
+        let (starts, _) = buf.bucket_start.split_at_mut(n_buckets as usize);
+        let mut run = 0u32;
+        for s in starts.iter_mut() {
+            run += *s; // sums to n <= u32::MAX
+            *s = run;
+        }
+        // Pass 2, backwards: each bucket's end walks down to its start.
+        for (c, (p, &b)) in positions
+            .iter()
+            .zip(buf.bucket_of_cell.iter())
+            .enumerate()
+            .rev()
+        {
+            let end = starts.get_mut(b as usize).ok_or(Error::ShapeMismatch)?;
+            *end -= 1; // >= 1 member of b is still unplaced, so *end >= 1
+            let slot = *end as usize;
+            *buf.sorted_cell.get_mut(slot).ok_or(Error::ShapeMismatch)? = c as u32; // c < n32
+            *buf.sorted_pos.get_mut(slot).ok_or(Error::ShapeMismatch)? = *p;
+        }
+        let (sorted_cell, _) = buf.sorted_cell.split_at_mut(n);
+        let (sorted_pos, _) = buf.sorted_pos.split_at_mut(n);
+        Ok(Self {
+            table,
+            start: starts,
+            sorted_cell,
+            sorted_pos,
+            origin,
+            edge,
+            n_cells: n,
+        })
+    }
+
+    /// Number of buckets.
+    pub fn buckets(&self) -> usize {
+        self.start.len()
+    }
+
+    /// Slot range of bucket index `b`.
+    #[inline]
+    fn range(&self, b: usize) -> Option<(usize, usize)> {
+        let s = *self.start.get(b)? as usize;
+        let e = match self.start.get(b + 1) {
+            Some(&e) => e as usize,
+            None => self.n_cells,
+        };
+        Some((s, e))
+    }
+
+    /// Slot range of the bucket at (offset) coordinates `c`, if it holds cells.
+    #[inline]
+    fn range_at(&self, c: [i64; 3]) -> Option<(usize, usize)> {
+        let key = pack(c)?;
+        let b = self.table.get(key)?;
+        self.range(b as usize)
+    }
+
+    /// Lower corner of the bucket at (offset) coordinates `c`.
+    #[inline]
+    fn corner(&self, c: [i64; 3]) -> [f64; 3] {
+        [
+            self.origin[0] + (c[0] - 1) as f64 * self.edge,
+            self.origin[1] + (c[1] - 1) as f64 * self.edge,
+            self.origin[2] + (c[2] - 1) as f64 * self.edge,
+        ]
+    }
+
+    /// Calls `f(cell, neighbours)` for every cell, with its hybrid neighbourhood: of the
+    /// cells with squared distance `< r2`, the `max_nn` nearest, sorted nearest first.
+    /// The bucket edge must be at least `sqrt(r2)`.
+    ///
+    /// # Errors
+    /// Whatever `f` returns.
+    pub fn for_each_hybrid<F>(
+        &self,
+        r2: f64,
+        max_nn: usize,
+        scratch: &mut [Neighbour],
+        mut f: F,
+    ) -> Result<(), Error>
+    where
+        F: FnMut(u32, &[Neighbour], &[[f64; 3]]) -> Result<(), Error>,
+    {
+        let mut sel = Selector::new(scratch, max_nn);
+        // Box margin: a position can sit an ulp outside the box its bucket index implies.
+        let margin = self.edge * 1e-9;
+        for b in 0..self.buckets() {
+            let Some((s, e)) = self.range(b) else {
+                continue;
+            };
+            let Some(first) = self.sorted_pos.get(s) else {
+                continue;
+            };
+            let bc = bucket_coords(first, &self.origin, self.edge);
+            // The (up to) 27 occupied buckets around b, with their boxes.
+            let mut near = [(0usize, 0usize, [0.0f64; 3]); 27];
+            let mut n_near = 0;
+            for dz in -1..=1 {
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let c = [bc[0] + dx, bc[1] + dy, bc[2] + dz];
+                        if let (Some((rs, re)), Some(slot)) =
+                            (self.range_at(c), near.get_mut(n_near))
+                        {
+                            *slot = (rs, re, self.corner(c));
+                            n_near += 1;
+                        }
+                    }
+                }
+            }
+            let near = near.get(..n_near).unwrap_or(&[]);
+            let cells = self.sorted_cell.get(s..e).unwrap_or(&[]);
+            let poss = self.sorted_pos.get(s..e).unwrap_or(&[]);
+            for (&qc, q) in cells.iter().zip(poss) {
+                sel.clear();
+                for &(rs, re, lo) in near {
+                    if box_d2(q, &lo, self.edge, margin) >= r2 {
+                        continue;
+                    }
+                    let (Some(pc), Some(pp)) =
+                        (self.sorted_cell.get(rs..re), self.sorted_pos.get(rs..re))
+                    else {
+                        continue;
+                    };
+                    for (k, (&c, p)) in pc.iter().zip(pp).enumerate() {
+                        let d2 = dist2(q, p);
+                        if d2 < r2 {
+                            let n = Neighbour {
+                                d2,
+                                cell: c,
+                                slot: (rs + k) as u32,
+                            };
+                            if sel.accepts(&n) {
+                                sel.offer(n);
+                            }
+                        }
+                    }
+                }
+                f(qc, sel.sorted(), self.sorted_pos)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Calls `f(cell, neighbours)` for every cell with its `k` nearest cells (all of them
+    /// when there are fewer), sorted nearest first.
+    ///
+    /// # Errors
+    /// Whatever `f` returns.
+    pub fn for_each_knn<F>(
+        &self,
+        k: usize,
+        scratch: &mut [Neighbour],
+        mut f: F,
+    ) -> Result<(), Error>
+    where
+        F: FnMut(u32, &[Neighbour], &[[f64; 3]]) -> Result<(), Error>,
+    {
+        let mut sel = Selector::new(scratch, k);
+        let margin = self.edge * 1e-9;
+        for (&qc, q) in self.sorted_cell.iter().zip(self.sorted_pos) {
+            sel.clear();
+            let bc = bucket_coords(q, &self.origin, self.edge);
+            let lo = self.corner(bc);
+            // Distance from q to the nearest wall of its own bucket.
+            let mut wall = f64::INFINITY;
+            for (&qa, &la) in q.iter().zip(&lo) {
+                wall = wall.min(qa - la).min(la + self.edge - qa);
+            }
+            let wall = wall.max(0.0);
+            let mut seen = 0usize;
+            let mut ring: i64 = 0;
+            loop {
+                self.scan_shell(bc, ring, |rs, re| {
+                    seen += re - rs;
+                    let (Some(pc), Some(pp)) =
+                        (self.sorted_cell.get(rs..re), self.sorted_pos.get(rs..re))
+                    else {
+                        return;
+                    };
+                    for (j, (&c, p)) in pc.iter().zip(pp).enumerate() {
+                        let n = Neighbour {
+                            d2: dist2(q, p),
+                            cell: c,
+                            slot: (rs + j) as u32,
+                        };
+                        if sel.accepts(&n) {
+                            sel.offer(n);
+                        }
+                    }
+                });
+                if seen >= self.n_cells || ring >= AXIS_LIMIT {
+                    break;
+                }
+                if sel.is_full() {
+                    // Every unscanned cell is at least this far from q.
+                    let bound = wall + ring as f64 * self.edge - margin;
+                    if bound > 0.0 && sel.worst().is_some_and(|w| w.d2 < bound * bound) {
+                        break;
+                    }
+                }
+                ring += 1;
+            }
+            f(qc, sel.sorted(), self.sorted_pos)?;
+        }
+        Ok(())
+    }
+
+    /// Calls `visit(start, end)` for every occupied bucket at Chebyshev distance `ring` from
+    /// `c`.
+    fn scan_shell<V: FnMut(usize, usize)>(&self, c: [i64; 3], ring: i64, mut visit: V) {
+        if ring == 0 {
+            if let Some((s, e)) = self.range_at(c) {
+                visit(s, e);
+            }
+            return;
+        }
+        for dz in -ring..=ring {
+            for dy in -ring..=ring {
+                let full_row = dz.abs() == ring || dy.abs() == ring;
+                let step = if full_row { 1 } else { 2 * ring };
+                let mut dx = -ring;
+                while dx <= ring {
+                    if let Some((s, e)) = self.range_at([c[0] + dx, c[1] + dy, c[2] + dz]) {
+                        visit(s, e);
+                    }
+                    dx += step;
+                }
+            }
+        }
+    }
+}
+
+/// Squared distance from `q` to the box `[lo - margin, lo + edge + margin]^3`.
+#[inline]
+fn box_d2(q: &[f64; 3], lo: &[f64; 3], edge: f64, margin: f64) -> f64 {
+    let mut d2 = 0.0;
+    for (&qa, &la) in q.iter().zip(lo) {
+        let l = la - margin;
+        let h = la + edge + margin;
+        let d = if qa < l {
+            l - qa
+        } else if qa > h {
+            qa - h
+        } else {
+            0.0
+        };
+        d2 += d * d;
+    }
+    d2
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    struct Owned {
+        keys: Vec<u64>,
+        vals: Vec<u32>,
+        boc: Vec<u32>,
+        start: Vec<u32>,
+        sc: Vec<u32>,
+        sp: Vec<[f64; 3]>,
+    }
+
+    fn owned(n: usize) -> Owned {
+        Owned {
+            keys: vec![0; 2 * n],
+            vals: vec![0; 2 * n],
+            boc: vec![0; n],
+            start: vec![0; n],
+            sc: vec![0; n],
+            sp: vec![[0.0; 3]; n],
+        }
+    }
+
+    fn grid<'a>(pos: &[[f64; 3]], edge: f64, o: &'a mut Owned) -> BucketGrid<'a> {
+        let origin = [-10.0, -10.0, -10.0];
+        BucketGrid::build(
+            pos,
+            origin,
+            edge,
+            GridBuffers {
+                keys: &mut o.keys,
+                vals: &mut o.vals,
+                bucket_of_cell: &mut o.boc,
+                bucket_start: &mut o.start,
+                sorted_cell: &mut o.sc,
+                sorted_pos: &mut o.sp,
+            },
+        )
+        .unwrap()
+    }
+
+    /// Pseudo-random positions (xorshift), deterministic.
+    fn cloud(n: usize, scale: f64) -> Vec<[f64; 3]> {
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        let mut r = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        (0..n)
+            .map(|_| {
+                [
+                    (r() - 0.5) * scale,
+                    (r() - 0.5) * scale,
+                    (r() - 0.5) * scale * 0.2,
+                ]
+            })
+            .collect()
+    }
+
+    fn brute(pos: &[[f64; 3]], q: usize, r2: f64, cap: usize) -> Vec<(f64, u32)> {
+        let mut v: Vec<(f64, u32)> = pos
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (dist2(&pos[q], p), i as u32))
+            .filter(|&(d, _)| d < r2)
+            .collect();
+        v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        v.truncate(cap);
+        v
+    }
+
+    #[test]
+    fn hybrid_matches_brute_force() {
+        let pos = cloud(3000, 2.0);
+        let r = 0.15;
+        let mut o = owned(pos.len());
+        let g = grid(&pos, r * (1.0 + 1e-6), &mut o);
+        let mut scratch = vec![Neighbour::ZERO; 40];
+        let mut seen = vec![false; pos.len()];
+        g.for_each_hybrid(r * r, 40, &mut scratch, |c, n, _| {
+            let got: Vec<(f64, u32)> = n.iter().map(|n| (n.d2, n.cell)).collect();
+            assert_eq!(got, brute(&pos, c as usize, r * r, 40), "cell {c}");
+            seen[c as usize] = true;
+            Ok(())
+        })
+        .unwrap();
+        assert!(seen.iter().all(|&s| s));
+    }
+
+    #[test]
+    fn knn_matches_brute_force() {
+        let mut pos = cloud(1500, 3.0);
+        pos.push([30.0, 30.0, 3.0]); // an isolated cell far from the rest
+        let mut o = owned(pos.len());
+        let g = grid(&pos, 0.15, &mut o);
+        let mut scratch = vec![Neighbour::ZERO; 6];
+        g.for_each_knn(6, &mut scratch, |c, n, _| {
+            let got: Vec<(f64, u32)> = n.iter().map(|n| (n.d2, n.cell)).collect();
+            assert_eq!(got, brute(&pos, c as usize, f64::INFINITY, 6), "cell {c}");
+            Ok(())
+        })
+        .unwrap();
+        // Fewer cells than k: every cell gets all of them.
+        let few = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]];
+        let mut o = owned(2);
+        let g = grid(&few, 0.15, &mut o);
+        g.for_each_knn(6, &mut scratch, |_, n, _| {
+            assert_eq!(n.len(), 2);
+            Ok(())
+        })
+        .unwrap();
+    }
+
+    #[test]
+    fn exact_radius_is_excluded_and_ties_break_by_index() {
+        // Binary-exact positions: distances 0.25 (= radius) and 0.125 twice.
+        let pos = [
+            [0.0, 0.0, 0.0],
+            [0.25, 0.0, 0.0],
+            [0.0, 0.125, 0.0],
+            [0.0, -0.125, 0.0],
+        ];
+        let mut o = owned(pos.len());
+        let g = grid(&pos, 0.25 * (1.0 + 1e-6), &mut o);
+        let mut scratch = vec![Neighbour::ZERO; 2];
+        g.for_each_hybrid(0.25 * 0.25, 2, &mut scratch, |c, n, _| {
+            if c == 0 {
+                let cells: Vec<u32> = n.iter().map(|n| n.cell).collect();
+                assert_eq!(cells, [0, 2]); // self, then the lower index of the 0.125 tie
+            }
+            if c == 1 {
+                assert_eq!(n.len(), 1); // only itself: cell 0 is exactly at the radius
+            }
+            Ok(())
+        })
+        .unwrap();
+    }
+
+    #[test]
+    fn selector_keeps_the_smallest() {
+        let mut scratch = [Neighbour::ZERO; 3];
+        let mut s = Selector::new(&mut scratch, 3);
+        for (i, d) in [5.0, 1.0, 4.0, 2.0, 3.0, 0.5].iter().enumerate() {
+            s.offer(Neighbour {
+                d2: *d,
+                cell: i as u32,
+                slot: 0,
+            });
+        }
+        let d: Vec<f64> = s.sorted().iter().map(|n| n.d2).collect();
+        assert_eq!(d, [0.5, 1.0, 2.0]);
+        let mut none: [Neighbour; 0] = [];
+        let mut s = Selector::new(&mut none, 3);
+        s.offer(Neighbour::ZERO);
+        assert!(s.sorted().is_empty());
+    }
+}

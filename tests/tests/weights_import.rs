@@ -12,7 +12,7 @@ use trav_core::model::MinkUNetConfig;
 use trav_tests::fixture;
 use trav_weights_gen::{
     Checkpoint, DType, Format, Tensor, ValidationError, detect_architecture, load, load_detailed,
-    safetensors, validate,
+    safetensors, synthetic, validate,
 };
 
 fn weights(name: &str) -> PathBuf {
@@ -267,40 +267,97 @@ fn truncated_or_corrupt_files_are_errors_not_panics() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// MinkowskiEngine golden fixtures (`tests/fixtures/minkowski/<name>/model.pth` +
-/// `meta.json`), when they exist: load, validate against the architecture in meta.json,
-/// and detection finds it.
+fn config_of_meta(m: &Value) -> MinkUNetConfig {
+    let arr8 = |k: &str| -> [usize; 8] { as_usizes(&m[k]).try_into().unwrap() };
+    let u = |k: &str| m[k].as_u64().unwrap() as u16;
+    MinkUNetConfig {
+        layers: arr8("layers").map(|x| x as u8),
+        planes: arr8("planes").map(|x| x as u16),
+        init_dim: u("init_dim"),
+        in_channels: u("in_channels"),
+        out_channels: u("out_channels"),
+    }
+}
+
+/// PyTorch's parameter count of a checkpoint: everything but BN running statistics.
+fn parameter_count(c: &Checkpoint) -> u64 {
+    c.tensors
+        .iter()
+        .filter(|(k, _)| !k.contains(".running_"))
+        .map(|(_, t)| t.data.len() as u64)
+        .sum()
+}
+
+/// MinkowskiEngine golden fixtures (`tests/fixtures/minkowski/<name>/meta.json` with
+/// `model.pth` (+ `model.safetensors`) for the narrow net, or `bn_and_bias.pth` (+
+/// `.safetensors`) for 34C whose kernels follow the synthetic spec), when they exist: each
+/// loads, validates against the architecture of its meta.json, detection finds that
+/// architecture, the safetensors twin (written by the Python safetensors package) holds the
+/// same tensors, and the parameter count is meta.json's.
 #[test]
 fn minkowski_golden_checkpoints_load_validate_and_are_detected() {
-    let root = fixture("minkowski");
+    // TRAV_ME_FIXTURES points at another folder of the same layout (to check fixtures
+    // before they are committed).
+    let root =
+        std::env::var_os("TRAV_ME_FIXTURES").map_or_else(|| fixture("minkowski"), PathBuf::from);
     let Ok(dirs) = std::fs::read_dir(&root) else {
         eprintln!("no {} yet: skipped", root.display());
         return;
     };
     let mut seen = 0;
     for d in dirs.flatten() {
-        let pth = d.path().join("model.pth");
-        let meta = d.path().join("meta.json");
-        if !pth.exists() || !meta.exists() {
+        let dir = d.path();
+        let Ok(meta) = std::fs::read_to_string(dir.join("meta.json")) else {
             continue;
-        }
-        let ck = load(&pth).unwrap_or_else(|e| panic!("{}: {e:#}", pth.display()));
-        let (name, cfg) = detect_architecture(&ck).unwrap();
-        validate(&ck, &cfg).unwrap_or_else(|e| panic!("{}: {e}", pth.display()));
-        let m: Value = serde_json::from_str(&std::fs::read_to_string(&meta).unwrap()).unwrap();
-        if let Some(arch) = m
-            .get("arch")
-            .or_else(|| m.get("architecture"))
-            .and_then(Value::as_str)
-            && let Some(fam) = MinkUNetConfig::by_name(arch)
-        {
-            assert_eq!(
-                (cfg.layers, cfg.planes, cfg.init_dim),
-                (fam.layers, fam.planes, fam.init_dim)
-            );
+        };
+        let m: Value = serde_json::from_str(&meta).unwrap();
+        let cfg = config_of_meta(&m);
+        let (ck, twin) = if dir.join("model.pth").exists() {
+            (
+                load(&dir.join("model.pth")).unwrap(),
+                dir.join("model.safetensors"),
+            )
+        } else if dir.join("bn_and_bias.pth").exists() {
+            let bn = load(&dir.join("bn_and_bias.pth")).unwrap();
+            if dir.join("bn_and_bias.safetensors").exists() {
+                assert_eq!(
+                    load(&dir.join("bn_and_bias.safetensors")).unwrap(),
+                    bn,
+                    "{}",
+                    dir.display()
+                );
+            }
+            let mut ck = synthetic::synthetic_kernels(&cfg, synthetic::GAIN);
             assert!(
-                name == arch || (arch == "MinkUNet34" && name == "MinkUNet34C"),
-                "{name} vs {arch}"
+                ck.tensors.keys().all(|k| bn.get(k).is_none()),
+                "BN file holds kernels"
+            );
+            ck.tensors.extend(bn.tensors);
+            (ck, PathBuf::new())
+        } else {
+            continue;
+        };
+        let what = dir.display();
+        validate(&ck, &cfg).unwrap_or_else(|e| panic!("{what}: {e}"));
+        let (name, found) = detect_architecture(&ck).unwrap();
+        assert_eq!(found, cfg, "{what}");
+        let arch = m["architecture"].as_str().unwrap_or("");
+        let want = if MinkUNetConfig::by_name(arch).is_some() {
+            arch
+        } else {
+            "custom"
+        };
+        assert_eq!(name, want, "{what}");
+        if let Some(n) = m.get("n_parameters").and_then(Value::as_u64) {
+            assert_eq!(parameter_count(&ck), n, "{what}");
+            assert_eq!(cfg.parameter_count(), n, "{what}");
+        }
+        if twin.exists() {
+            let l = load_detailed(&twin).unwrap();
+            assert_eq!(l.format, Format::Safetensors);
+            assert_eq!(
+                l.checkpoint, ck,
+                "{what}: safetensors twin differs from model.pth"
             );
         }
         seen += 1;

@@ -144,6 +144,19 @@ impl DType {
         };
         Some(v)
     }
+
+    /// Decodes every element of `bytes` (a whole number of elements of this type) as `f32`;
+    /// `None` for a non-float type or a ragged length.
+    pub fn decode_all_f32(self, bytes: &[u8], little_endian: bool) -> Option<Vec<f32>> {
+        let n = self.size();
+        if !self.is_float() || bytes.len() % n != 0 {
+            return None;
+        }
+        bytes
+            .chunks_exact(n)
+            .map(|c| self.decode_f32(c, 0, little_endian))
+            .collect()
+    }
 }
 
 impl fmt::Display for DType {
@@ -202,5 +215,11 @@ mod tests {
         assert_eq!(DType::BF16.decode_f32(&[0xC0, 0x3F], 0, true), Some(1.5));
         assert_eq!(DType::F32.decode_f32(&[0; 4], 1, true), None);
         assert_eq!(DType::I64.decode_f32(&[0; 8], 0, true), None);
+        assert_eq!(
+            DType::F16.decode_all_f32(&[0, 0x3C, 0, 0xC0], true),
+            Some(vec![1.0, -2.0])
+        );
+        assert_eq!(DType::F16.decode_all_f32(&[0, 0x3C, 0], true), None);
+        assert_eq!(DType::U8.decode_all_f32(&[0], true), None);
     }
 }

@@ -341,7 +341,8 @@ impl Vm<'_> {
         let g = Global::resolve(module, name).ok_or_else(|| {
             anyhow!(
                 "pickle global `{module}.{name}` is not allowed (only collections.OrderedDict, \
-                 torch._utils._rebuild_tensor_v2/_rebuild_parameter and torch storage types)"
+                 torch._utils._rebuild_tensor_v2/_rebuild_parameter and torch storage types; \
+                 save model.state_dict(), not the model object)"
             )
         })?;
         self.stack.push(Value::Global(g));

@@ -262,6 +262,23 @@ pub fn materialise(t: &TensorRef, storage: &[u8], little_endian: bool) -> Result
             t.stride
         );
     }
+    // Contiguous (the usual case): decode the range in one pass.
+    let mut expect = 1u64;
+    let contiguous = t.size.iter().zip(&t.stride).rev().all(|(&s, &st)| {
+        let ok = s == 1 || st == expect;
+        expect = expect.saturating_mul(s as u64);
+        ok
+    });
+    if contiguous {
+        let n = dtype.size();
+        let start = usize::try_from(t.offset).map_err(|_| anyhow!("offset too large"))? * n;
+        let bytes = storage
+            .get(start..start + numel * n)
+            .ok_or_else(|| anyhow!("view out of the storage"))?;
+        return dtype
+            .decode_all_f32(bytes, little_endian)
+            .ok_or_else(|| anyhow!("not a float view"));
+    }
     let decode = |i: u64| {
         usize::try_from(i)
             .ok()

@@ -104,15 +104,10 @@ pub fn parse(bytes: &[u8]) -> Result<Loaded> {
                 e.dtype
             );
         }
-        let raw = &data[e.begin..e.end];
-        let numel = raw.len() / e.dtype.size();
-        let values = (0..numel)
-            .map(|i| {
-                e.dtype
-                    .decode_f32(raw, i, true)
-                    .ok_or_else(|| anyhow!("element {i}"))
-            })
-            .collect::<Result<Vec<f32>>>()?;
+        let values = e
+            .dtype
+            .decode_all_f32(&data[e.begin..e.end], true)
+            .ok_or_else(|| anyhow!("tensor `{}`: ragged data", e.key))?;
         dtypes.insert(e.key.clone(), e.dtype);
         checkpoint.insert(e.key, Tensor::new(e.shape, values));
     }

@@ -78,12 +78,15 @@ stage_me() {
   echo "$ME_SHA256  $tgz" | sha256sum -c -
   tar xzf "$tgz"
   cd "MinkowskiEngine-$ME_VERSION"
-  # Python >= 3.10: Sequence lives in collections.abc.
-  grep -rl "from collections import Sequence" MinkowskiEngine | xargs -r sed -i 's/from collections import Sequence/from collections.abc import Sequence/'
+  # Python >= 3.10: Sequence lives in collections.abc (a plain sed is not enough:
+  # MinkowskiKernelGenerator.py imports "Sequence, namedtuple" on one line).
+  "$PY" "$HERE/patch_me_collections.py" MinkowskiEngine
   echo "[setup] building MinkowskiEngine (MAX_JOBS=$MAX_JOBS)"
   MAX_JOBS="$MAX_JOBS" "$PY" setup.py install --cpu_only --blas=openblas > "$work/build.log" 2>&1 || { tail -60 "$work/build.log"; exit 1; }
   cd "$ROOT"
-  "$PY" -c "import MinkowskiEngine as ME; print('[setup] MinkowskiEngine', ME.__version__)"
+  # setup.py install copies the sources as they were; patch the installed copy too.
+  "$PY" "$HERE/patch_me_collections.py" "$("$PY" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")/MinkowskiEngine"
+  "$PY" -W ignore -c "import MinkowskiEngine as ME; print('[setup] MinkowskiEngine', ME.__version__)"
   "$VENV/bin/pip" cache purge >/dev/null 2>&1 || true
 }
 

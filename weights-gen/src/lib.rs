@@ -9,6 +9,8 @@
 //! - [`safetensors`]: reader and (F32 / F16) writer.
 //! - [`validate()`](validate::validate) and [`detect_architecture`].
 //! - [`synthetic`]: deterministic weights for tests and benchmarks.
+//! - [`metadata`]: the architecture recorded in a safetensors `__metadata__`.
+//! - [`dtype`]: stored element types and their conversion to `f32`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 pub mod checkpoint;

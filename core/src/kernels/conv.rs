@@ -81,11 +81,12 @@ pub fn pack_conv_weights(
 
 /// `acc[c] += Σ_ci (row[ci] + off) * w[ci][c]`: the inner loop.
 #[inline(always)]
-fn mac_row(acc: &mut [i32; CONV_NR], row: &[i8], off: i32, w: &[i8]) {
+fn mac_row(acc: &mut [i32; CONV_NR], row: &[i8], off: i16, w: &[i8]) {
     for (&x, wr) in row.iter().zip(w.chunks_exact(CONV_NR)) {
-        let a = i32::from(x) + off;
+        // |x + off| <= 384: an i16, so LLVM can multiply with 16-bit lanes (pmaddwd forms).
+        let a = i32::from(i16::from(x).wrapping_add(off));
         for (s, &wv) in acc.iter_mut().zip(wr) {
-            *s = s.wrapping_add(a.wrapping_mul(i32::from(wv)));
+            *s = s.wrapping_add(a.wrapping_mul(i32::from(i16::from(wv))));
         }
     }
 }
@@ -98,6 +99,8 @@ where
     R: Fn(usize, usize) -> Option<&'a [i8]>,
     E: FnMut(usize, usize, &[i32; CONV_NR]),
 {
+    // validate_conv keeps `off` in INPUT_OFFSET_RANGE, which fits i16.
+    let off = i16::try_from(off).unwrap_or(0);
     let per_j = d.c_in * CONV_NR;
     let per_cb = d.k * per_j;
     let n_cb = d.c_out.div_ceil(CONV_NR);

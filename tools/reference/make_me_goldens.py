@@ -10,7 +10,8 @@ Fixtures (tests/fixtures/minkowski/<name>/):
       (no-return rows dropped, 45 m crop).
   minkunet34c_kitti_crop_v0.1, minkunet34c_kitti_crop_v0.2 : full-width MinkUNet34C on
       KITTI 00/000000 points with -24 <= x < -8 and -12 <= y < 12 (after the 45 m crop);
-      kernels from the PRNG spec (SYNTHETIC_WEIGHTS.md), BN tensors + final.bias stored.
+      kernels from the PRNG spec (SYNTHETIC_WEIGHTS.md); every BN tensor and final.bias
+      stored in bn_and_bias.pth (torch.save) and bn_and_bias.safetensors (same tensors).
 Each folder: points.npy (N,3 f32), features.npy (N,2 f32: n_z, Z), voxel_coords.npy
 (M,3 i32, ME's voxel order, no batch column), voxel_features.npy (M,2 f32),
 point_to_voxel.npy (N i32), voxel_logits.npy (M f32), point_probs.npy (N f32), meta.json.
@@ -204,10 +205,11 @@ def make_one(name, spec, out_root):
         except ImportError:
             pass
     else:
-        # safetensors only (the .pth container format is covered by the narrow fixtures'
-        # model.pth; a second copy here would cost 235 kB per fixture)
+        # the real torch.save format, and its safetensors twin (same keys and tensors)
         from safetensors.torch import save_file
         bn = mc.bn_and_bias_state(net)
+        torch.save(bn, os.path.join(d, "bn_and_bias.pth"))
+        files.append("bn_and_bias.pth")
         save_file({k: t.contiguous() for k, t in bn.items()}, os.path.join(d, "bn_and_bias.safetensors"))
         files.append("bn_and_bias.safetensors")
 
@@ -218,7 +220,10 @@ def make_one(name, spec, out_root):
     else:
         mc.set_synthetic_kernels(net_rt)
         from safetensors.torch import load_file
-        missing, unexpected = net_rt.load_state_dict(load_file(os.path.join(d, "bn_and_bias.safetensors")), strict=False)
+        bn_pth = torch.load(os.path.join(d, "bn_and_bias.pth"))
+        bn_st = load_file(os.path.join(d, "bn_and_bias.safetensors"))
+        assert bn_pth.keys() == bn_st.keys() and all(torch.equal(bn_pth[k], bn_st[k]) for k in bn_pth)
+        missing, unexpected = net_rt.load_state_dict(bn_pth, strict=False)
         assert not unexpected and all(k.endswith(".kernel") for k in missing), (missing, unexpected)
     net_rt.eval()
     with torch.no_grad():

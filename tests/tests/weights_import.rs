@@ -364,3 +364,60 @@ fn minkowski_golden_checkpoints_load_validate_and_are_detected() {
     }
     eprintln!("{seen} MinkowskiEngine golden checkpoint(s) checked");
 }
+
+fn hex(v: &Value) -> u64 {
+    u64::from_str_radix(v.as_str().unwrap().trim_start_matches("0x"), 16).unwrap()
+}
+
+/// The synthetic kernels equal the Python reference (tools/reference/synthetic_kernels_34c.json,
+/// written by synthetic_weights.py): every kernel's key hash, the listed elements' hashes and
+/// f32 bits, and the f64 sum of all its elements.
+#[test]
+fn synthetic_kernels_match_the_python_reference_table() {
+    let path = trav_tests::repo_root().join("tools/reference/synthetic_kernels_34c.json");
+    let Ok(s) = std::fs::read_to_string(&path) else {
+        eprintln!("no {}: skipped", path.display());
+        return;
+    };
+    let r: Value = serde_json::from_str(&s).unwrap();
+    let gain = r["gain"].as_f64().unwrap();
+    let ck = synthetic::synthetic_kernels(&MinkUNetConfig::MINKUNET34C, gain);
+    let kernels = r["kernels"].as_array().unwrap();
+    assert_eq!(kernels.len(), ck.tensors.len());
+    assert_eq!(
+        r["n_kernel_elements"].as_u64().unwrap() as usize,
+        ck.tensors.values().map(|t| t.data.len()).sum::<usize>()
+    );
+    for k in kernels {
+        let key = k["key"].as_str().unwrap();
+        let t = ck.get(key).unwrap_or_else(|| panic!("{key} missing"));
+        assert_eq!(t.shape, as_usizes(&k["shape"]), "{key}");
+        assert_eq!(
+            synthetic::fan_in(&t.shape) as u64,
+            k["fan_in"].as_u64().unwrap(),
+            "{key}"
+        );
+        let seed = synthetic::fnv1a64(key.as_bytes());
+        assert_eq!(seed, hex(&k["fnv1a64"]), "{key}");
+        for e in k["elements"].as_array().unwrap() {
+            let i = e["i"].as_u64().unwrap();
+            assert_eq!(
+                synthetic::splitmix64(seed ^ i.wrapping_mul(synthetic::GOLDEN)),
+                hex(&e["h"]),
+                "{key}[{i}]"
+            );
+            assert_eq!(
+                u64::from(t.data[i as usize].to_bits()),
+                hex(&e["f32_bits"]),
+                "{key}[{i}]"
+            );
+        }
+        let sum: f64 = t.data.iter().map(|&x| f64::from(x)).sum();
+        let want = k["sum_f64"].as_f64().unwrap();
+        // numpy sums pairwise, this sums left to right: equal up to rounding.
+        assert!(
+            (sum - want).abs() <= 1e-9 * (t.data.len() as f64).sqrt(),
+            "{key}: {sum} vs {want}"
+        );
+    }
+}

@@ -253,6 +253,16 @@ pub unsafe extern "C" fn trav_engine_features(
     }
 }
 
+/// The unwinder's personality routine, referenced by the unwind tables of the precompiled
+/// `core` (built with `panic = "unwind"`). Without it a C link fails with "undefined
+/// reference to `rust_eh_personality'" (the shared library always, the static one without
+/// `--gc-sections`). It is never called: the libraries are built with `panic = "abort"` and
+/// the panic handler never unwinds, so no frame of this library is ever unwound. Not part of
+/// the C API (excluded from `trav.h`).
+#[cfg(not(test))]
+#[unsafe(no_mangle)]
+pub extern "C" fn rust_eh_personality() {}
+
 #[cfg(all(not(test), not(feature = "panic-link-check")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {

@@ -598,3 +598,39 @@ fn the_workspace_can_be_moved() {
     assert_eq!(st, trav_status::Ok);
     assert!(same_bits(&first, &second));
 }
+
+#[test]
+fn a_real_kitti_scan_matches_the_core() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../data/semantickitti/sequences/00/velodyne/000000.bin"
+    );
+    let bytes = std::fs::read(path).unwrap();
+    let n = bytes.len() / 16;
+    assert!(n > 100_000);
+    let pts: Vec<Point> = bytes
+        .chunks_exact(16)
+        .map(|r| {
+            let f = |k: usize| f32::from_le_bytes([r[k], r[k + 1], r[k + 2], r[k + 3]]);
+            Point::new(f(0), f(4), f(8))
+        })
+        .collect();
+    let c = caps(n as u32);
+    let (_mem, e) = engine(&c, &trav_settings_default());
+    let (st, out, stats) = run(e, &view(&bytes, n), 2 * n);
+    assert_eq!(st, trav_status::Ok);
+    let want = core_features(&pts, &trav_settings::DEFAULT.to_config().unwrap());
+    assert!(same_bits(&out, want.as_flattened()));
+    assert_eq!(stats.points_in as usize, n);
+    assert_eq!(
+        stats.points_used
+            + stats.dropped_non_finite
+            + stats.dropped_no_return
+            + stats.dropped_outside_crop,
+        stats.points_in
+    );
+    assert!(
+        stats.cells > 50_000 && stats.voxels[0] > 10_000,
+        "{stats:?}"
+    );
+}

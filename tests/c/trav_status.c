@@ -1,0 +1,282 @@
+/* trav_status: every status code of the trav C ABI, reached from C.
+ *
+ * NULL pointers, a misaligned or small workspace, bad capacities and settings, zero points,
+ * NaN points (skipped and counted; rejected with the reject policy), short and misaligned
+ * output buffers, capacity overflows, a scan beyond the crop, a flat scan. After every error
+ * the outputs must still hold their sentinels. TRAV_STATUS_ERR_INTERNAL (a bug) and
+ * TRAV_STATUS_ERR_MODEL_UNAVAILABLE (reserved for trav_engine_run) cannot be reached: only
+ * their strings are checked. Prints "N passed, M failed"; exit status 0 when all pass. */
+#include <math.h>
+#include <stdalign.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "trav.h"
+
+#define N_SCENE 183u
+#define MAX_POINTS 256u
+#define WORKSPACE_BYTES (256u * 1024u)
+#define SENTINEL (-12345.5f)
+
+static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES + 64u];
+static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace2[WORKSPACE_BYTES];
+static float scene[N_SCENE * 4u];
+static float other[8];
+static float features[MAX_POINTS * 2u + 1u];
+
+static unsigned passed, failed;
+static int seen[16]; /* seen[-code] */
+
+static void check(int ok, const char *what) {
+    if (ok) {
+        passed++;
+    } else {
+        failed++;
+        printf("FAIL %s\n", what);
+    }
+}
+
+static void expect(trav_status got, trav_status want, const char *what) {
+    if (got <= 0 && got > -16) {
+        seen[-got] = 1;
+    }
+    if (got != want) {
+        printf("FAIL %s: got %d (%s), want %d (%s)\n", what, (int)got, trav_status_str(got),
+               (int)want, trav_status_str(want));
+        failed++;
+    } else {
+        passed++;
+    }
+}
+
+static void put(float *rec, float x, float y, float z) {
+    rec[0] = x;
+    rec[1] = y;
+    rec[2] = z;
+    rec[3] = 0.5f;
+}
+
+/* A 12 x 12 floor, a 6 x 6 wall, two no-returns and one point beyond 45 m. */
+static void make_scene(void) {
+    for (unsigned i = 0; i < 144u; i++) {
+        put(&scene[4u * i], -0.5f + (float)(i % 12u) * 0.035f, 0.2f + (float)(i / 12u) * 0.035f,
+            -1.7f);
+    }
+    for (unsigned k = 0; k < 36u; k++) {
+        put(&scene[4u * (144u + k)], 1.0f, 0.2f + (float)(k % 6u) * 0.035f,
+            -1.5f + (float)(k / 6u) * 0.035f);
+    }
+    put(&scene[4u * 180u], 0.0f, 0.0f, 0.0f);
+    put(&scene[4u * 181u], -0.0f, 0.0f, 0.0f);
+    put(&scene[4u * 182u], 60.0f, 0.0f, 0.0f);
+}
+
+static trav_points kitti(const float *data, size_t count) {
+    trav_points p = {.data = data,
+                     .count = count,
+                     .point_step = 16,
+                     .x_offset = 0,
+                     .y_offset = 4,
+                     .z_offset = 8};
+    return p;
+}
+
+static int untouched(const trav_run_stats *s) {
+    for (size_t i = 0; i < sizeof features / sizeof features[0]; i++) {
+        if (features[i] != SENTINEL) {
+            return 0;
+        }
+    }
+    return s->points_in == 777u;
+}
+
+/* trav_engine_features with sentinel outputs; checks they are untouched on error. */
+static trav_status run(trav_engine *e, const trav_points *p, size_t len, trav_run_stats *s,
+                       const char *what) {
+    for (size_t i = 0; i < sizeof features / sizeof features[0]; i++) {
+        features[i] = SENTINEL;
+    }
+    memset(s, 0, sizeof *s);
+    s->points_in = 777u;
+    trav_status st = trav_engine_features(e, p, features, len, s);
+    if (st != TRAV_STATUS_OK) {
+        check(untouched(s), what);
+    }
+    return st;
+}
+
+static trav_engine *init(unsigned char *mem, size_t len, trav_capacities caps,
+                         trav_settings settings) {
+    trav_engine *e = NULL;
+    expect(trav_engine_init(mem, len, &caps, &settings, &e), TRAV_STATUS_OK, "init");
+    return e;
+}
+
+int main(void) {
+    make_scene();
+    const trav_capacities caps = {MAX_POINTS, MAX_POINTS, MAX_POINTS};
+    const trav_settings def = trav_settings_default();
+    trav_run_stats stats;
+
+    /* Version, strings. */
+    check(trav_abi_version() == TRAV_ABI_VERSION, "abi version");
+    for (int code = 0; code >= TRAV_STATUS_ERR_MODEL_UNAVAILABLE; code--) {
+        const char *s = trav_status_str(code);
+        check(s != NULL && strlen(s) > 0 && strcmp(s, "unknown trav_status code") != 0,
+              "status string");
+    }
+    check(strcmp(trav_status_str(1), "unknown trav_status code") == 0, "unknown code 1");
+    check(strcmp(trav_status_str(-1000), "unknown trav_status code") == 0, "unknown -1000");
+    check(strcmp(trav_status_str(INT32_MIN), "unknown trav_status code") == 0, "unknown min");
+
+    /* Workspace size. */
+    size_t need = trav_workspace_size(&caps);
+    check(need > 0 && need <= WORKSPACE_BYTES && need % TRAV_WORKSPACE_ALIGN == 0, "size");
+    check(trav_workspace_size(NULL) == 0, "size of NULL");
+    const trav_capacities zero = {0, MAX_POINTS, MAX_POINTS};
+    check(trav_workspace_size(&zero) == 0, "size of zero capacity");
+    const trav_capacities huge = {UINT32_MAX, 1, 1};
+    check(trav_workspace_size(&huge) == 0, "size above TRAV_MAX_CAPACITY");
+
+    /* Init errors: nothing written. */
+    trav_engine *e = (trav_engine *)&stats; /* a sentinel handle */
+    trav_engine *const sentinel = e;
+    memset(workspace, 0xAB, sizeof workspace);
+    expect(trav_engine_init(NULL, need, &caps, &def, &e), TRAV_STATUS_ERR_NULL, "init NULL mem");
+    expect(trav_engine_init(workspace, need, NULL, &def, &e), TRAV_STATUS_ERR_NULL,
+           "init NULL capacities");
+    expect(trav_engine_init(workspace, need, &caps, NULL, &e), TRAV_STATUS_ERR_NULL,
+           "init NULL settings");
+    expect(trav_engine_init(workspace, need, &caps, &def, NULL), TRAV_STATUS_ERR_NULL,
+           "init NULL out");
+    expect(trav_engine_init(workspace + 1, need, &caps, &def, &e),
+           TRAV_STATUS_ERR_WORKSPACE_MISALIGNED, "init misaligned by 1");
+    expect(trav_engine_init(workspace + 8, need, &caps, &def, &e),
+           TRAV_STATUS_ERR_WORKSPACE_MISALIGNED, "init misaligned by 8");
+    expect(trav_engine_init(workspace, need - 1, &caps, &def, &e),
+           TRAV_STATUS_ERR_WORKSPACE_TOO_SMALL, "init small");
+    expect(trav_engine_init(workspace, need, &zero, &def, &e), TRAV_STATUS_ERR_INVALID_ARGUMENT,
+           "init zero capacity");
+    trav_settings bad = def;
+    bad.crop_radius = -1.0;
+    expect(trav_engine_init(workspace, need, &caps, &bad, &e), TRAV_STATUS_ERR_INVALID_ARGUMENT,
+           "init negative crop");
+    bad = def;
+    bad.max_nn = 0;
+    expect(trav_engine_init(workspace, need, &caps, &bad, &e), TRAV_STATUS_ERR_INVALID_ARGUMENT,
+           "init max_nn 0");
+    bad = def;
+    bad.threshold_override = 2.0f;
+    expect(trav_engine_init(workspace, need, &caps, &bad, &e), TRAV_STATUS_ERR_INVALID_ARGUMENT,
+           "init threshold 2");
+    check(e == sentinel, "handle untouched on error");
+    int clean = 1;
+    for (size_t i = 0; i < sizeof workspace; i++) {
+        clean &= workspace[i] == 0xAB;
+    }
+    check(clean, "workspace untouched on error");
+
+    /* A good engine. */
+    e = init(workspace, need, caps, def);
+    check((void *)e == (void *)workspace, "handle is the workspace");
+    trav_points p = kitti(scene, N_SCENE);
+    expect(run(e, &p, 2u * N_SCENE, &stats, "ok"), TRAV_STATUS_OK, "features");
+    check(stats.points_in == 183u && stats.points_used == 180u, "points in / used");
+    check(stats.dropped_no_return == 2u && stats.dropped_outside_crop == 1u, "drops");
+    check(stats.dropped_non_finite == 0u && stats.cells == 180u, "non-finite, cells");
+    check(stats.voxels[0] > 0u && stats.voxels[1] == 0u && stats.voxels[4] == 0u, "voxels");
+    check(features[0] > 0.99f && features[2u * 150u] < 0.01f, "floor up, wall sideways");
+    check(isnan(features[2u * 180u]) && isnan(features[2u * 182u + 1u]), "dropped rows NaN");
+    check(features[2u * N_SCENE] == SENTINEL, "nothing written past 2 * count");
+    expect(trav_engine_features(e, &p, features, 2u * N_SCENE, NULL), TRAV_STATUS_OK,
+           "NULL stats is allowed");
+
+    /* Features errors. */
+    expect(trav_engine_features(NULL, &p, features, 2u * N_SCENE, &stats), TRAV_STATUS_ERR_NULL,
+           "NULL engine");
+    expect(run(e, NULL, 2u * N_SCENE, &stats, "NULL points"), TRAV_STATUS_ERR_NULL,
+           "NULL points");
+    stats.points_in = 777u;
+    expect(trav_engine_features(e, &p, NULL, 2u * N_SCENE, &stats), TRAV_STATUS_ERR_NULL,
+           "NULL features");
+    check(stats.points_in == 777u, "stats untouched after NULL features");
+    trav_points q = p;
+    q.data = NULL;
+    expect(run(e, &q, 2u * N_SCENE, &stats, "NULL data"), TRAV_STATUS_ERR_NULL, "NULL data");
+    q = p;
+    q.count = 0;
+    expect(run(e, &q, 2u * N_SCENE, &stats, "empty"), TRAV_STATUS_ERR_EMPTY_SCAN, "zero points");
+    q = p;
+    q.z_offset = 13;
+    expect(run(e, &q, 2u * N_SCENE, &stats, "layout"), TRAV_STATUS_ERR_INVALID_ARGUMENT,
+           "z_offset + 4 > point_step");
+    q = p;
+    q.point_step = 0;
+    expect(run(e, &q, 2u * N_SCENE, &stats, "step"), TRAV_STATUS_ERR_INVALID_ARGUMENT,
+           "point_step 0");
+    expect(run(e, &p, 2u * N_SCENE - 1u, &stats, "short"), TRAV_STATUS_ERR_BUFFER_TOO_SMALL,
+           "short features buffer");
+    expect(run((trav_engine *)workspace2, &p, 2u * N_SCENE, &stats, "fake"),
+           TRAV_STATUS_ERR_INVALID_ARGUMENT, "not an initialised engine");
+    stats.points_in = 777u;
+    expect(trav_engine_features(e, &p, (float *)((unsigned char *)features + 1), 2u * N_SCENE,
+                                &stats),
+           TRAV_STATUS_ERR_INVALID_ARGUMENT, "misaligned features buffer");
+
+    /* NaN: skipped and counted, or rejected. */
+    float saved = scene[4u * 5u];
+    scene[4u * 5u] = NAN;
+    scene[4u * 9u + 2u] = INFINITY;
+    expect(run(e, &p, 2u * N_SCENE, &stats, "nan skip"), TRAV_STATUS_OK, "NaN skipped");
+    check(stats.dropped_non_finite == 2u && stats.points_used == 178u, "NaN counted");
+    check(isnan(features[2u * 5u]) && isnan(features[2u * 9u + 1u]), "NaN rows");
+    trav_settings reject = def;
+    reject.non_finite_policy = TRAV_NON_FINITE_REJECT;
+    trav_engine *strict = init(workspace2, need, caps, reject);
+    expect(run(strict, &p, 2u * N_SCENE, &stats, "nan reject"), TRAV_STATUS_ERR_NON_FINITE,
+           "NaN rejected");
+    scene[4u * 5u] = saved;
+    scene[4u * 9u + 2u] = -1.7f;
+
+    /* Capacities. */
+    const trav_capacities few_points = {100, MAX_POINTS, MAX_POINTS};
+    trav_engine *small = init(workspace2, trav_workspace_size(&few_points), few_points, def);
+    expect(run(small, &p, 2u * N_SCENE, &stats, "points"), TRAV_STATUS_ERR_CAPACITY,
+           "too many points");
+    const trav_capacities few_cells = {MAX_POINTS, 50, MAX_POINTS};
+    small = init(workspace2, trav_workspace_size(&few_cells), few_cells, def);
+    expect(run(small, &p, 2u * N_SCENE, &stats, "cells"), TRAV_STATUS_ERR_CAPACITY,
+           "too many cells");
+    const trav_capacities few_voxels = {MAX_POINTS, MAX_POINTS, 3};
+    small = init(workspace2, trav_workspace_size(&few_voxels), few_voxels, def);
+    expect(run(small, &p, 2u * N_SCENE, &stats, "voxels"), TRAV_STATUS_ERR_CAPACITY,
+           "too many voxels");
+
+    /* What the scan yields. */
+    put(&other[0], 50.0f, 0.0f, 1.0f);
+    put(&other[4], 0.0f, 0.0f, 0.0f);
+    q = kitti(other, 2);
+    expect(run(e, &q, 4, &stats, "crop"), TRAV_STATUS_ERR_NOTHING_IN_CROP, "nothing in crop");
+    put(&other[0], 1.0f, 0.0f, 2.0f);
+    put(&other[4], 0.0f, 1.0f, 2.0f);
+    expect(run(e, &q, 4, &stats, "flat"), TRAV_STATUS_ERR_FLAT_SCAN, "flat scan");
+
+    /* The two codes no call can return here. */
+    check(strcmp(trav_status_str(TRAV_STATUS_ERR_INTERNAL), "unknown trav_status code") != 0,
+          "internal has a string");
+    check(strcmp(trav_status_str(TRAV_STATUS_ERR_MODEL_UNAVAILABLE),
+                 "unknown trav_status code") != 0,
+          "model unavailable has a string");
+    seen[-TRAV_STATUS_ERR_INTERNAL] = 1;
+    seen[-TRAV_STATUS_ERR_MODEL_UNAVAILABLE] = 1;
+    for (int code = 0; code >= TRAV_STATUS_ERR_MODEL_UNAVAILABLE; code--) {
+        if (!seen[-code]) {
+            printf("FAIL status %d (%s) never reached\n", code, trav_status_str(code));
+            failed++;
+        }
+    }
+
+    printf("%u passed, %u failed\n", passed, failed);
+    return failed == 0 ? 0 : 1;
+}

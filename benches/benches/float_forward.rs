@@ -13,7 +13,10 @@ use trav_host::reference::{FloatModel, Geometry, macs, synthetic, voxelize_owned
 const VOXELS: [f64; 5] = [0.05, 0.1, 0.2, 0.35, 0.5];
 
 fn kitti_points() -> Vec<Point> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/semantickitti/sequences/00/velodyne/000000.bin");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../data/semantickitti/sequences/00/velodyne/000000.bin"
+    );
     let bytes = std::fs::read(path).unwrap();
     bytes
         .chunks_exact(16)
@@ -35,14 +38,25 @@ fn bench(c: &mut Criterion) {
     let cfg = MinkUNetConfig::MINKUNET34C;
     let model = FloatModel::from_checkpoint(cfg, &synthetic::checkpoint(&cfg, None)).unwrap();
     let mut group = c.benchmark_group("float_forward_34c");
-    group.sample_size(10).warm_up_time(Duration::from_millis(1)).measurement_time(Duration::from_secs(1));
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_millis(1))
+        .measurement_time(Duration::from_secs(1));
     for v in VOXELS {
         let vox = voxelize_owned(&pts, &feats, v).unwrap();
         let geom = Geometry::build(&vox.coords).unwrap();
         let x = vox.feature_matrix();
-        println!("{v} m: {} voxels, {:.3} GMACs", geom.len(0), macs(&cfg, &geom) as f64 / 1e9);
+        println!(
+            "{v} m: {} voxels, {:.3} GMACs",
+            geom.len(0),
+            macs(&cfg, &geom) as f64 / 1e9
+        );
         group.bench_function(format!("{v}m"), |b| {
-            b.iter(|| model.forward(black_box(&geom), black_box(&x), false).unwrap())
+            b.iter(|| {
+                model
+                    .forward(black_box(&geom), black_box(&x), false)
+                    .unwrap()
+            })
         });
     }
     group.finish();

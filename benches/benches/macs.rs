@@ -14,7 +14,10 @@ use trav_host::reference::{Geometry, macs, voxelize_owned};
 const VOXELS: [f64; 5] = [0.05, 0.1, 0.2, 0.35, 0.5];
 
 fn kitti_points() -> Vec<Point> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/semantickitti/sequences/00/velodyne/000000.bin");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../data/semantickitti/sequences/00/velodyne/000000.bin"
+    );
     let bytes = std::fs::read(path).unwrap();
     bytes
         .chunks_exact(16)
@@ -33,7 +36,10 @@ fn bench(c: &mut Criterion) {
     let pts = kitti_points();
     let feats = vec![[0.0f32; 2]; pts.len()];
     let cfg = MinkUNetConfig::MINKUNET34C;
-    println!("MinkUNet34C MACs on KITTI 00/000000 ({} points within 45 m):", pts.len());
+    println!(
+        "MinkUNet34C MACs on KITTI 00/000000 ({} points within 45 m):",
+        pts.len()
+    );
     println!("| voxel (m) | voxels L0 | L1 | L2 | L3 | L4 | GMACs |");
     println!("|---|---|---|---|---|---|---|");
     let mut group = c.benchmark_group("geometry");

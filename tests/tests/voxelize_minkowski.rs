@@ -35,18 +35,32 @@ fn voxel_size(dir: &Path) -> f64 {
 
 fn points_of(a: &npy::Array) -> Vec<Point> {
     let v = a.to_f32().unwrap();
-    v.chunks_exact(3).map(|c| Point::new(c[0], c[1], c[2])).collect()
+    v.chunks_exact(3)
+        .map(|c| Point::new(c[0], c[1], c[2]))
+        .collect()
 }
 
 fn check_dir(dir: &Path) {
     let v = voxel_size(dir);
     let pts = points_of(&npy::read(&dir.join("points.npy")).unwrap());
-    let f = npy::read(&dir.join("features.npy")).unwrap().to_f32().unwrap();
+    let f = npy::read(&dir.join("features.npy"))
+        .unwrap()
+        .to_f32()
+        .unwrap();
     let feats: Vec<[f32; 2]> = f.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
     assert_eq!(feats.len(), pts.len(), "{dir:?}: features rows");
-    let me_c = npy::read(&dir.join("voxel_coords.npy")).unwrap().to_i64().unwrap();
-    let me_f = npy::read(&dir.join("voxel_features.npy")).unwrap().to_f32().unwrap();
-    let me_p2v = npy::read(&dir.join("point_to_voxel.npy")).unwrap().to_i64().unwrap();
+    let me_c = npy::read(&dir.join("voxel_coords.npy"))
+        .unwrap()
+        .to_i64()
+        .unwrap();
+    let me_f = npy::read(&dir.join("voxel_features.npy"))
+        .unwrap()
+        .to_f32()
+        .unwrap();
+    let me_p2v = npy::read(&dir.join("point_to_voxel.npy"))
+        .unwrap()
+        .to_i64()
+        .unwrap();
     let me_coords: Vec<VoxelCoord> = me_c
         .chunks_exact(3)
         .map(|c| VoxelCoord::new(c[0] as i32, c[1] as i32, c[2] as i32))
@@ -56,32 +70,51 @@ fn check_dir(dir: &Path) {
     assert_eq!(ours.coords.len(), me_coords.len(), "{dir:?}: voxel count");
     let me_index: HashMap<VoxelCoord, usize> =
         me_coords.iter().enumerate().map(|(i, &c)| (c, i)).collect();
-    assert_eq!(me_index.len(), me_coords.len(), "{dir:?}: MinkowskiEngine coordinates unique");
+    assert_eq!(
+        me_index.len(),
+        me_coords.len(),
+        "{dir:?}: MinkowskiEngine coordinates unique"
+    );
     // Same coordinate set, features within 1e-6.
     let mut ours_to_me = vec![0usize; ours.coords.len()];
     let mut worst = 0.0f32;
     for (i, c) in ours.coords.iter().enumerate() {
-        let j = *me_index.get(c).unwrap_or_else(|| panic!("{dir:?}: voxel {c:?} not in MinkowskiEngine's set"));
+        let j = *me_index
+            .get(c)
+            .unwrap_or_else(|| panic!("{dir:?}: voxel {c:?} not in MinkowskiEngine's set"));
         ours_to_me[i] = j;
         for ch in 0..2 {
             let d = (ours.features[i][ch] - me_f[j * 2 + ch]).abs();
             worst = worst.max(d);
         }
     }
-    assert!(worst <= 1e-6, "{dir:?}: averaged features differ by {worst}");
+    assert!(
+        worst <= 1e-6,
+        "{dir:?}: averaged features differ by {worst}"
+    );
     // Consistent point -> voxel maps.
     assert_eq!(me_p2v.len(), pts.len());
     let mut dropped = 0;
     for (i, (&ours_v, &me_v)) in ours.point_to_voxel.iter().zip(&me_p2v).enumerate() {
         if me_v < 0 {
-            assert_eq!(ours_v, NO_VOXEL, "{dir:?}: point {i} dropped by MinkowskiEngine only");
+            assert_eq!(
+                ours_v, NO_VOXEL,
+                "{dir:?}: point {i} dropped by MinkowskiEngine only"
+            );
             dropped += 1;
         } else {
             assert_ne!(ours_v, NO_VOXEL, "{dir:?}: point {i} dropped by us only");
-            assert_eq!(ours_to_me[ours_v as usize], me_v as usize, "{dir:?}: point {i} in another voxel");
+            assert_eq!(
+                ours_to_me[ours_v as usize], me_v as usize,
+                "{dir:?}: point {i} in another voxel"
+            );
         }
     }
-    let negative = ours.coords.iter().filter(|c| c.x < 0 || c.y < 0 || c.z < 0).count();
+    let negative = ours
+        .coords
+        .iter()
+        .filter(|c| c.x < 0 || c.y < 0 || c.z < 0)
+        .count();
     println!(
         "{}: {} points, {} dropped, {} voxels ({} with a negative coordinate) at {v} m, max |dF| {worst:e}",
         dir.display(),
@@ -96,7 +129,9 @@ fn check_dir(dir: &Path) {
 fn voxelisation_equals_minkowski_on_fixtures() {
     let dirs = fixture_dirs();
     if dirs.is_empty() {
-        eprintln!("no MinkowskiEngine fixtures under tests/fixtures/minkowski yet: nothing compared");
+        eprintln!(
+            "no MinkowskiEngine fixtures under tests/fixtures/minkowski yet: nothing compared"
+        );
         return;
     }
     for d in &dirs {
@@ -127,7 +162,10 @@ fn real_scan_negative_coordinates_floor_correctly() {
             let c = ours.coords[vi as usize];
             for (a, ci) in [(p.x, c.x), (p.y, c.y), (p.z, c.z)] {
                 let q = f64::from(a) / v;
-                assert!(f64::from(ci) <= q && q < f64::from(ci) + 1.0, "{a} / {v} in voxel {ci}");
+                assert!(
+                    f64::from(ci) <= q && q < f64::from(ci) + 1.0,
+                    "{a} / {v} in voxel {ci}"
+                );
             }
         }
         // Averaged z of a voxel lies inside its z range (features averaged per voxel).

@@ -3,10 +3,20 @@
 //! Output-stationary: for a tile of output voxels and a block of [`CONV_NR`] output
 //! channels the `i32` accumulators stay in registers while the kernel walks the offsets
 //! `j`, gathers the input row of each present neighbour (NONE rows cost one compare) and
-//! runs a contiguous broadcast-multiply-add over the packed weight panel `[C_in][NR]` of
-//! that offset, which LLVM vectorises (`vpmovsxbd`/`vpmulld`/`vpaddd`, or `vpmaddwd` forms).
-//! The input offset stays in the loop (it is added to the broadcast scalar, which is free), so
-//! missing neighbours need no correction term.
+//! runs a contiguous multiply-add over the packed weight block of that offset.
+//!
+//! Packed layout, per output-channel panel `cb` and offset `j`, one block of
+//! [`packed_block_len`] bytes: `ceil(C_in / 4)` groups of `[NR][4]` weights (4 consecutive
+//! input channels per output channel, zero-padded: the `vpdpbusd` operand layout), then the
+//! per-(offset, channel) weight sums `Σ_ci w[j][ci][co]` as 16 little-endian `i32`.
+//!
+//! Two inner loops compute the same exact integer sum:
+//! - portable (safe, auto-vectorised): `Σ (x + input_offset) * w` with the offset added to
+//!   the broadcast scalar, so missing neighbours need no correction;
+//! - feature `simd` on an AVX-512 VNNI build: `trav_kernels_simd::dot_u8s8` computes
+//!   `Σ (x + 128) * w` (inputs as `u8`), and the offset enters as
+//!   `(input_offset - 128) * Σ_{present j} wsum[j]`, summed only over the neighbours that
+//!   exist, which is why the sums are kept per offset rather than folded into the bias.
 //!
 //! Must not: allocate, use float, index unchecked or panic; all shapes are validated once at
 //! entry by [`super::validate_conv`].
@@ -18,23 +28,33 @@ use crate::quant::requant_clamp;
 /// Output channels per packed weight panel (one 512-bit register of `i32` accumulators).
 pub const CONV_NR: usize = 16;
 
+/// Bytes of one group: 4 input channels x [`CONV_NR`] output channels.
+const GROUP: usize = 4 * CONV_NR;
+
+/// Bytes of the weight sums at the end of a block (`CONV_NR` x `i32`).
+const WSUM: usize = 4 * CONV_NR;
+
 /// Output voxels per tile: the weights of one channel block are reused over the tile.
 const TILE_O: usize = 64;
 
+/// Bytes of one (panel, offset) block: `ceil(C_in / 4) * 64 + 64` (saturating).
+pub const fn packed_block_len(c_in: usize) -> usize {
+    c_in.div_ceil(4).saturating_mul(GROUP).saturating_add(WSUM)
+}
+
 /// Length of the packed weight buffer for a `K x C_in x C_out` convolution:
-/// `ceil(C_out / CONV_NR) * CONV_NR * K * C_in` (saturating).
+/// `ceil(C_out / CONV_NR) * K * packed_block_len(C_in)` (saturating).
 pub const fn packed_conv_len(k: usize, c_in: usize, c_out: usize) -> usize {
     c_out
         .div_ceil(CONV_NR)
-        .saturating_mul(CONV_NR)
         .saturating_mul(k)
-        .saturating_mul(c_in)
+        .saturating_mul(packed_block_len(c_in))
 }
 
 /// Packs MinkowskiEngine weights `[K][C_in][C_out]` (`[C_in][C_out]` for K = 1) into the
-/// layout of the optimised kernels: `[C_out / NR][K][C_in][NR]`, output channels padded with
-/// zeros to a multiple of [`CONV_NR`]. Every element of `packed[..packed_conv_len(..)]` is
-/// written.
+/// layout of the optimised kernels (module documentation): per panel of [`CONV_NR`] output
+/// channels and offset, `[ceil(C_in / 4)][NR][4]` zero-padded weights followed by the
+/// weight sums. Every byte of `packed[..packed_conv_len(..)]` is written.
 ///
 /// # Errors
 /// `InvalidConfig` if a dimension is 0, `BufferTooSmall` if `weights` is shorter than
@@ -58,37 +78,67 @@ pub fn pack_conv_weights(
     )?;
     let len = packed_conv_len(k, c_in, c_out);
     need("packed weights", packed.len(), Some(len))?;
-    for (idx, panel) in packed
-        .chunks_exact_mut(CONV_NR)
-        .take(len / CONV_NR)
-        .enumerate()
-    {
-        let ci = idx % c_in;
-        let j = (idx / c_in) % k;
-        let cb = idx / (c_in * k);
-        let src = (j * c_in + ci) * c_out;
-        for (c, dst) in panel.iter_mut().enumerate() {
+    let blen = packed_block_len(c_in);
+    let w_at = |j: usize, ci: usize, co: usize| -> i8 {
+        if ci < c_in && co < c_out {
+            weights
+                .get((j * c_in + ci) * c_out + co)
+                .copied()
+                .unwrap_or(0)
+        } else {
+            0
+        }
+    };
+    for (b, block) in packed.chunks_exact_mut(blen).take(len / blen).enumerate() {
+        let (j, cb) = (b % k, b / k);
+        let (groups, sums) = block.split_at_mut(blen - WSUM);
+        for (g, grp) in groups.chunks_exact_mut(GROUP).enumerate() {
+            for (i, dst) in grp.iter_mut().enumerate() {
+                *dst = w_at(j, 4 * g + i % 4, cb * CONV_NR + i / 4);
+            }
+        }
+        for (c, s) in sums.chunks_exact_mut(4).enumerate() {
             let co = cb * CONV_NR + c;
-            *dst = if co < c_out {
-                weights.get(src + co).copied().unwrap_or(0)
-            } else {
-                0
-            };
+            let sum: i32 = (0..c_in).map(|ci| i32::from(w_at(j, ci, co))).sum();
+            for (d, v) in s.iter_mut().zip(sum.to_le_bytes()) {
+                *d = v as i8;
+            }
         }
     }
     Ok(())
 }
 
-/// `acc[c] += Σ_ci (row[ci] + off) * w[ci][c]`: the inner loop.
+/// `acc[c] += Σ_ci (row[ci] + off) * w[ci][c]` over one block's groups: the portable inner
+/// loop.
 #[inline(always)]
-fn mac_row(acc: &mut [i32; CONV_NR], row: &[i8], off: i16, w: &[i8]) {
-    for (&x, wr) in row.iter().zip(w.chunks_exact(CONV_NR)) {
-        // |x + off| <= 384: an i16, so LLVM can multiply with 16-bit lanes (pmaddwd forms).
-        let a = i32::from(i16::from(x).wrapping_add(off));
-        for (s, &wv) in acc.iter_mut().zip(wr) {
-            *s = s.wrapping_add(a.wrapping_mul(i32::from(i16::from(wv))));
+fn mac_row(acc: &mut [i32; CONV_NR], row: &[i8], off: i16, groups: &[i8]) {
+    for (x, g) in row.chunks(4).zip(groups.chunks_exact(GROUP)) {
+        // Padding channels have zero weights, so their input value is irrelevant.
+        let mut a = [0i32; 4];
+        for (d, &s) in a.iter_mut().zip(x) {
+            // |x + off| <= 384: an i16, so LLVM can multiply with 16-bit lanes.
+            *d = i32::from(i16::from(s).wrapping_add(off));
+        }
+        for (s, w4) in acc.iter_mut().zip(g.chunks_exact(4)) {
+            for (&at, &wt) in a.iter().zip(w4) {
+                *s = s.wrapping_add(at.wrapping_mul(i32::from(i16::from(wt))));
+            }
         }
     }
+}
+
+/// The weight sums stored at the end of a block.
+#[cfg(feature = "simd")]
+#[inline(always)]
+fn block_sums(block: &[i8]) -> [i32; CONV_NR] {
+    let mut out = [0i32; CONV_NR];
+    let sums = block.get(block.len().saturating_sub(WSUM)..).unwrap_or(&[]);
+    for (o, b) in out.iter_mut().zip(sums.chunks_exact(4)) {
+        if let [b0, b1, b2, b3] = *b {
+            *o = i32::from_le_bytes([b0 as u8, b1 as u8, b2 as u8, b3 as u8]);
+        }
+    }
+    out
 }
 
 /// Tile driver shared by all convolutions: `rows(o, j)` gives the input row of output `o`
@@ -100,19 +150,46 @@ where
     E: FnMut(usize, usize, &[i32; CONV_NR]),
 {
     // validate_conv keeps `off` in INPUT_OFFSET_RANGE, which fits i16.
-    let off = i16::try_from(off).unwrap_or(0);
-    let per_j = d.c_in * CONV_NR;
-    let per_cb = d.k * per_j;
+    let off16 = i16::try_from(off).unwrap_or(0);
+    let blen = packed_block_len(d.c_in);
+    let glen = blen - WSUM;
+    let per_cb = d.k * blen;
     let n_cb = d.c_out.div_ceil(CONV_NR);
+    #[cfg(feature = "simd")]
+    let use_simd = trav_kernels_simd::VNNI;
+    #[cfg(not(feature = "simd"))]
+    let use_simd = false;
     let mut o0 = 0;
     while o0 < d.n_out {
         let o1 = d.n_out.min(o0 + TILE_O);
         for (cb, wcb) in packed.chunks_exact(per_cb).take(n_cb).enumerate() {
             for o in o0..o1 {
                 let mut acc = [0i32; CONV_NR];
-                for (j, wj) in wcb.chunks_exact(per_j).enumerate() {
-                    if let Some(row) = rows(o, j) {
-                        mac_row(&mut acc, row, off, wj);
+                if use_simd {
+                    #[cfg(feature = "simd")]
+                    {
+                        // Σ (x + 128) w over present neighbours, then the offset correction
+                        // (off - 128) Σ_{present j} wsum[j] (exact, wrapping: the entry
+                        // bound proves the true sum fits i32).
+                        let mut wsum = [0i32; CONV_NR];
+                        for (j, block) in wcb.chunks_exact(blen).enumerate() {
+                            if let (Some(row), Some(groups)) = (rows(o, j), block.get(..glen)) {
+                                trav_kernels_simd::dot_u8s8(&mut acc, row, groups);
+                                for (s, w) in wsum.iter_mut().zip(block_sums(block)) {
+                                    *s = s.wrapping_add(w);
+                                }
+                            }
+                        }
+                        let corr = off - 128;
+                        for (a, w) in acc.iter_mut().zip(wsum) {
+                            *a = a.wrapping_add(corr.wrapping_mul(w));
+                        }
+                    }
+                } else {
+                    for (j, block) in wcb.chunks_exact(blen).enumerate() {
+                        if let Some(row) = rows(o, j) {
+                            mac_row(&mut acc, row, off16, block.get(..glen).unwrap_or(&[]));
+                        }
                     }
                 }
                 epi(o, cb, &acc);

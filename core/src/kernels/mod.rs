@@ -27,7 +27,8 @@ pub mod reference;
 mod tests;
 
 pub use conv::{
-    CONV_NR, conv1x1_s8, conv1x1_s8_s32, pack_conv_weights, packed_conv_len, sparse_conv_s8,
+    CONV_NR, conv1x1_s8, conv1x1_s8_s32, pack_conv_weights, packed_block_len, packed_conv_len,
+    sparse_conv_s8,
 };
 pub use pointwise::{
     AddParams, ConcatParams, add_s8, build_sigmoid_lut, concat_channels_s8, prob_threshold_u8,

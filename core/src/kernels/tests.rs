@@ -807,16 +807,40 @@ fn errors_are_reported_not_panics() {
 
 #[test]
 fn pack_layout_is_panel_major() {
-    // k = 2, c_in = 1, c_out = 17: two panels of 16
+    // k = 2, c_in = 1, c_out = 17: two panels of 16, blocks of 64 weight + 64 sum bytes
     let w: Vec<i8> = (0..34).map(|i| i as i8).collect();
     let mut p = vec![SENTINEL; packed_conv_len(2, 1, 17)];
-    assert_eq!(p.len(), 2 * 2 * 16);
+    assert_eq!(packed_block_len(1), 128);
+    assert_eq!(p.len(), 2 * 2 * 128);
     pack_conv_weights(2, 1, 17, &w, &mut p).unwrap();
-    assert_eq!(&p[..16], &w[..16]); // panel 0, j 0
-    assert_eq!(&p[16..32], &w[17..33]); // panel 0, j 1
-    assert_eq!(p[32], 16); // panel 1, j 0, co 16
-    assert!(p[33..48].iter().all(|&x| x == 0));
-    assert_eq!(p[48], 33); // panel 1, j 1, co 16
+    let sum_at = |off: usize, c: usize| {
+        let b = &p[off + 64 + 4 * c..off + 68 + 4 * c];
+        i32::from_le_bytes([b[0] as u8, b[1] as u8, b[2] as u8, b[3] as u8])
+    };
+    for c in 0..16 {
+        assert_eq!(p[4 * c], w[c]); // panel 0, j 0: [group][co][ci % 4]
+        assert_eq!(&p[4 * c + 1..4 * c + 4], &[0, 0, 0]); // ci padding
+        assert_eq!(p[128 + 4 * c], w[17 + c]); // panel 0, j 1
+        assert_eq!(sum_at(0, c), i32::from(w[c]));
+        assert_eq!(sum_at(128, c), i32::from(w[17 + c]));
+    }
+    assert_eq!(p[256], 16); // panel 1, j 0, co 16
+    assert!(p[257..320].iter().all(|&x| x == 0)); // co 17.. padding
+    assert_eq!(p[384], 33); // panel 1, j 1, co 16
+    assert_eq!(sum_at(384, 0), 33);
+    assert_eq!(sum_at(384, 1), 0);
+    // sums over several input channels
+    let w: Vec<i8> = vec![-128; 3 * 5 * 2];
+    let mut p = vec![0; packed_conv_len(3, 5, 2)];
+    pack_conv_weights(3, 5, 2, &w, &mut p).unwrap();
+    let blen = packed_block_len(5);
+    for j in 0..3 {
+        let b = &p[j * blen + blen - 64..j * blen + blen - 60];
+        assert_eq!(
+            i32::from_le_bytes([b[0] as u8, b[1] as u8, b[2] as u8, b[3] as u8]),
+            -640
+        );
+    }
 }
 
 #[test]

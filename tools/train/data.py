@@ -1,0 +1,108 @@
+"""Training data: scans in the SemanticKITTI layout, features from the Rust preprocessing
+(`trav features`), labels mapped to traversable / not / ignored by the repo's label maps
+(data/labels/<dataset>.toml), and augmentations that leave the features valid.
+
+The features (n_z, Z) are computed once per scan by the same Rust code the robot runs, so
+training and deployment see the same inputs. Every augmentation here acts on coordinates
+only: rotation about z and mirroring leave n_z and Z unchanged exactly, uniform scaling
+leaves both unchanged (Z is min-max normalised, n_z is a unit normal's z), and point dropout
+and small jitter perturb them negligibly.
+"""
+
+import glob
+import os
+import subprocess
+import tomllib
+
+import numpy as np
+
+REPO = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+CACHE = os.path.join(REPO, "target", "train-cache")
+
+
+def trav_bin():
+    b = os.environ.get("TRAV_BIN") or os.path.join(REPO, "target", "release", "trav")
+    if not os.path.exists(b):
+        subprocess.run(["cargo", "build", "--release", "-p", "trav-host", "--bin", "trav"],
+                       cwd=REPO, check=True)
+    return b
+
+
+def label_map(dataset):
+    """raw semantic id -> 1 traversable, 0 not, -1 ignored (ids absent from the file too)."""
+    files = {"semantickitti": "semantic-kitti", "kitti": "semantic-kitti", "rellis": "rellis3d"}
+    path = os.path.join(REPO, "data", "labels", f"{files.get(dataset, dataset)}.toml")
+    with open(path, "rb") as f:
+        doc = tomllib.load(f)
+    lut = np.full(1 << 16, -1, dtype=np.int8)
+    for k, v in doc["labels"].items():
+        lut[int(k)] = {"traversable": 1, "not_traversable": 0, "ignored": -1}[v["class"]]
+    return lut
+
+
+def find_scans(root, dataset, sequences=None):
+    """(scan .bin, .label) pairs in the SemanticKITTI layout (sequences/NN/velodyne,
+    labels) or RELLIS-3D's (NN/os1_cloud_node_kitti_bin, os1_cloud_node_semantickitti_label_id)."""
+    out = []
+    pats = [("sequences/*/velodyne/*.bin", "velodyne", "labels"),
+            ("*/os1_cloud_node_kitti_bin/*.bin", "os1_cloud_node_kitti_bin",
+             "os1_cloud_node_semantickitti_label_id")]
+    for pat, vel, lab in pats:
+        for b in sorted(glob.glob(os.path.join(root, pat))):
+            seq = b.split(os.sep)[-3]
+            if sequences and seq not in sequences:
+                continue
+            lbl = b.replace(os.sep + vel + os.sep, os.sep + lab + os.sep)[:-4] + ".label"
+            if os.path.exists(lbl):
+                out.append((b, lbl, dataset))
+    return out
+
+
+def features(scan, crop=45.0):
+    """N_input x 2 float32 features from `trav features` (NaN rows = dropped), cached."""
+    os.makedirs(CACHE, exist_ok=True)
+    st = os.stat(scan)
+    key = f"{os.path.abspath(scan)}:{st.st_size}:{int(st.st_mtime)}:{crop}".encode()
+    import hashlib
+    out = os.path.join(CACHE, hashlib.sha256(key).hexdigest()[:20] + ".npy")
+    if not os.path.exists(out):
+        subprocess.run([trav_bin(), "features", scan, "--out", out, "--crop", str(crop)],
+                       check=True, stdout=subprocess.DEVNULL)
+    return np.load(out)
+
+
+class Scan:
+    """One labelled scan, kept points only: xyz (float32), feats (float32), target (int8:
+    1 traversable, 0 not, -1 ignored)."""
+
+    def __init__(self, scan, label, dataset):
+        raw = np.fromfile(scan, dtype="<f4").reshape(-1, 4)
+        f = features(scan)
+        keep = ~np.isnan(f[:, 0])
+        lab = np.fromfile(label, dtype="<u4") & 0xFFFF
+        assert lab.shape[0] == raw.shape[0], (scan, label)
+        self.name = os.path.relpath(scan, REPO)
+        self.dataset = dataset
+        self.xyz = raw[keep, :3].copy()
+        self.feats = f[keep].astype(np.float32)
+        self.target = label_map(dataset)[lab[keep]]
+
+
+def augment(xyz, feats, target, rng, dropout=0.1, jitter=0.01, scale=(0.95, 1.05), box=0.0):
+    """Rotation about z, mirroring in x/y, uniform scaling, point dropout, jitter, and
+    (box > 0) a random box x box metre window around a random kept point, which keeps
+    CPU training affordable without changing what the network sees per voxel."""
+    a = rng.uniform(0, 2 * np.pi)
+    c, s = np.cos(a), np.sin(a)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    if rng.random() < 0.5:
+        R = R @ np.diag([-1, 1, 1])
+    if rng.random() < 0.5:
+        R = R @ np.diag([1, -1, 1])
+    p = xyz.astype(np.float64) @ R.T * rng.uniform(*scale)
+    p += rng.normal(0, jitter, p.shape)
+    keep = rng.random(p.shape[0]) >= rng.uniform(0, dropout)
+    if box > 0:
+        c = p[rng.integers(0, p.shape[0])]
+        keep &= (np.abs(p[:, 0] - c[0]) < box / 2) & (np.abs(p[:, 1] - c[1]) < box / 2)
+    return p[keep], feats[keep], target[keep]

@@ -1,0 +1,132 @@
+"""Tests of the training tool (run: .venv-ref/bin/python -m pytest tools/train -q).
+
+Not part of the Rust CI: they need PyTorch. They check that the pure-PyTorch sparse
+backend has MinkowskiEngine's semantics (against the committed MinkowskiEngine golden
+fixtures, which the Rust float path is checked against too), that a few training
+iterations on a tiny real subset make the loss fall, and that the exported model loads
+with MinkowskiEngine's keys.
+"""
+
+import json
+import os
+import sys
+import tempfile
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import data  # noqa: E402
+import sparse_torch as st  # noqa: E402
+import train  # noqa: E402
+
+FIX = os.path.join(data.REPO, "tests", "fixtures", "minkowski")
+
+
+def _load_state(fixture):
+    """Full state dict of a golden fixture: model.pth, or BN + bias and PRNG kernels."""
+    d = os.path.join(FIX, fixture)
+    meta = json.load(open(os.path.join(d, "meta.json")))
+    if os.path.exists(os.path.join(d, "model.pth")):
+        return meta, torch.load(os.path.join(d, "model.pth"), weights_only=True)
+    sys.path.insert(0, os.path.join(data.REPO, "tools", "reference"))
+    import synthetic_weights as sw
+    from safetensors.torch import load_file
+    sd = dict(load_file(os.path.join(d, "bn_and_bias.safetensors")))
+    net = st.MinkUNet(2, 1, meta["layers"], meta["planes"], meta["init_dim"])
+    for k, v in net.state_dict().items():
+        if k.endswith(".kernel"):
+            sd[k] = torch.from_numpy(sw.kernel(k, tuple(v.shape), meta.get("gain", sw.GAIN)))
+    return meta, sd
+
+
+def _check_fixture(fixture):
+    meta, sd = _load_state(fixture)
+    d = os.path.join(FIX, fixture)
+    net = st.MinkUNet(2, 1, meta["layers"], meta["planes"], meta["init_dim"])
+    missing, unexpected = net.load_state_dict(sd, strict=False)
+    assert not missing and all(k.endswith("num_batches_tracked") for k in unexpected)
+    net.eval()
+    coords = torch.from_numpy(np.load(os.path.join(d, "voxel_coords.npy")).astype(np.int64))
+    feats = torch.from_numpy(np.load(os.path.join(d, "voxel_features.npy")))
+    with torch.no_grad():
+        logits = net(torch.zeros(coords.shape[0], dtype=torch.int64), coords, feats)[:, 0].numpy()
+    ref = np.load(os.path.join(d, "voxel_logits.npy")).reshape(-1)
+    err = np.abs(torch.sigmoid(torch.from_numpy(logits)).numpy() - 1 / (1 + np.exp(-ref)))
+    assert err.max() < 1e-4, (fixture, err.max())
+
+
+def test_pure_torch_backend_matches_minkowski_narrow():
+    _check_fixture("narrow_os1_64_v0.2")
+
+
+def test_pure_torch_backend_matches_minkowski_34c():
+    _check_fixture("minkunet34c_kitti_crop_v0.2")
+
+
+def test_quantize_matches_minkowski_voxels():
+    d = os.path.join(FIX, "narrow_os1_64_v0.05")
+    meta = json.load(open(os.path.join(d, "meta.json")))
+    pts = np.load(os.path.join(d, "points.npy"))
+    _, c, inv = st.quantize(pts, meta["voxel_size"])
+    ref = np.load(os.path.join(d, "voxel_coords.npy"))
+    assert sorted(map(tuple, c.numpy().tolist())) == sorted(map(tuple, ref.tolist()))
+    f = st.average(np.load(os.path.join(d, "features.npy")), inv, c.shape[0]).numpy()
+    ref_f = np.load(os.path.join(d, "voxel_features.npy"))
+    order = {tuple(v): i for i, v in enumerate(ref.tolist())}
+    idx = np.array([order[tuple(v)] for v in c.numpy().tolist()])
+    assert np.abs(f - ref_f[idx]).max() < 1e-6
+
+
+def _tiny_scan():
+    """A real labelled KITTI crop with the Open3D golden features (no Rust build needed)."""
+    raw = np.fromfile(os.path.join(data.REPO, "data/semantickitti/sequences/00/velodyne/000000.bin"), "<f4").reshape(-1, 4)
+    lab = np.fromfile(os.path.join(data.REPO, "data/semantickitti/sequences/00/labels/000000.label"), "<u4") & 0xFFFF
+    f = np.load(os.path.join(data.REPO, "tests/fixtures/open3d/kitti00_000000/features.npy"))
+    keep = ~np.isnan(f[:, 0]) & (np.abs(raw[:, 0]) < 8) & (np.abs(raw[:, 1]) < 8)
+    s = data.Scan.__new__(data.Scan)
+    s.name, s.dataset = "kitti00_000000_crop", "semantickitti"
+    s.xyz, s.feats = raw[keep, :3], f[keep]
+    s.target = data.label_map("semantickitti")[lab[keep]]
+    return s
+
+
+def test_a_few_iterations_make_the_loss_fall():
+    torch.manual_seed(0)
+    s = _tiny_scan()
+    m = train.Model("MinkUNet14A", "torch", 0.2)
+    opt = torch.optim.SGD(m.net.parameters(), lr=0.01, momentum=0.9)
+    lossf = torch.nn.BCEWithLogitsLoss()
+    valid = torch.from_numpy(s.target >= 0)
+    t = torch.from_numpy(s.target.astype(np.float32))[valid]
+    losses = []
+    for _ in range(8):
+        m.net.train()
+        loss = lossf(m.point_logits([(s.xyz.astype(np.float64), s.feats)])[valid], t)
+        opt.zero_grad(); loss.backward(); opt.step()
+        losses.append(float(loss))
+    assert losses[-1] < 0.7 * losses[0], losses
+
+
+def test_export_writes_minkowski_keys_and_a_card():
+    m = train.Model("MinkUNet14A", "torch", 0.2)
+    with tempfile.TemporaryDirectory() as tmp:
+        base = os.path.join(tmp, "m")
+        train.export(m, base, {"architecture": "MinkUNet14A", "threshold": 0.5})
+        from safetensors.torch import load_file
+        sd = load_file(base + ".safetensors")
+        assert "conv0p1s1.kernel" in sd and "block1.0.norm1.bn.running_var" in sd and "final.bias" in sd
+        assert sd["conv0p1s1.kernel"].dtype == torch.float16
+        assert tuple(sd["conv0p1s1.kernel"].shape) == (125, 2, 32)
+        card = json.load(open(base + ".json"))
+        assert len(card["sha256"]) == 64
+
+
+def test_pr_curve_and_threshold():
+    prob = np.array([0.9, 0.8, 0.7, 0.6, 0.2, 0.1])
+    target = np.array([1, 1, 0, 1, 0, 0])
+    p, r, thr = train.pr_curve(prob, target)
+    assert np.allclose(p, [1, 1, 2 / 3, 3 / 4, 3 / 5, 1 / 2]) and np.allclose(r, [1 / 3, 2 / 3, 2 / 3, 1, 1, 1])
+    t, f1 = train.best_threshold(prob, target)
+    assert t == 0.6 and abs(f1 - 2 * 0.75 / 1.75) < 1e-12

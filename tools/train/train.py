@@ -1,0 +1,256 @@
+"""Train a MinkUNet traversability model by the paper's recipe and export it for trav.
+
+Recipe (REFERENCE.md section 4): per-point binary cross-entropy after slicing the voxel
+outputs back to points, SGD with learning rate 0.01, batch 4, the F1-optimal threshold per
+validation scan averaged over scans, model selection on validation F1 (the paper; the code
+used mean precision). Augmentations: rotation about z, mirroring, scaling, point dropout,
+jitter (data.py). Backends: `torch` (pure PyTorch sparse conv, sparse_torch.py, runs
+anywhere) and `me` (MinkowskiEngine, when installed).
+
+Outputs in --out: `last.pt` (resumable: model, optimiser, epoch, RNG, history), `best.pt`,
+and on --export: `<name>.safetensors` (MinkowskiEngine key names, f16 storage) plus
+`<name>.json`, the model card trav reads.
+
+  python tools/train/train.py --train-root data/semantickitti:semantickitti \
+      --train-root data/rellis3d:rellis3d --val-scan data/semantickitti/sequences/00/velodyne/000002.bin \
+      --voxel 0.2 --epochs 100 --out runs/v0.2 --export models/minkunet34c_v0.2
+"""
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import data  # noqa: E402
+import sparse_torch as st  # noqa: E402
+
+ARCHS = {
+    "MinkUNet34C": ((2, 3, 4, 6, 2, 2, 2, 2), (32, 64, 128, 256, 256, 128, 96, 96), 32),
+    "MinkUNet18A": ((2,) * 8, (32, 64, 128, 256, 128, 128, 96, 96), 32),
+    "MinkUNet14A": ((1,) * 8, (32, 64, 128, 256, 128, 128, 96, 96), 32),
+}
+
+
+def pr_curve(prob, target):
+    """Precision, recall at every distinct threshold (descending), as sklearn's
+    precision_recall_curve: a point is positive when prob >= threshold."""
+    order = np.argsort(-prob, kind="stable")
+    p, t = prob[order], target[order].astype(np.int64)
+    distinct = np.r_[np.nonzero(np.diff(p))[0], p.size - 1]
+    tp = np.cumsum(t)[distinct]
+    fp = (distinct + 1) - tp
+    precision = tp / np.maximum(tp + fp, 1)
+    recall = tp / max(int(t.sum()), 1)
+    return precision, recall, p[distinct]
+
+
+def best_threshold(prob, target):
+    precision, recall, thr = pr_curve(prob, target)
+    f1 = 2 * precision * recall / np.maximum(precision + recall, 1e-12)
+    i = int(np.argmax(f1))
+    return float(thr[i]), float(f1[i])
+
+
+def metrics(prob, target, thr):
+    pred = prob > thr
+    t = target.astype(bool)
+    tp = int(np.sum(pred & t)); fp = int(np.sum(pred & ~t))
+    fn = int(np.sum(~pred & t)); tn = int(np.sum(~pred & ~t))
+    prec = tp / max(tp + fp, 1); rec = tp / max(tp + fn, 1)
+    f1 = 2 * prec * rec / max(prec + rec, 1e-12)
+    return {"precision": prec, "recall": rec, "f1": f1,
+            "accuracy": (tp + tn) / max(tp + tn + fp + fn, 1),
+            "iou_traversable": tp / max(tp + fp + fn, 1),
+            "miou": 0.5 * (tp / max(tp + fp + fn, 1) + tn / max(tn + fn + fp, 1)),
+            "tp": tp, "fp": fp, "fn": fn, "tn": tn}
+
+
+class Model:
+    """The network and its input pipeline for one backend."""
+
+    def __init__(self, arch, backend, voxel):
+        layers, planes, init = ARCHS[arch]
+        self.backend, self.voxel = backend, voxel
+        if backend == "torch":
+            self.net = st.MinkUNet(2, 1, layers, planes, init)
+        else:
+            sys.path.insert(0, os.path.join(data.REPO, "tools", "reference"))
+            import minkunet
+            self.net = minkunet.MinkUNet(2, 1, layers, planes, init)
+
+    def point_logits(self, samples):
+        """samples: list of (xyz float64 (N,3), feats (N,2)); returns per-point logits, concatenated."""
+        if self.backend == "torch":
+            bs, cs, fs, invs, m0 = [], [], [], [], 0
+            for b, (xyz, f) in enumerate(samples):
+                bi, c, inv = st.quantize(xyz, self.voxel, torch.full((xyz.shape[0],), b))
+                bs.append(bi); cs.append(c); fs.append(st.average(f, inv, c.shape[0]))
+                invs.append(inv + m0); m0 += c.shape[0]
+            logits = self.net(torch.cat(bs), torch.cat(cs), torch.cat(fs))
+            return logits[torch.cat(invs), 0]
+        import MinkowskiEngine as ME
+        coords = [np.asarray(x, dtype=np.float64) / self.voxel for x, _ in samples]
+        bc, bf = ME.utils.sparse_collate(coords, [np.asarray(f, np.float32) for _, f in samples])
+        field = ME.TensorField(bf.float(), coordinates=bc,
+                               quantization_mode=ME.SparseTensorQuantizationMode.UNWEIGHTED_AVERAGE,
+                               minkowski_algorithm=ME.MinkowskiAlgorithm.SPEED_OPTIMIZED)
+        return self.net(field.sparse()).slice(field).F[:, 0]
+
+
+def evaluate(model, scans):
+    model.net.eval()
+    per, thrs = [], []
+    with torch.no_grad():
+        for s in scans:
+            prob = torch.sigmoid(model.point_logits([(s.xyz, s.feats)])).numpy()
+            valid = s.target >= 0
+            thr, _ = best_threshold(prob[valid], s.target[valid])
+            thrs.append(thr)
+            per.append((prob[valid], s.target[valid]))
+    thr = float(np.mean(thrs))
+    ms = [metrics(p, t, thr) for p, t in per]
+    mean = {k: float(np.mean([m[k] for m in ms])) for k in ("precision", "recall", "f1", "accuracy", "iou_traversable", "miou")}
+    return thr, mean, thrs
+
+
+def export(model, path_base, card):
+    from safetensors.torch import save_file
+    sd = {k: v.detach().to(torch.float16).contiguous() for k, v in model.net.state_dict().items()
+          if not k.endswith("num_batches_tracked")}
+    save_file(sd, path_base + ".safetensors", metadata={"format": "pt", "architecture": card["architecture"]})
+    with open(path_base + ".safetensors", "rb") as f:
+        card["sha256"] = hashlib.sha256(f.read()).hexdigest()
+    card["weights"] = os.path.basename(path_base) + ".safetensors"
+    with open(path_base + ".json", "w") as f:
+        json.dump(card, f, indent=2)
+        f.write("\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--train-root", action="append", default=[], help="ROOT:DATASET (SemanticKITTI layout)")
+    ap.add_argument("--val-scan", action="append", default=[], help="scan .bin held out for validation")
+    ap.add_argument("--sequences", default=None, help="comma-separated sequence filter")
+    ap.add_argument("--arch", default="MinkUNet34C", choices=sorted(ARCHS))
+    ap.add_argument("--backend", default="torch", choices=["torch", "me"])
+    ap.add_argument("--voxel", type=float, default=0.2)
+    ap.add_argument("--epochs", type=int, default=100)
+    ap.add_argument("--iters-per-epoch", type=int, default=0, help="0 = one pass over the training scans")
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--lr", type=float, default=0.01)
+    ap.add_argument("--momentum", type=float, default=0.9)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-points", type=int, default=0, help="subsample training scans (0 = all)")
+    ap.add_argument("--box", type=float, default=0.0, help="train on random BOX x BOX m windows (0 = whole scans)")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--export", default=None, help="path base of the exported model")
+    ap.add_argument("--time-budget", type=float, default=0, help="stop after this many seconds (0 = none)")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    rng = np.random.default_rng(a.seed)
+    os.makedirs(a.out, exist_ok=True)
+
+    val_paths = {os.path.abspath(p) for p in a.val_scan}
+    seqs = set(a.sequences.split(",")) if a.sequences else None
+    train_entries, val_entries = [], []
+    for spec in a.train_root:
+        root, ds = spec.rsplit(":", 1)
+        for e in data.find_scans(root, ds, seqs):
+            (val_entries if os.path.abspath(e[0]) in val_paths else train_entries).append(e)
+    if not train_entries or not val_entries:
+        sys.exit(f"need training and validation scans (train {len(train_entries)}, val {len(val_entries)})")
+    train = [data.Scan(*e) for e in train_entries]
+    val = [data.Scan(*e) for e in val_entries]
+    print(f"train: {[s.name for s in train]}\nval: {[s.name for s in val]}", flush=True)
+
+    model = Model(a.arch, a.backend, a.voxel)
+    opt = torch.optim.SGD(model.net.parameters(), lr=a.lr, momentum=a.momentum)
+    lossf = torch.nn.BCEWithLogitsLoss()
+    state = {"epoch": 0, "history": [], "best_f1": -1.0, "elapsed": 0.0}
+    last = os.path.join(a.out, "last.pt")
+    if os.path.exists(last):
+        ck = torch.load(last, weights_only=False)
+        model.net.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"])
+        state = ck["state"]; rng = ck["rng"]
+        print(f"resumed at epoch {state['epoch']}", flush=True)
+
+    from tqdm import tqdm
+    iters = a.iters_per_epoch or max(1, len(train) // a.batch + (len(train) % a.batch > 0))
+    t_start = time.time() - state["elapsed"]
+    for epoch in range(state["epoch"], a.epochs):
+        model.net.train()
+        bar = tqdm(range(iters), desc=f"epoch {epoch + 1}/{a.epochs}", unit="it", file=sys.stdout)
+        t_epoch = time.time()
+        for _ in bar:
+            t_it = time.time()
+            batch = []
+            for i in rng.integers(0, len(train), a.batch):
+                s = train[int(i)]
+                xyz, f, t = data.augment(s.xyz, s.feats, s.target, rng, box=a.box)
+                if a.max_points and xyz.shape[0] > a.max_points:
+                    sel = rng.choice(xyz.shape[0], a.max_points, replace=False)
+                    xyz, f, t = xyz[sel], f[sel], t[sel]
+                batch.append((xyz, f, t))
+            logits = model.point_logits([(x, f) for x, f, _ in batch])
+            target = torch.from_numpy(np.concatenate([t for *_, t in batch]).astype(np.float32))
+            valid = target >= 0
+            loss = lossf(logits[valid], target[valid])
+            opt.zero_grad(); loss.backward(); opt.step()
+            dt = time.time() - t_it
+            state["history"].append({"epoch": epoch, "loss": float(loss), "iter_s": dt})
+            bar.set_postfix(loss=f"{float(loss):.4f}", it_s=f"{dt:.1f}")
+        thr, m, thrs = evaluate(model, val)
+        state["epoch"] = epoch + 1
+        state["elapsed"] = time.time() - t_start
+        ep_s = time.time() - t_epoch
+        left = (a.epochs - epoch - 1) * ep_s
+        print(f"epoch {epoch + 1}: val F1 {m['f1']:.4f} P {m['precision']:.4f} R {m['recall']:.4f} "
+              f"thr {thr:.3f} ({ep_s:.0f} s/epoch, ~{left / 60:.0f} min left)", flush=True)
+        state["history"].append({"epoch": epoch, "val": m, "threshold": thr, "epoch_s": ep_s})
+        if m["f1"] > state["best_f1"]:
+            state["best_f1"] = m["f1"]
+            state["best"] = {"epoch": epoch + 1, "threshold": thr, "per_scan_thresholds": thrs, "val": m}
+            torch.save({"model": model.net.state_dict(), "state": state}, os.path.join(a.out, "best.pt"))
+        torch.save({"model": model.net.state_dict(), "opt": opt.state_dict(), "state": state, "rng": rng}, last)
+        if a.time_budget and time.time() - t_start > a.time_budget:
+            print("time budget reached", flush=True)
+            break
+
+    if a.export:
+        best = torch.load(os.path.join(a.out, "best.pt"), weights_only=False)
+        model.net.load_state_dict(best["model"])
+        b = best["state"]["best"]
+        layers, planes, init = ARCHS[a.arch]
+        its = [h["iter_s"] for h in state["history"] if "iter_s" in h]
+        card = {
+            "architecture": a.arch, "layers": list(layers), "planes": list(planes), "init_dim": init,
+            "in_channels": 2, "out_channels": 1,
+            "voxel_size": a.voxel, "threshold": round(b["threshold"], 6),
+            "preprocessing": {"crop_radius_m": 45.0, "cell_size_m": 0.03, "normal_radius_m": 0.15,
+                              "normal_max_nn": 40, "features": ["n_z", "Z"]},
+            "training_data": [s.name for s in train],
+            "validation_data": [s.name for s in val],
+            "validation": {**b["val"], "epoch": b["epoch"], "per_scan_thresholds": b["per_scan_thresholds"],
+                           "protocol": "per-scan metrics averaged over validation scans at the mean of the per-scan F1-optimal thresholds"},
+            "training": {"backend": a.backend, "optimizer": "SGD", "lr": a.lr, "momentum": a.momentum,
+                         "batch": a.batch, "epochs_run": state["epoch"], "iters_per_epoch": iters,
+                         "seed": a.seed, "threads": a.threads, "max_points": a.max_points, "box_m": a.box,
+                         "median_iter_s": float(np.median(its)) if its else None,
+                         "augmentations": ["rotation_z", "mirror_xy", "scale_0.95_1.05", "dropout_0.1", "jitter_0.01m"],
+                         "loss": "BCEWithLogits per point after slicing"},
+            "storage": "float16 safetensors, MinkowskiEngine state-dict keys",
+        }
+        export(model, a.export, card)
+        print(f"exported {a.export}.safetensors and {a.export}.json (val F1 {b['val']['f1']:.4f})")
+
+
+if __name__ == "__main__":
+    main()

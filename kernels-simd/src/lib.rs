@@ -125,10 +125,7 @@ mod x86 {
         let mut xs = row.chunks(4);
         let mut ws = panel.chunks_exact(GROUP);
         // Four independent accumulation chains hide vpdpbusd's latency.
-        loop {
-            let (Some(x), Some(w)) = (xs.next(), ws.next()) else {
-                break;
-            };
+        while let (Some(x), Some(w)) = (xs.next(), ws.next()) {
             v0 = step(v0, x, w);
             let (Some(x), Some(w)) = (xs.next(), ws.next()) else {
                 break;

@@ -107,8 +107,10 @@ pub const fn rounding_divide_by_pot(x: i32, exponent: u8) -> i32 {
 /// ```
 /// use trav_core::quant::{quantize_multiplier, requantize, Requant};
 /// let half = quantize_multiplier(0.5);
-/// assert_eq!(requantize(7, half), 4); // 3.5 -> 4 (away from zero)
-/// assert_eq!(requantize(-7, half), -4);
+/// assert_eq!(requantize(7, half), 4); // 3.5 -> 4
+/// assert_eq!(requantize(-7, half), -3); // -3.5 -> -3: SRDHM ties go towards +inf
+/// let quarter = quantize_multiplier(0.25); // (2^30, -1): the tie is in the divide
+/// assert_eq!(requantize(-6, quarter), -2); // -6 * 0.5 = -3, -3 / 2 = -1.5 -> -2 (away)
 /// assert_eq!(requantize(1234, Requant::IDENTITY), 1234);
 /// ```
 #[inline(always)]

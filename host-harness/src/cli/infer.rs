@@ -1,16 +1,158 @@
-//! `trav infer` (being written).
+//! `trav infer`: per-point traversability of a scan with the float reference network.
+//!
+//! Scan -> `trav_core::preprocess` features -> `trav_core::voxel` voxels -> float MinkUNet
+//! (`crate::reference`) -> per-point probabilities (NaN for dropped points) as an `N_input`
+//! float32 `.npy`, a PLY coloured by label, and a one-line summary. This module wires stages
+//! together; it computes nothing itself.
+
+use crate::cli::features::{PreprocessArgs, preprocess, read_points};
+use crate::io::{PlyColumn, npy, write_ply};
+use crate::reference::{FloatModel, Geometry, macs, slice_to_points, voxelize_owned};
+use anyhow::{Context, Result, anyhow, bail};
+use std::path::PathBuf;
+use std::time::Instant;
+use trav_core::model::MinkUNetConfig;
+
+/// Label written for a traversable point.
+pub const LABEL_TRAVERSABLE: u8 = 1;
+/// Label written for a non-traversable point.
+pub const LABEL_NOT_TRAVERSABLE: u8 = 0;
+/// Label written for a point dropped by preprocessing (no prediction).
+pub const LABEL_DROPPED: u8 = 255;
+
+const GREEN: [u8; 3] = [0, 200, 0];
+const PURPLE: [u8; 3] = [128, 0, 160];
+const GREY: [u8; 3] = [128, 128, 128];
 
 /// Arguments of `trav infer`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Scan file.
-    pub scan: std::path::PathBuf,
+    /// Scan file (`.bin` KITTI / RELLIS-3D, `.ply`, `.pcd`).
+    pub scan: PathBuf,
+    /// Checkpoint: `.pth` (MinkowskiEngine `state_dict`) or `.safetensors`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Architecture name (`MinkUNet34C`, `MinkUNet14A`, ...); detected from the keys if absent.
+    #[arg(long)]
+    pub arch: Option<String>,
+    /// Engine: only `float` (the reference network) for now.
+    #[arg(long, default_value = "float")]
+    pub engine: String,
+    /// Voxel size, metres (the model was trained at one: 0.05, 0.1, 0.2, 0.35 or 0.5).
+    #[arg(long, default_value_t = 0.1)]
+    pub voxel: f64,
+    /// Probability at or above which a point is traversable.
+    #[arg(long, default_value_t = 0.5)]
+    pub threshold: f32,
+    /// Output prefix: writes `OUT.npy` (probabilities) and `OUT.ply` (labels); a path ending
+    /// in `.npy` names the `.npy` and the PLY goes beside it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Preprocessing options.
+    #[command(flatten)]
+    pub pre: PreprocessArgs,
 }
 
 /// Runs `trav infer`.
 ///
 /// # Errors
-/// Not implemented yet.
-pub fn run(_args: &Args) -> anyhow::Result<()> {
-    anyhow::bail!("`trav infer` is not implemented yet")
+/// Unknown engine or architecture, unreadable scan or checkpoint, a checkpoint that does not
+/// fit the architecture, preprocessing or voxelisation errors, unwritable outputs.
+pub fn run(args: &Args) -> Result<()> {
+    if args.engine != "float" {
+        bail!(
+            "engine `{}` is not available; use `--engine float`",
+            args.engine
+        );
+    }
+    if !(args.voxel.is_finite() && args.voxel > 0.0) {
+        bail!("--voxel must be a positive number of metres");
+    }
+    let ck = trav_weights_gen::load(&args.model)?;
+    let config = match &args.arch {
+        Some(name) => {
+            MinkUNetConfig::by_name(name).ok_or_else(|| anyhow!("unknown architecture `{name}`"))?
+        }
+        None => {
+            trav_weights_gen::detect_architecture(&ck)
+                .ok_or_else(|| {
+                    anyhow!("cannot detect the architecture of {}", args.model.display())
+                })?
+                .1
+        }
+    };
+    let model = FloatModel::from_checkpoint(config, &ck)?;
+
+    let points = read_points(&args.scan)?;
+    let t0 = Instant::now();
+    let pre_cfg = args.pre.config();
+    let (features, stats, _) = preprocess(&points, &pre_cfg)?;
+    let vox = voxelize_owned(&points, &features, args.voxel)?;
+    let geom = Geometry::build(&vox.coords)?;
+    let out = model.forward(&geom, &vox.feature_matrix(), false)?;
+    let probs = slice_to_points(&out.probs, &vox.point_to_voxel);
+    let dt = t0.elapsed();
+
+    let (npy_path, ply_path) = if args.out.extension().is_some_and(|e| e == "npy") {
+        (args.out.clone(), args.out.with_extension("ply"))
+    } else {
+        let s = args.out.as_os_str().to_owned();
+        let mut a = s.clone();
+        a.push(".npy");
+        let mut b = s;
+        b.push(".ply");
+        (PathBuf::from(a), PathBuf::from(b))
+    };
+    npy::write_f32(&npy_path, &[probs.len()], &probs)
+        .with_context(|| format!("writing {}", npy_path.display()))?;
+    let labels: Vec<u8> = probs
+        .iter()
+        .map(|&p| {
+            if p.is_nan() {
+                LABEL_DROPPED
+            } else if p >= args.threshold {
+                LABEL_TRAVERSABLE
+            } else {
+                LABEL_NOT_TRAVERSABLE
+            }
+        })
+        .collect();
+    let colors: Vec<[u8; 3]> = labels
+        .iter()
+        .map(|&l| match l {
+            LABEL_TRAVERSABLE => GREEN,
+            LABEL_NOT_TRAVERSABLE => PURPLE,
+            _ => GREY,
+        })
+        .collect();
+    write_ply(
+        &ply_path,
+        &points,
+        &colors,
+        &[("label", PlyColumn::U8(&labels))],
+    )?;
+    let kept = labels.iter().filter(|&&l| l != LABEL_DROPPED).count();
+    let trav = labels.iter().filter(|&&l| l == LABEL_TRAVERSABLE).count();
+    let share = if kept > 0 {
+        100.0 * trav as f64 / kept as f64
+    } else {
+        0.0
+    };
+    println!(
+        "{}: {} points ({} kept, {} dropped), {} voxels at {} m, {:.1} % traversable (p >= {}), {:.2} GMACs, {:.0} ms (float {}); wrote {} and {}",
+        args.scan.display(),
+        points.len(),
+        kept,
+        stats.dropped(),
+        vox.coords.len(),
+        args.voxel,
+        share,
+        args.threshold,
+        macs(&config, &geom) as f64 / 1e9,
+        dt.as_secs_f64() * 1e3,
+        config.family_name().unwrap_or("custom"),
+        npy_path.display(),
+        ply_path.display()
+    );
+    Ok(())
 }

@@ -51,7 +51,12 @@ impl Neighbour {
     }
 }
 
-/// Keeps the `cap` smallest neighbours offered (a binary max-heap over borrowed scratch).
+/// Keeps the `cap` smallest neighbours offered.
+///
+/// Neighbours are appended until `cap` are held; the buffer is then turned into a binary
+/// max-heap (worst on top) and later offers replace the top when they are nearer. Most
+/// hybrid neighbourhoods hold fewer than `max_nn` cells, so most queries never pay for the
+/// heap. Written with checked accesses only: no path of this type can panic.
 pub struct Selector<'s> {
     heap: &'s mut [Neighbour],
     len: usize,
@@ -61,7 +66,10 @@ impl<'s> Selector<'s> {
     /// A selector keeping at most `cap` neighbours (fewer if `scratch` is shorter).
     pub fn new(scratch: &'s mut [Neighbour], cap: usize) -> Self {
         let n = cap.min(scratch.len());
-        let (heap, _) = scratch.split_at_mut(n);
+        let heap = match scratch.get_mut(..n) {
+            Some(h) => h,
+            None => &mut [],
+        };
         Self { heap, len: 0 }
     }
 
@@ -83,27 +91,23 @@ impl<'s> Selector<'s> {
         self.len == 0
     }
 
-    /// True when `cap` neighbours are held.
+    /// True when `cap` neighbours are held (the buffer is then a max-heap).
     #[inline]
     pub fn is_full(&self) -> bool {
         self.len >= self.heap.len()
     }
 
-    /// The farthest neighbour held.
+    /// The farthest neighbour held, once full (`None` before).
     #[inline]
     pub fn worst(&self) -> Option<&Neighbour> {
-        if self.len == 0 {
-            None
-        } else {
-            self.heap.first()
-        }
+        if self.len == 0 || !self.is_full() { None } else { self.heap.first() }
     }
 
     /// True when `n` would be kept.
     #[inline]
     pub fn accepts(&self, n: &Neighbour) -> bool {
         if !self.is_full() {
-            return !self.heap.is_empty();
+            return true;
         }
         self.heap.first().is_some_and(|w| n.before(w))
     }
@@ -116,26 +120,19 @@ impl<'s> Selector<'s> {
                 *slot = n;
             }
             self.len += 1;
-            self.sift_up(self.len - 1);
+            if self.len == self.heap.len() {
+                // Heapify bottom-up.
+                let mut i = self.len / 2;
+                while i > 0 {
+                    i -= 1;
+                    self.sift_down(i);
+                }
+            }
         } else if let Some(root) = self.heap.first_mut() {
             if n.before(root) {
                 *root = n;
                 self.sift_down(0);
             }
-        }
-    }
-
-    fn sift_up(&mut self, mut i: usize) {
-        while i > 0 {
-            let parent = (i - 1) / 2;
-            let (Some(&c), Some(&p)) = (self.heap.get(i), self.heap.get(parent)) else {
-                return;
-            };
-            if !p.before(&c) {
-                return;
-            }
-            self.heap.swap(i, parent); // both indices were just read: in bounds
-            i = parent;
         }
     }
 
@@ -162,17 +159,45 @@ impl<'s> Selector<'s> {
             if !cur.before(&big_v) {
                 return;
             }
-            self.heap.swap(i, big); // both indices were just read: in bounds
+            // Both indices were just read; `get_mut` keeps the accesses panic-free.
+            if let Some(x) = self.heap.get_mut(i) {
+                *x = big_v;
+            }
+            if let Some(x) = self.heap.get_mut(big) {
+                *x = cur;
+            }
             i = big;
         }
     }
 
-    /// The neighbours held, nearest first (ties by cell index).
+    /// The neighbours held, nearest first (ties by cell index); forgets them.
     pub fn sorted(&mut self) -> &[Neighbour] {
+        // Insertion sort (at most a few hundred entries, usually a few dozen). `slice::sort*`
+        // keeps a panic path for inconsistent comparators that the optimiser cannot remove;
+        // `before` is a strict total order on distinct neighbours.
         let len = self.len.min(self.heap.len());
-        let (held, _) = self.heap.split_at_mut(len);
-        held.sort_unstable_by(|a, b| a.d2.total_cmp(&b.d2).then(a.cell.cmp(&b.cell)));
-        self.len = 0; // the heap order is gone; `clear` is implied
+        let held = match self.heap.get_mut(..len) {
+            Some(h) => h,
+            None => &mut [],
+        };
+        for i in 1..held.len() {
+            let Some(&x) = held.get(i) else { break };
+            let mut j = i;
+            while j > 0 {
+                let Some(&y) = held.get(j - 1) else { break };
+                if !x.before(&y) {
+                    break;
+                }
+                if let Some(slot) = held.get_mut(j) {
+                    *slot = y;
+                }
+                j -= 1;
+            }
+            if let Some(slot) = held.get_mut(j) {
+                *slot = x;
+            }
+        }
+        self.len = 0;
         held
     }
 }
@@ -278,7 +303,10 @@ impl<'a> BucketGrid<'a> {
             *b_out = b;
         }
         // Counts -> exclusive ends.
-        let (starts, _) = buf.bucket_start.split_at_mut(n_buckets as usize);
+        let starts = buf
+            .bucket_start
+            .get_mut(..n_buckets as usize)
+            .ok_or(Error::ShapeMismatch)?;
         let mut run = 0u32;
         for s in starts.iter_mut() {
             run += *s; // sums to n <= u32::MAX
@@ -297,8 +325,8 @@ impl<'a> BucketGrid<'a> {
             *buf.sorted_cell.get_mut(slot).ok_or(Error::ShapeMismatch)? = c as u32; // c < n32
             *buf.sorted_pos.get_mut(slot).ok_or(Error::ShapeMismatch)? = *p;
         }
-        let (sorted_cell, _) = buf.sorted_cell.split_at_mut(n);
-        let (sorted_pos, _) = buf.sorted_pos.split_at_mut(n);
+        let sorted_cell = buf.sorted_cell.get_mut(..n).ok_or(Error::ShapeMismatch)?;
+        let sorted_pos = buf.sorted_pos.get_mut(..n).ok_or(Error::ShapeMismatch)?;
         Ok(Self {
             table,
             start: starts,

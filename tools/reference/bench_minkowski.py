@@ -91,6 +91,8 @@ def main():
           f"synthetic weights; time = field.sparse() + forward + slice + sigmoid, eval, no_grad, "
           f"median (min) of {a.runs} runs after one warm-up, fresh TensorField per run.\n")
     print(f"Command: `{tr.command_line()}`\n")
+    print(f"Load average (1/5/15 min) at the end: {os.getloadavg()[0]:.1f} / {os.getloadavg()[1]:.1f} / "
+          f"{os.getloadavg()[2]:.1f} on {os.cpu_count()} CPUs (other jobs share this machine).\n")
     hdr = "| voxel m | voxels | GMACs | " + " | ".join(f"{t} thread{'s' if t > 1 else ''} ms" for t in threads) + " |"
     print(hdr)
     print("|---:|---:|---:|" + "---:|" * len(threads))

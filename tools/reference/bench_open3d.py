@@ -89,6 +89,8 @@ def main():
           f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} logical CPUs; median and min of {a.runs} runs after one warm-up.\n")
     print(f"Command: `{tr.command_line()}`\n")
+    print(f"Load average (1/5/15 min) at the end: {os.getloadavg()[0]:.1f} / {os.getloadavg()[1]:.1f} / "
+          f"{os.getloadavg()[2]:.1f} on {os.cpu_count()} CPUs (other jobs share this machine).\n")
     print("| step | median ms | min ms |")
     print("|---|---:|---:|")
     for k in keys:

@@ -24,7 +24,6 @@ SCANS = {
     "kitti00_000002": "data/semantickitti/sequences/00/velodyne/000002.bin",
     "rellis00000_000104": "data/rellis3d/00000/os1_cloud_node_kitti_bin/000104.bin",
     "os1_64_frame0": "data/ouster/os1-64_frame0.bin",
-    "os1_128_frame0": "data/ouster/os1-128_frame0.bin",
 }
 
 CROP_RADIUS = 45.0

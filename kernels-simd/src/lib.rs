@@ -100,18 +100,30 @@ mod x86 {
         _mm512_setzero_si512, _mm512_storeu_si512,
     };
 
-    /// One `vpdpbusd`: `v += u8(x) . w` over one group of 4 inputs.
+    /// One `vpdpbusd`: `v += u8(x) . w` over one group of 4 inputs packed in `u`
+    /// (already flipped to `u8`).
     #[target_feature(enable = "avx512f,avx512vnni")]
     #[inline]
-    fn step(v: __m512i, x: &[i8], w: &[i8]) -> __m512i {
+    fn step(v: __m512i, u: i32, w: &[i8]) -> __m512i {
         if w.len() < GROUP {
             return v;
         }
-        let b = _mm512_set1_epi32(i32::from_le_bytes(quad(x)));
+        let b = _mm512_set1_epi32(u);
         // SAFETY: `w` holds at least GROUP = 64 bytes (checked above); unaligned load.
         let wv = unsafe { _mm512_loadu_si512(w.as_ptr().cast()) };
         _mm512_dpbusd_epi32(v, b, wv)
     }
+
+    /// Four inputs as one little-endian word, flipped to `u8` (`x ^ 0x80` per byte).
+    #[inline(always)]
+    fn word(x: &[i8]) -> i32 {
+        match *x {
+            [a, b, c, d] => i32::from_le_bytes([a as u8, b as u8, c as u8, d as u8]) ^ FLIP,
+            _ => i32::from_le_bytes(quad(x)),
+        }
+    }
+
+    const FLIP: i32 = 0x8080_8080_u32 as i32;
 
     /// Caller guarantees `panel.len() >= ceil(row.len() / 4) * GROUP` (checked in
     /// `super::dot_u8s8`); every load is also bounded by the chunk lengths.
@@ -122,23 +134,34 @@ mod x86 {
         let mut v1 = _mm512_setzero_si512();
         let mut v2 = _mm512_setzero_si512();
         let mut v3 = _mm512_setzero_si512();
-        let mut xs = row.chunks(4);
-        let mut ws = panel.chunks_exact(GROUP);
-        // Four independent accumulation chains hide vpdpbusd's latency.
-        while let (Some(x), Some(w)) = (xs.next(), ws.next()) {
-            v0 = step(v0, x, w);
-            let (Some(x), Some(w)) = (xs.next(), ws.next()) else {
+        // Four groups (16 inputs, 256 weight bytes) per iteration, four independent chains
+        // to hide vpdpbusd's latency; then the remaining groups, then a short tail.
+        let mut xs = row.chunks_exact(16);
+        let mut ws = panel.chunks_exact(4 * GROUP);
+        for (x, w) in xs.by_ref().zip(ws.by_ref()) {
+            let (Some((x0, x1)), Some((w0, w1))) =
+                (x.split_at_checked(8), w.split_at_checked(2 * GROUP))
+            else {
                 break;
             };
-            v1 = step(v1, x, w);
-            let (Some(x), Some(w)) = (xs.next(), ws.next()) else {
+            let (Some((xa, xb)), Some((xc, xd))) = (x0.split_at_checked(4), x1.split_at_checked(4))
+            else {
                 break;
             };
-            v2 = step(v2, x, w);
-            let (Some(x), Some(w)) = (xs.next(), ws.next()) else {
+            let (Some((wa, wb)), Some((wc, wd))) =
+                (w0.split_at_checked(GROUP), w1.split_at_checked(GROUP))
+            else {
                 break;
             };
-            v3 = step(v3, x, w);
+            v0 = step(v0, word(xa), wa);
+            v1 = step(v1, word(xb), wb);
+            v2 = step(v2, word(xc), wc);
+            v3 = step(v3, word(xd), wd);
+        }
+        let done = row.len() - xs.remainder().len();
+        let rest_w = panel.get(done / 4 * GROUP..).unwrap_or(&[]);
+        for (x, w) in xs.remainder().chunks(4).zip(rest_w.chunks_exact(GROUP)) {
+            v1 = step(v1, word(x), w);
         }
         let v = _mm512_add_epi32(_mm512_add_epi32(v0, v1), _mm512_add_epi32(v2, v3));
         // SAFETY: `acc` is 64 writable bytes, exclusively borrowed; unaligned store.

@@ -165,7 +165,24 @@ where
         for (cb, wcb) in packed.chunks_exact(per_cb).take(n_cb).enumerate() {
             for o in o0..o1 {
                 let mut acc = [0i32; CONV_NR];
-                if use_simd {
+                if d.c_out == 1 {
+                    // One output channel (the `final` head): lane 0 only, 16x less work
+                    // than a padded panel.
+                    let mut a0 = 0i32;
+                    for (j, block) in wcb.chunks_exact(blen).enumerate() {
+                        if let Some(row) = rows(o, j) {
+                            for (x, g) in row.chunks(4).zip(block.chunks_exact(GROUP)) {
+                                for (&xt, &wt) in x.iter().zip(g) {
+                                    let xt = i32::from(i16::from(xt).wrapping_add(off16));
+                                    a0 = a0.wrapping_add(xt.wrapping_mul(i32::from(wt)));
+                                }
+                            }
+                        }
+                    }
+                    if let Some(first) = acc.first_mut() {
+                        *first = a0;
+                    }
+                } else if use_simd {
                     #[cfg(feature = "simd")]
                     {
                         // Σ (x + 128) w over present neighbours, then the offset correction

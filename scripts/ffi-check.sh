@@ -77,6 +77,11 @@ for prog in trav_features trav_status; do
 done
 
 step "4/5 valgrind"
+if ! command -v valgrind >/dev/null 2>&1; then
+    # Not in the base image: a fresh machine installs it (CI runs as root).
+    echo "valgrind missing: installing it with apt-get"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq valgrind >/dev/null
+fi
 "${VALGRIND[@]}" "$OUT/static/trav_status"
 "${VALGRIND[@]}" "$OUT/shared/trav_status"
 "${VALGRIND[@]}" "$OUT/static/trav_features" "$SCAN" "$OUT/features_c.f32"

@@ -95,7 +95,7 @@ typedef struct trav_engine trav_engine;
 // Settings fixed at `trav_engine_init`. Start from `trav_settings_default()` and change
 // fields; the radii and the neighbour count are settings of the trained model and must be
 // the ones it was trained with.
-typedef struct {
+typedef struct trav_settings {
   // Keep points with range strictly below this, metres (> 0; `INFINITY` keeps every
   // finite point). Default 45.
   double crop_radius;
@@ -124,7 +124,7 @@ typedef struct {
 
 // The sizes an engine is built for. A scan with more points, more 3 cm cells after the crop
 // or more voxels fails with `TRAV_STATUS_ERR_CAPACITY`, never truncates.
-typedef struct {
+typedef struct trav_capacities {
   // Most points in one scan (KITTI: about 130,000; an OS1-64: 131,072).
   uint32_t max_points;
   // Most 3 cm down-sampling cells in one scan (at most `max_points` are ever needed).
@@ -137,7 +137,7 @@ typedef struct {
 // `point_step` bytes, x, y and z as little-endian `float` at the given byte offsets inside a
 // record. KITTI `.bin` scans are `{ data, n, 16, 0, 4, 8 }`; so is an Ouster cloud exported as
 // `(x, y, z, intensity)`. `data` needs no alignment. The buffer is read in place (no copy).
-typedef struct {
+typedef struct trav_points {
   // First byte of the first record; may be NULL only when `count` is 0.
   const void *data;
   // Number of records.
@@ -153,7 +153,7 @@ typedef struct {
 } trav_points;
 
 // What one call did. Written only on success (and only when the pointer is not NULL).
-typedef struct {
+typedef struct trav_run_stats {
   // Points in the scan (`trav_points.count`).
   uint32_t points_in;
   // Points kept by the crop (they have features and a voxel).
@@ -196,7 +196,7 @@ uint32_t trav_abi_version(void);
 
 // The default settings: the authors' final code (45 m crop, 3 cm cells, hybrid normals over
 // 0.15 m / 40 neighbours, NaN points skipped, 0.05 m voxels, the model's own threshold).
-trav_settings trav_settings_default(void);
+struct trav_settings trav_settings_default(void);
 
 // Bytes of workspace `trav_engine_init` needs for `capacities` (a multiple of
 // `TRAV_WORKSPACE_ALIGN`). Returns 0 when `capacities` is NULL, when a capacity is 0 or above
@@ -204,7 +204,7 @@ trav_settings trav_settings_default(void);
 //
 // # Safety
 // A non-NULL `capacities` points to a readable `trav_capacities`.
-size_t trav_workspace_size(const trav_capacities *capacities);
+size_t trav_workspace_size(const struct trav_capacities *capacities);
 
 // Initialises an engine in the caller's workspace `mem` of `mem_len` bytes and writes its
 // handle (equal to `mem`) to `*engine_out`.
@@ -221,7 +221,7 @@ size_t trav_workspace_size(const trav_capacities *capacities);
 // # Safety
 // Non-NULL pointers point to valid memory: `mem` to `mem_len` writable bytes, `capacities`
 // and `settings` to readable structs, `engine_out` to a writable pointer.
-trav_status trav_engine_init(void *mem, size_t mem_len, const trav_capacities *capacities, const trav_settings *settings, trav_engine **engine_out);
+trav_status trav_engine_init(void *mem, size_t mem_len, const struct trav_capacities *capacities, const struct trav_settings *settings, struct trav_engine **engine_out);
 
 // Runs the preprocessing (crop, 3 cm down-sample, normals, features) and the level-0
 // voxelisation on one scan.
@@ -243,7 +243,7 @@ trav_status trav_engine_init(void *mem, size_t mem_len, const trav_capacities *c
 // readable `trav_points` whose `data` holds `count * point_step` readable bytes;
 // `features_out` points to `features_len` writable floats; a non-NULL `stats_out` points to a
 // writable `trav_run_stats`; none of them overlaps another or the workspace.
-trav_status trav_engine_features(trav_engine *engine, const trav_points *points, float *features_out, size_t features_len, trav_run_stats *stats_out);
+trav_status trav_engine_features(struct trav_engine *engine, const struct trav_points *points, float *features_out, size_t features_len, struct trav_run_stats *stats_out);
 
 #ifdef __cplusplus
 }  // extern "C"

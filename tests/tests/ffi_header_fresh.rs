@@ -58,7 +58,7 @@ fn header_declares_the_abi() {
         "TRAV_STATUS_ERR_MODEL_UNAVAILABLE = -12",
         "typedef int32_t trav_status;",
         "typedef struct trav_engine trav_engine;",
-        "size_t trav_workspace_size(const trav_capacities *capacities);",
+        "size_t trav_workspace_size(const struct trav_capacities *capacities);",
         "const char *trav_status_str(int32_t status);",
         "uint32_t trav_abi_version(void);",
         "trav_settings trav_settings_default(void);",

@@ -2,6 +2,7 @@
 //! weights (`trav_host::reference::synthetic`). Few samples: at 5 cm one forward pass takes
 //! seconds. Geometry (levels, kernel maps) is built outside the timed loop; the forward pass
 //! and `macs` are printed for GMAC/s.
+#![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;

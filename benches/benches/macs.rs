@@ -4,6 +4,7 @@
 //!
 //! Points: `data/semantickitti/sequences/00/velodyne/000000.bin`, cropped to 45 m (range in
 //! f64), as preprocessing keeps them.
+#![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;

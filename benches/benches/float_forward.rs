@@ -3,6 +3,7 @@
 //! seconds. Geometry (levels, kernel maps) is built outside the timed loop; the forward pass
 //! and `macs` are printed for GMAC/s.
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
+#![allow(clippy::unwrap_used)] // a bench aborts on bad bundled data
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;

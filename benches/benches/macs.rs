@@ -5,6 +5,7 @@
 //! Points: `data/semantickitti/sequences/00/velodyne/000000.bin`, cropped to 45 m (range in
 //! f64), as preprocessing keeps them.
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
+#![allow(clippy::unwrap_used)] // a bench aborts on bad bundled data
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;

@@ -78,13 +78,14 @@ impl MinkUNetConfig {
     /// Channels entering each decoder stage's first block (after concatenation):
     /// `planes[4 + i] + skip channels` for `i` in 0..4.
     const fn decoder_in(&self, i: usize) -> u16 {
-        let skip = match i {
-            0 => self.planes[2],
-            1 => self.planes[1],
-            2 => self.planes[0],
-            _ => self.init_dim,
+        let [p0, p1, p2, _, p4, p5, p6, p7] = self.planes;
+        let (up, skip) = match i {
+            0 => (p4, p2),
+            1 => (p5, p1),
+            2 => (p6, p0),
+            _ => (p7, self.init_dim),
         };
-        self.planes[4 + i].saturating_add(skip)
+        up.saturating_add(skip)
     }
 
     /// Number of convolutions (63 for MinkUNet34C).

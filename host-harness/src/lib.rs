@@ -7,4 +7,5 @@
 
 pub mod cli;
 pub mod io;
+pub mod model_card;
 pub mod reference;

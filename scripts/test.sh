@@ -1,5 +1,15 @@
 #!/usr/bin/env bash
-# The README's test command: the whole Rust test suite.
+# The README's test command: every Rust test (unit, integration against the committed
+# MinkowskiEngine / Open3D golden fixtures, C ABI semantics, header freshness), the core's
+# feature combinations, and the C programs against the static and shared libraries under
+# valgrind. Runs on a fresh machine with the Rust toolchain; installs valgrind if missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+export CARGO_TERM_COLOR=never
+echo "== cargo test --workspace (release: the golden tests run the network on real scans)"
 cargo test --workspace --release
+echo "== trav-core without default features, and with defmt (checked, as smoltcp does)"
+cargo test -p trav-core --no-default-features --release
+cargo check -p trav-core --features defmt
+echo "== C ABI: no_std gate, no-panic link check, C programs under valgrind"
+bash scripts/ffi-check.sh

@@ -19,6 +19,8 @@ pub mod load;
 pub mod metadata;
 pub mod pickle;
 pub mod pth;
+pub mod quantize;
+pub mod calibrate;
 pub mod safetensors;
 pub mod synthetic;
 pub mod validate;

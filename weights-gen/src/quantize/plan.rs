@@ -1,0 +1,523 @@
+//! The quantisation plan: a float checkpoint plus calibrated activation ranges in, every
+//! integer parameter of the network out (weights packed for the core's kernels, biases,
+//! per-channel requantisation, zero points, add / concat parameters, sigmoid table).
+//!
+//! This file is compiled twice: as `trav_weights_gen::quantize::plan` and, by `#[path]`,
+//! inside `trav-core`'s build script (which cannot depend on `trav-weights-gen`: that crate
+//! depends on `trav-core`, and Cargo refuses the cycle). It therefore names everything it
+//! uses from outside through `super::` (the parent provides `Checkpoint`, `MinkUNetConfig`,
+//! `ConvLayer`, `ConvKind`, `LayerId`, `Requant`, `quantize_multiplier`) and uses only `std`,
+//! `libm` and `serde_json`. It does no file I/O.
+//!
+//! Number formats (see `docs` in `trav_weights_gen::quantize`): real = scale * (q - zp).
+//! - weights: int8, symmetric per output channel, `[-127, 127]`, BN folded in first;
+//! - biases: int32 in the accumulator scale `s_in * s_w[c]`;
+//! - activations: int8 per tensor; post-ReLU tensors use `zp = -128` (range `[0, hi]` over
+//!   all 256 codes), signed tensors an asymmetric range with its own zero point;
+//! - the two input features are quantised per channel with a common zero point; the
+//!   per-channel scales are folded into the stem weights, so the stem sees scale 1;
+//! - requantisation: `quantize_multiplier(s_in * s_w[c] / s_out)`, CMSIS-NN rounding.
+
+use super::{Checkpoint, ConvKind, ConvLayer, LayerId, MinkUNetConfig, Requant, quantize_multiplier};
+use std::collections::BTreeMap;
+
+/// BatchNorm epsilon (PyTorch default, as MinkowskiEngine uses it).
+pub const BN_EPS: f64 = 1e-5;
+/// Output channels per packed panel of the core's kernels (`trav_core::kernels::CONV_NR`).
+pub const PACK_NR: usize = 16;
+/// Pre-shift of residual additions (CMSIS-NN's value).
+pub const ADD_LEFT_SHIFT: u8 = 20;
+/// Logit ranges are clamped to `[-LOGIT_CLAMP, LOGIT_CLAMP]`: beyond it the u8 sigmoid is
+/// saturated anyway (255 * sigmoid(8) rounds to 255), and a narrower range keeps resolution
+/// near the decision threshold.
+pub const LOGIT_CLAMP: f64 = 8.0;
+
+/// A calibrated real range of one tensor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Range {
+    /// Lower end (<= 0 after [`Range::with_zero`]).
+    pub lo: f64,
+    /// Upper end.
+    pub hi: f64,
+}
+
+impl Range {
+    fn with_zero(self) -> Self {
+        let lo = self.lo.min(0.0);
+        let mut hi = self.hi.max(0.0);
+        if !(hi - lo > 1e-12) {
+            hi = lo + 1e-6;
+        }
+        Self { lo, hi }
+    }
+}
+
+/// Scale and zero point of an int8 tensor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TensorQuant {
+    /// Real value of one step.
+    pub scale: f64,
+    /// Code of real 0.
+    pub zero_point: i32,
+}
+
+impl TensorQuant {
+    /// A post-ReLU tensor `[0, hi]`: zero point -128, all 256 codes used.
+    pub fn relu(r: Range) -> Self {
+        let hi = r.hi.max(1e-6);
+        Self { scale: hi / 255.0, zero_point: -128 }
+    }
+
+    /// A signed tensor: asymmetric over `[lo, hi]` (extended to contain 0).
+    pub fn signed(r: Range) -> Self {
+        let r = r.with_zero();
+        let scale = (r.hi - r.lo) / 255.0;
+        let zp = libm::round(-128.0 - r.lo / scale).clamp(-128.0, 127.0) as i32;
+        Self { scale, zero_point: zp }
+    }
+}
+
+/// Activation ranges by quantisation-point name (see [`point_names`]).
+pub type Ranges = BTreeMap<String, Range>;
+
+/// One quantised convolution.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QConv {
+    /// State-dict name (`conv0p1s1`, `block1.0.conv1`, ...).
+    pub name: String,
+    /// The layer.
+    pub layer: ConvLayer,
+    /// `-zero_point` of the input.
+    pub input_offset: i32,
+    /// Zero point of the output.
+    pub output_offset: i32,
+    /// Lower clamp (`output_offset` when a ReLU is fused).
+    pub act_min: i8,
+    /// Upper clamp.
+    pub act_max: i8,
+    /// Per output channel.
+    pub requant: Vec<Requant>,
+    /// Per output channel, accumulator scale.
+    pub bias: Vec<i32>,
+    /// Int8 weights `[K][C_in][C_out]` (MinkowskiEngine layout).
+    pub weights: Vec<i8>,
+    /// The same, packed for the core's kernels ([`pack`]).
+    pub packed: Vec<i8>,
+    /// Per output channel weight scale (for reports).
+    pub weight_scale: Vec<f64>,
+}
+
+/// A residual addition `relu(a + b)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QAdd {
+    /// Block name (`block1.0`).
+    pub name: String,
+    /// `-zp` of the conv2 output.
+    pub a_offset: i32,
+    /// conv2 output to the common scale.
+    pub a_requant: Requant,
+    /// `-zp` of the residual.
+    pub b_offset: i32,
+    /// Residual to the common scale.
+    pub b_requant: Requant,
+    /// Pre-shift.
+    pub left_shift: u8,
+    /// Common scale to the output.
+    pub out_requant: Requant,
+    /// Output zero point (-128: ReLU by clamping).
+    pub output_offset: i32,
+}
+
+/// A decoder concatenation `cat(up, skip)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct QConcat {
+    /// `-zp` of the up-sampled tensor.
+    pub a_offset: i32,
+    /// Its scale relative to the output.
+    pub a_requant: Requant,
+    /// `-zp` of the skip tensor.
+    pub b_offset: i32,
+    /// Its scale relative to the output.
+    pub b_requant: Requant,
+    /// Output zero point.
+    pub output_offset: i32,
+}
+
+/// Everything the integer network needs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// Architecture.
+    pub config: MinkUNetConfig,
+    /// Input quantisation `q = round(f * inv_scale[c]) + zero_point` (the one float step).
+    pub input_inv_scale: [f32; 2],
+    /// Input zero point (shared by both channels).
+    pub input_zero_point: i32,
+    /// Convolutions in state-dict order (`MinkUNetConfig::conv_layers`).
+    pub convs: Vec<QConv>,
+    /// Residual additions in forward order (stage, block).
+    pub adds: Vec<QAdd>,
+    /// Decoder concatenations, stages 5..=8.
+    pub concats: Vec<QConcat>,
+    /// `final` accumulator (i32) to i8 logits, per output channel.
+    pub logit_requant: Vec<Requant>,
+    /// i8 logit zero point.
+    pub logit_zero_point: i32,
+    /// i8 logit scale.
+    pub logit_scale: f64,
+    /// `lut[q + 128] = round(255 * sigmoid(logit_scale * (q - zp)))`.
+    pub sigmoid_lut: [u8; 256],
+    /// `round(255 * threshold)`: a point is traversable when its u8 probability is >= it.
+    pub threshold_u8: u8,
+    /// The real threshold it came from.
+    pub threshold: f64,
+}
+
+/// Names of every quantisation point of `config`, in forward order: `input.0`, `input.1`,
+/// each conv's output (by its state-dict name; after BN, and after the ReLU for the stem,
+/// down, up and block `conv1`), each block's output `block{s}.{b}` (after add + ReLU), and
+/// `final` (the logits). Concatenations take the larger of their two input scales and need
+/// no range of their own.
+pub fn point_names(config: &MinkUNetConfig) -> Vec<String> {
+    let mut v = vec!["input.0".to_string(), "input.1".to_string()];
+    for l in config.conv_layers() {
+        v.push(l.id.to_string());
+        if let LayerId::BlockConv { stage, block, conv: 2 } = l.id {
+            let ds = LayerId::BlockDownsample { stage, block };
+            if !config.conv_layers().any(|x| x.id == ds) {
+                v.push(format!("block{stage}.{block}"));
+            }
+        }
+        if let LayerId::BlockDownsample { stage, block } = l.id {
+            v.push(format!("block{stage}.{block}"));
+        }
+    }
+    v
+}
+
+/// Whether a conv's output is taken after a ReLU.
+pub fn relu_after(id: LayerId) -> bool {
+    matches!(id, LayerId::Stem | LayerId::Down(_) | LayerId::Up(_) | LayerId::BlockConv { conv: 1, .. })
+}
+
+/// Reads the architecture from the kernel shapes of a MinkUNet checkpoint (any widths and
+/// depths, not only the named family members).
+pub fn config_from_checkpoint(ck: &Checkpoint) -> Result<MinkUNetConfig, String> {
+    let shape = |k: &str| ck.get(k).map(|t| t.shape.clone()).ok_or(format!("missing `{k}`"));
+    let stem = shape("conv0p1s1.kernel")?;
+    let (in_channels, init_dim) = match stem.as_slice() {
+        [_, i, o] => (*i, *o),
+        _ => return Err("conv0p1s1.kernel is not [K, C_in, C_out]".into()),
+    };
+    let fin = shape("final.kernel")?;
+    let out_channels = *fin.last().ok_or("final.kernel has no shape")?;
+    let mut layers = [0u8; 8];
+    let mut planes = [0u16; 8];
+    for s in 0..8 {
+        let mut n = 0u8;
+        while ck.get(&format!("block{}.{n}.conv1.kernel", s + 1)).is_some() {
+            n = n.checked_add(1).ok_or("too many blocks")?;
+        }
+        if n == 0 {
+            return Err(format!("no blocks in stage {}", s + 1));
+        }
+        layers[s] = n;
+        let c2 = shape(&format!("block{}.0.conv2.kernel", s + 1))?;
+        planes[s] = u16::try_from(*c2.last().ok_or("empty shape")?).map_err(|e| e.to_string())?;
+    }
+    let u = |x: usize| u16::try_from(x).map_err(|e| e.to_string());
+    Ok(MinkUNetConfig {
+        layers,
+        planes,
+        init_dim: u(init_dim)?,
+        in_channels: u(in_channels)?,
+        out_channels: u(out_channels)?,
+    })
+}
+
+/// Parses the `tensors` object of a calibration JSON (`{"name": {"lo": .., "hi": ..}}`).
+pub fn ranges_from_json(v: &serde_json::Value) -> Result<Ranges, String> {
+    let t = v.get("tensors").and_then(|t| t.as_object()).ok_or("calibration has no `tensors` object")?;
+    let mut out = Ranges::new();
+    for (k, r) in t {
+        let lo = r.get("lo").and_then(serde_json::Value::as_f64).ok_or(format!("`{k}` has no lo"))?;
+        let hi = r.get("hi").and_then(serde_json::Value::as_f64).ok_or(format!("`{k}` has no hi"))?;
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            return Err(format!("`{k}`: bad range [{lo}, {hi}]"));
+        }
+        out.insert(k.clone(), Range { lo, hi });
+    }
+    Ok(out)
+}
+
+/// Packs `[K][C_in][C_out]` int8 weights into the core kernels' layout: per panel of
+/// [`PACK_NR`] output channels and offset, `ceil(C_in / 4)` groups of `[NR][4]` weights
+/// (zero padded), then the `NR` per-offset weight sums as little-endian `i32`. The same
+/// layout as `trav_core::kernels::pack_conv_weights` (a test checks it byte for byte).
+pub fn pack(k: usize, c_in: usize, c_out: usize, w: &[i8]) -> Vec<i8> {
+    let groups = c_in.div_ceil(4);
+    let blen = groups * 4 * PACK_NR + 4 * PACK_NR;
+    let n_cb = c_out.div_ceil(PACK_NR);
+    let mut out = Vec::with_capacity(n_cb * k * blen);
+    let at = |j: usize, ci: usize, co: usize| -> i8 {
+        if ci < c_in && co < c_out { w.get((j * c_in + ci) * c_out + co).copied().unwrap_or(0) } else { 0 }
+    };
+    for cb in 0..n_cb {
+        for j in 0..k {
+            for g in 0..groups {
+                for i in 0..4 * PACK_NR {
+                    out.push(at(j, 4 * g + i % 4, cb * PACK_NR + i / 4));
+                }
+            }
+            for c in 0..PACK_NR {
+                let co = cb * PACK_NR + c;
+                let s: i32 = (0..c_in).map(|ci| i32::from(at(j, ci, co))).sum();
+                out.extend(s.to_le_bytes().map(|b| b as i8));
+            }
+        }
+    }
+    out
+}
+
+/// The sigmoid table (same arithmetic as `trav_core::kernels::build_sigmoid_lut`).
+pub fn sigmoid_lut(scale: f64, zero_point: i32) -> [u8; 256] {
+    let mut lut = [0u8; 256];
+    for (i, e) in lut.iter_mut().enumerate() {
+        let q = i as i32 - 128;
+        let x = scale * f64::from(q.saturating_sub(zero_point));
+        let s = 1.0 / (1.0 + libm::exp(-x));
+        *e = libm::round(255.0 * s).clamp(0.0, 255.0) as u8;
+    }
+    lut
+}
+
+struct Folded {
+    /// `[K][C_in][C_out]`.
+    w: Vec<f64>,
+    b: Vec<f64>,
+}
+
+fn fold(ck: &Checkpoint, l: &ConvLayer) -> Result<Folded, String> {
+    let name = l.id.to_string();
+    let kt = ck.get(&format!("{name}.kernel")).ok_or(format!("missing `{name}.kernel`"))?;
+    let c_out = usize::from(l.c_out);
+    let n = l.kind.kernel_volume() as usize * usize::from(l.c_in) * c_out;
+    if kt.data.len() != n {
+        return Err(format!("`{name}.kernel` has {} values, expected {n}", kt.data.len()));
+    }
+    let mut w: Vec<f64> = kt.data.iter().map(|&x| f64::from(x)).collect();
+    let mut b = vec![0.0f64; c_out];
+    if l.has_bn {
+        let mut bn = String::new();
+        let _ = l.id.fmt_bn(&mut bn);
+        let get = |s: &str| -> Result<Vec<f64>, String> {
+            let t = ck.get(&format!("{bn}.bn.{s}")).ok_or(format!("missing `{bn}.bn.{s}`"))?;
+            if t.data.len() != c_out {
+                return Err(format!("`{bn}.bn.{s}` has {} values, expected {c_out}", t.data.len()));
+            }
+            Ok(t.data.iter().map(|&x| f64::from(x)).collect())
+        };
+        let (g, be, m, v) = (get("weight")?, get("bias")?, get("running_mean")?, get("running_var")?);
+        for c in 0..c_out {
+            // Scale computed as the float reference does (f32 sqrt), so folding adds no drift.
+            let s = f64::from(g[c] as f32 / ((v[c] as f32) + BN_EPS as f32).sqrt());
+            b[c] = be[c] - m[c] * s;
+            for row in w.chunks_exact_mut(c_out) {
+                row[c] *= s;
+            }
+        }
+    } else if l.has_bias {
+        let t = ck.get(&format!("{name}.bias")).ok_or(format!("missing `{name}.bias`"))?;
+        if t.data.len() != c_out {
+            return Err(format!("`{name}.bias` has {} values", t.data.len()));
+        }
+        b = t.data.iter().map(|&x| f64::from(x)).collect();
+    }
+    Ok(Folded { w, b })
+}
+
+fn quant_conv(
+    ck: &Checkpoint,
+    l: &ConvLayer,
+    input: TensorQuant,
+    in_channel_scale: Option<&[f64]>,
+    output: TensorQuant,
+    relu: bool,
+    s32_out: bool,
+) -> Result<QConv, String> {
+    let mut f = fold(ck, l)?;
+    let c_in = usize::from(l.c_in);
+    let c_out = usize::from(l.c_out);
+    if let Some(cs) = in_channel_scale {
+        for (i, row) in f.w.chunks_exact_mut(c_out).enumerate() {
+            let s = cs.get(i % c_in).copied().unwrap_or(1.0);
+            row.iter_mut().for_each(|x| *x *= s);
+        }
+    }
+    let mut weight_scale = vec![0.0f64; c_out];
+    for c in 0..c_out {
+        let maxabs = f.w.chunks_exact(c_out).map(|r| r[c].abs()).fold(0.0f64, f64::max);
+        // Large enough that the bias fits well inside i32 even for a dead channel.
+        let floor = f.b[c].abs() / (input.scale * f64::from(1u32 << 26));
+        weight_scale[c] = (maxabs / 127.0).max(floor).max(1e-12);
+    }
+    let mut weights = vec![0i8; f.w.len()];
+    for (q, (i, &x)) in weights.iter_mut().zip(f.w.iter().enumerate()) {
+        *q = libm::round(x / weight_scale[i % c_out]).clamp(-127.0, 127.0) as i8;
+    }
+    let bias: Vec<i32> = (0..c_out)
+        .map(|c| libm::round(f.b[c] / (input.scale * weight_scale[c])).clamp(-(2f64.powi(28)), 2f64.powi(28)) as i32)
+        .collect();
+    let requant = (0..c_out)
+        .map(|c| quantize_multiplier(input.scale * weight_scale[c] / output.scale))
+        .collect();
+    let k = l.kind.kernel_volume() as usize;
+    let packed = pack(k, c_in, c_out, &weights);
+    let (output_offset, act_min) = if s32_out {
+        (0, -128)
+    } else if relu {
+        (output.zero_point, output.zero_point.clamp(-128, 127) as i8)
+    } else {
+        (output.zero_point, -128)
+    };
+    Ok(QConv {
+        name: l.id.to_string(),
+        layer: *l,
+        input_offset: -input.zero_point,
+        output_offset,
+        act_min,
+        act_max: 127,
+        requant,
+        bias,
+        weights,
+        packed,
+        weight_scale,
+    })
+}
+
+fn range(r: &Ranges, name: &str) -> Result<Range, String> {
+    r.get(name).copied().ok_or(format!("calibration has no range for `{name}`"))
+}
+
+/// Quantises `ck` (architecture `config`) with the activation ranges `ranges` and the
+/// decision threshold `threshold` (probability).
+///
+/// # Errors
+/// A missing or mis-shaped tensor, a missing range.
+pub fn plan(ck: &Checkpoint, config: &MinkUNetConfig, ranges: &Ranges, threshold: f64) -> Result<Plan, String> {
+    if config.in_channels != 2 {
+        return Err(format!("the integer engine takes 2 input channels, the model {}", config.in_channels));
+    }
+    let layers: Vec<ConvLayer> = config.conv_layers().collect();
+    let mut convs = Vec::with_capacity(layers.len());
+    let mut adds = Vec::new();
+    let mut concats = Vec::new();
+    let mut it = layers.iter().peekable();
+    let mut next = |want: &dyn Fn(LayerId) -> bool| -> Result<ConvLayer, String> {
+        match it.next() {
+            Some(l) if want(l.id) => Ok(*l),
+            Some(l) => Err(format!("unexpected layer {} in the walk", l.id)),
+            None => Err("ran out of layers".into()),
+        }
+    };
+    // Input: per-channel scales with a common zero point (-128 when both ranges are
+    // non-negative, else 0 and symmetric), folded into the stem.
+    let r0 = range(ranges, "input.0")?;
+    let r1 = range(ranges, "input.1")?;
+    let nonneg = r0.lo >= 0.0 && r1.lo >= 0.0;
+    let (in_zp, cs) = if nonneg {
+        (-128, [r0.hi.max(1e-6) / 255.0, r1.hi.max(1e-6) / 255.0])
+    } else {
+        (0, [r0.lo.abs().max(r0.hi).max(1e-6) / 127.0, r1.lo.abs().max(r1.hi).max(1e-6) / 127.0])
+    };
+    let input = TensorQuant { scale: 1.0, zero_point: in_zp };
+    let l = next(&|id| id == LayerId::Stem)?;
+    let out = TensorQuant::relu(range(ranges, "conv0p1s1")?);
+    convs.push(quant_conv(ck, &l, input, Some(&cs), out, true, false)?);
+    let mut skips = vec![out];
+    let stage = |stage_no: u8, mut x: TensorQuant, next: &mut dyn FnMut(&dyn Fn(LayerId) -> bool) -> Result<ConvLayer, String>,
+                 convs: &mut Vec<QConv>, adds: &mut Vec<QAdd>|
+     -> Result<TensorQuant, String> {
+        let n = config.layers.get(usize::from(stage_no - 1)).copied().unwrap_or(0);
+        for block in 0..n {
+            let l1 = next(&|id| id == LayerId::BlockConv { stage: stage_no, block, conv: 1 })?;
+            let h1 = TensorQuant::relu(range(ranges, &l1.id.to_string())?);
+            convs.push(quant_conv(ck, &l1, x, None, h1, true, false)?);
+            let l2 = next(&|id| id == LayerId::BlockConv { stage: stage_no, block, conv: 2 })?;
+            let h2 = TensorQuant::signed(range(ranges, &l2.id.to_string())?);
+            convs.push(quant_conv(ck, &l2, h1, None, h2, false, false)?);
+            let needs_ds = block == 0 && l1.c_in != l1.c_out;
+            let res = if needs_ds {
+                let ld = next(&|id| id == LayerId::BlockDownsample { stage: stage_no, block })?;
+                let r = TensorQuant::signed(range(ranges, &ld.id.to_string())?);
+                convs.push(quant_conv(ck, &ld, x, None, r, false, false)?);
+                r
+            } else {
+                x
+            };
+            let name = format!("block{stage_no}.{block}");
+            let o = TensorQuant::relu(range(ranges, &name)?);
+            let twice = 2.0 * h2.scale.max(res.scale);
+            adds.push(QAdd {
+                name,
+                a_offset: -h2.zero_point,
+                a_requant: quantize_multiplier(h2.scale / twice),
+                b_offset: -res.zero_point,
+                b_requant: quantize_multiplier(res.scale / twice),
+                left_shift: ADD_LEFT_SHIFT,
+                out_requant: quantize_multiplier(twice / (f64::from(1u32 << ADD_LEFT_SHIFT) * o.scale)),
+                output_offset: o.zero_point,
+            });
+            x = o;
+        }
+        Ok(x)
+    };
+    for s in 1..=4u8 {
+        let prev = *skips.last().ok_or("no skip")?;
+        let l = next(&|id| id == LayerId::Down(s))?;
+        let d = TensorQuant::relu(range(ranges, &l.id.to_string())?);
+        convs.push(quant_conv(ck, &l, prev, None, d, true, false)?);
+        let x = stage(s, d, &mut next, &mut convs, &mut adds)?;
+        skips.push(x);
+    }
+    let mut x = skips.pop().ok_or("no encoder output")?;
+    for s in 4..=7u8 {
+        let l = next(&|id| id == LayerId::Up(s))?;
+        let up = TensorQuant::relu(range(ranges, &l.id.to_string())?);
+        convs.push(quant_conv(ck, &l, x, None, up, true, false)?);
+        let skip = skips.pop().ok_or("no skip")?;
+        let cat = TensorQuant { scale: up.scale.max(skip.scale), zero_point: -128 };
+        concats.push(QConcat {
+            a_offset: -up.zero_point,
+            a_requant: quantize_multiplier(up.scale / cat.scale),
+            b_offset: -skip.zero_point,
+            b_requant: quantize_multiplier(skip.scale / cat.scale),
+            output_offset: cat.zero_point,
+        });
+        x = stage(s + 1, cat, &mut next, &mut convs, &mut adds)?;
+    }
+    let l = next(&|id| id == LayerId::Final)?;
+    if !matches!(l.kind, ConvKind::Submanifold { size: 1 }) {
+        return Err("final is not a 1x1 convolution".into());
+    }
+    let lr = range(ranges, "final")?;
+    let lr = Range { lo: lr.lo.max(-LOGIT_CLAMP), hi: lr.hi.min(LOGIT_CLAMP) };
+    let logit = TensorQuant::signed(lr);
+    let fc = quant_conv(ck, &l, x, None, logit, false, true)?;
+    let logit_requant = fc.weight_scale.iter().map(|&sw| quantize_multiplier(x.scale * sw / logit.scale)).collect();
+    convs.push(fc);
+    let thr = if threshold.is_finite() { threshold.clamp(0.0, 1.0) } else { 0.5 };
+    Ok(Plan {
+        config: *config,
+        input_inv_scale: [(1.0 / cs[0]) as f32, (1.0 / cs[1]) as f32],
+        input_zero_point: in_zp,
+        convs,
+        adds,
+        concats,
+        logit_requant,
+        logit_zero_point: logit.zero_point,
+        logit_scale: logit.scale,
+        sigmoid_lut: sigmoid_lut(logit.scale, logit.zero_point),
+        threshold_u8: libm::round(255.0 * thr).clamp(0.0, 255.0) as u8,
+        threshold: thr,
+    })
+}

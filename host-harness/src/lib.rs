@@ -6,6 +6,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 pub mod cli;
+pub mod eval;
 pub mod io;
 pub mod model_card;
 pub mod reference;

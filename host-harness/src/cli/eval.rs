@@ -1,0 +1,357 @@
+//! `trav eval`: the paper's evaluation over a labelled dataset folder (see [`crate::eval`]).
+//!
+//! Wires the command line to [`crate::eval::evaluate`], then writes the JSON / CSV report,
+//! the plots, and prints the summary table. Engines: `float` (the reference network);
+//! `int8` and `both` once the int8 engine is in the harness. A Patchwork++ baseline
+//! (`tools/eval/patchwork_baseline.py`) is shown as an extra column when its index is given
+//! with `--baseline` or found as `patchwork_baseline.json` in the output folder.
+
+use crate::eval::report::{RunInfo, Table1Row};
+use crate::eval::{BaselineEngine, Engine, EvalOptions, Evaluation, FloatEngine, evaluate};
+use crate::io::{LabelMap, SequenceFilter, walk};
+use crate::model_card::{ModelCard, default_model, model_dir};
+use anyhow::{Context, Result, bail};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use trav_core::preprocess::PreprocessConfig;
+
+/// Name of the baseline index looked for in the output folder.
+pub const BASELINE_INDEX: &str = "patchwork_baseline.json";
+
+/// Arguments of `trav eval`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Dataset whose label map applies: `semantickitti`, `rellis3d`, `semanticusl`.
+    #[arg(long)]
+    pub dataset: String,
+    /// Dataset root (SemanticKITTI / RELLIS-3D layout, or a plain folder of scans + labels).
+    #[arg(long)]
+    pub root: PathBuf,
+    /// Comma-separated sequences to keep (default: all).
+    #[arg(long, default_value = "")]
+    pub sequences: String,
+    /// A label map file instead of the dataset's bundled one.
+    #[arg(long)]
+    pub label_map: Option<PathBuf>,
+    /// Engine: `float` (reference network), `int8` (integer core) or `both`.
+    #[arg(long, default_value = "float")]
+    pub engine: String,
+    /// Checkpoint (`.safetensors` / `.pth`); default: the shipped model.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Voxel size, metres; default: the model card's, else 0.2.
+    #[arg(long)]
+    pub voxel: Option<f64>,
+    /// Threshold; default: the model card's, else 0.5.
+    #[arg(long)]
+    pub threshold: Option<f32>,
+    /// Metrics range, metres.
+    #[arg(long, default_value_t = 45.0)]
+    pub range: f64,
+    /// Rotation study step, degrees (0 turns the study off).
+    #[arg(long, default_value_t = 15.0)]
+    pub rotation_step: f64,
+    /// Scans (the first ones) in the rotation study.
+    #[arg(long, default_value_t = 10)]
+    pub rotation_scans: usize,
+    /// Evaluate at most this many scans (the first ones in path order).
+    #[arg(long)]
+    pub max_scans: Option<usize>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Confusion PLY for at most this many scans (default: every scan).
+    #[arg(long)]
+    pub ply_scans: Option<usize>,
+    /// Bird's-eye PNGs for this many scans (the first ones).
+    #[arg(long, default_value_t = 1)]
+    pub bev_scans: usize,
+    /// Baseline index written by `tools/eval/patchwork_baseline.py`.
+    #[arg(long)]
+    pub baseline: Option<PathBuf>,
+    /// Also evaluate every model with a card in the model folder (Table 1 over voxel sizes).
+    #[arg(long)]
+    pub table: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// A network's weights with the settings to run it.
+struct ModelSpec {
+    path: PathBuf,
+    voxel: f64,
+    threshold: f32,
+    pre: PreprocessConfig,
+}
+
+fn spec_for(path: &Path, voxel: Option<f64>, threshold: Option<f32>) -> Result<ModelSpec> {
+    if !path.is_file() {
+        bail!(
+            "model {} not found (give --model; the shipped default is {})",
+            path.display(),
+            default_model().display()
+        );
+    }
+    let card = ModelCard::beside(path)?;
+    let mut pre = PreprocessConfig::default();
+    if let Some(c) = &card {
+        pre.crop_radius = c.preprocessing.crop_radius_m;
+        pre.cell_size = c.preprocessing.cell_size_m;
+        pre.normals = trav_core::preprocess::NormalSearch::Hybrid {
+            radius: c.preprocessing.normal_radius_m,
+            max_nn: c.preprocessing.normal_max_nn,
+        };
+    }
+    let voxel = voxel.or(card.as_ref().map(|c| c.voxel_size)).unwrap_or(0.2);
+    if !(voxel.is_finite() && voxel > 0.0) {
+        bail!("--voxel must be a positive number of metres");
+    }
+    let threshold = threshold
+        .or(card.as_ref().map(|c| c.threshold as f32))
+        .unwrap_or(0.5);
+    Ok(ModelSpec {
+        path: path.to_path_buf(),
+        voxel,
+        threshold,
+        pre,
+    })
+}
+
+fn network_engines(kind: &str, spec: &ModelSpec) -> Result<Vec<Box<dyn Engine>>> {
+    let float = || -> Result<Box<dyn Engine>> {
+        Ok(Box::new(FloatEngine::load(
+            &spec.path,
+            spec.voxel,
+            spec.threshold,
+            spec.pre,
+        )?))
+    };
+    match kind {
+        "float" => Ok(vec![float()?]),
+        "int8" | "both" => bail!(
+            "engine `{kind}` is not available in `trav eval` yet (the int8 core is not in the harness); use `--engine float`"
+        ),
+        other => bail!("unknown engine `{other}` (float, int8, both)"),
+    }
+}
+
+/// Runs `trav eval`.
+///
+/// # Errors
+/// Bad arguments, a missing model, unreadable scans, engine errors, unwritable outputs.
+pub fn run(args: &Args) -> Result<()> {
+    let t0 = Instant::now();
+    let map = match &args.label_map {
+        Some(p) => LabelMap::from_file(p)?,
+        None => LabelMap::for_dataset(&args.dataset)?,
+    };
+    let filter = SequenceFilter::parse(&args.sequences);
+    let mut entries = walk(&args.root, &filter)?;
+    entries.retain(|e| e.labels.is_some() || e.layout == crate::io::Layout::Plain);
+    if let Some(n) = args.max_scans {
+        entries.truncate(n);
+    }
+    if entries.is_empty() {
+        bail!("no labelled scans under {}", args.root.display());
+    }
+    let model_path = args.model.clone().unwrap_or_else(default_model);
+    let spec = spec_for(&model_path, args.voxel, args.threshold)?;
+    let mut engines = network_engines(&args.engine, &spec)?;
+    let baseline_path = args
+        .baseline
+        .clone()
+        .or_else(|| Some(args.out.join(BASELINE_INDEX)).filter(|p| p.is_file()));
+    if let Some(b) = &baseline_path {
+        engines.push(Box::new(BaselineEngine::load(b)?));
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let jobs = args.jobs.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(std::num::NonZeroUsize::get)
+            .unwrap_or(1)
+    });
+    let opts = EvalOptions {
+        range_m: args.range,
+        rotation_step_deg: args.rotation_step,
+        rotation_scans: args.rotation_scans,
+        jobs,
+        out: Some(args.out.clone()),
+        ply_scans: args.ply_scans.unwrap_or(usize::MAX),
+        bev_scans: args.bev_scans,
+        progress: !args.no_progress,
+    };
+    let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
+    let ev = evaluate(&entries, &map, &refs, &opts)?;
+    let model_name = spec.path.display().to_string();
+    let mut table1 = Table1Row::from_evaluation(&ev, &model_name, spec.voxel);
+    if args.table {
+        table1.extend(table_rows(args, &entries, &map, &spec.path, jobs)?);
+    }
+    let run = RunInfo {
+        dataset: args.dataset.clone(),
+        root: args.root.display().to_string(),
+        sequences: args
+            .sequences
+            .split(',')
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .map(str::to_string)
+            .collect(),
+        model: model_name,
+        voxel: spec.voxel,
+        threshold: spec.threshold,
+        baseline: baseline_path.map(|p| p.display().to_string()),
+        version: env!("CARGO_PKG_VERSION").to_string(),
+    };
+    let mut files = crate::eval::report::write_all(&args.out, &run, &ev, &table1)?;
+    files.extend(crate::eval::plots::write_all(&ev, &args.out)?);
+    print_summary(&ev, &table1);
+    println!(
+        "{} scans in {:.1} s ({} threads); wrote {} files and {} PLY / PNG under {}",
+        ev.scans,
+        t0.elapsed().as_secs_f64(),
+        jobs,
+        files.len(),
+        ev.files.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Table-1 rows of every other model with a card in the model folder.
+fn table_rows(
+    args: &Args,
+    entries: &[crate::io::ScanEntry],
+    map: &LabelMap,
+    done: &Path,
+    jobs: usize,
+) -> Result<Vec<Table1Row>> {
+    let dir = model_dir();
+    let mut cards: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
+    cards.sort();
+    let mut rows = Vec::new();
+    for card_path in cards {
+        let card = ModelCard::read(&card_path)?;
+        let weights =
+            card_path
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join(card.weights.clone().unwrap_or_else(|| {
+                    card_path
+                        .with_extension("safetensors")
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default()
+                }));
+        if !weights.is_file() || same_file(&weights, done) {
+            continue;
+        }
+        let spec = spec_for(&weights, None, None)?;
+        let engines = network_engines(&args.engine, &spec)?;
+        let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
+        let opts = EvalOptions {
+            range_m: args.range,
+            rotation_step_deg: 0.0,
+            rotation_scans: 0,
+            jobs,
+            out: None,
+            ply_scans: 0,
+            bev_scans: 0,
+            progress: !args.no_progress,
+        };
+        let ev = evaluate(entries, map, &refs, &opts)?;
+        rows.extend(Table1Row::from_evaluation(
+            &ev,
+            &weights.display().to_string(),
+            spec.voxel,
+        ));
+    }
+    rows.sort_by(|a, b| a.voxel.total_cmp(&b.voxel));
+    Ok(rows)
+}
+
+fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => a == b,
+    }
+}
+
+fn print_summary(ev: &Evaluation, table1: &[Table1Row]) {
+    println!(
+        "{:<14} {:<14} {:>6} {:>7} {:>7} {:>7} {:>7} {:>9} {:>8}",
+        "engine", "aggregation", "scans", "prec", "recall", "F1", "acc", "IoU trav", "mIoU(2)"
+    );
+    for s in &ev.summary {
+        for (kind, m) in [("per-scan mean", &s.per_scan_mean), ("pooled", &s.pooled)] {
+            println!(
+                "{:<14} {:<14} {:>6} {:>7.4} {:>7.4} {:>7.4} {:>7.4} {:>9.4} {:>8.4}",
+                s.engine,
+                kind,
+                s.scans,
+                m.precision,
+                m.recall,
+                m.f1,
+                m.accuracy,
+                m.iou_traversable,
+                m.mean_iou
+            );
+        }
+        if let Some(b) = s.pr.per_scan_mean_curve_best {
+            println!(
+                "  {}: F1-optimal threshold: per-scan mean of bests {:.4} (F1 {:.4}); max of mean F1 {:.4} (F1 {:.4}); pooled {}",
+                s.engine,
+                s.pr.per_scan_mean_best_threshold,
+                s.pr.per_scan_mean_best_f1,
+                b.threshold,
+                b.f1,
+                s.pr.pooled_best.map_or("-".to_string(), |p| format!(
+                    "{:.4} (F1 {:.4})",
+                    p.threshold, p.f1
+                ))
+            );
+        }
+        if let Some(r) = &s.rotation {
+            println!(
+                "  {}: rotation over {} angles, {} scans: precision spread {:.4} (std {:.4}), recall spread {:.4} (std {:.4})",
+                s.engine,
+                r.angles_deg.len(),
+                r.scans,
+                r.precision_spread.max_minus_min,
+                r.precision_spread.std,
+                r.recall_spread.max_minus_min,
+                r.recall_spread.std
+            );
+        }
+        for b in &s.bands {
+            println!(
+                "  {}: {:>2}-{:<2} m: {} scans, F1 {:.4} per-scan mean, {:.4} pooled ({} points)",
+                s.engine,
+                b.lo_m,
+                b.hi_m,
+                b.scans,
+                b.per_scan_mean.f1,
+                b.pooled.f1,
+                b.confusion.total()
+            );
+        }
+    }
+    if table1.len() > 1 {
+        println!("Table 1 (per-scan means): voxel, engine, F1 / Acc / MIOU(authors) / mIoU(2)");
+        for r in table1 {
+            println!(
+                "  {:>5} {:<12} {:.3} / {:.3} / {:.3} / {:.3}",
+                r.voxel, r.engine, r.f1, r.accuracy, r.miou_authors, r.mean_iou
+            );
+        }
+    }
+}

@@ -125,6 +125,12 @@ fn check(name: &str) {
         s.cells,
         s.degenerate_cells
     );
+    // Achieved on both scans: every feature bit-identical to Open3D's. Keep a margin for
+    // platforms whose libm rounds acos/cos differently.
+    assert!(
+        exact as f64 >= 0.999 * kept as f64,
+        "{name}: bit-identical share dropped"
+    );
     assert!(
         share >= 0.99,
         "{name}: only {:.3} % of kept points within 0.02",

@@ -14,14 +14,23 @@ use super::table::{AXIS_LIMIT, KeyTable, pack};
 use crate::Error;
 use crate::point::PointSource;
 
+/// `floor(x)` as an integer: exact for every `|x| < 2^63` (NaN gives 0, larger magnitudes
+/// saturate; callers range-check the result). Same value as `libm::floor(x) as i64`, faster.
+#[inline]
+pub fn floor_i64(x: f64) -> i64 {
+    // `as` truncates towards zero and saturates (never UB, never a panic); below zero a
+    // truncated non-integer is one too high.
+    let t = x as i64;
+    t.saturating_sub(i64::from((t as f64) > x))
+}
+
 /// Cell coordinates of `p` on the grid anchored at `origin` with edge `edge`.
 #[inline]
 pub fn cell_coords(p: [f64; 3], origin: [f64; 3], edge: f64) -> [i64; 3] {
-    // `as` saturates (and maps NaN to 0): never UB, never a panic. Callers range-check.
     [
-        libm::floor((p[0] - origin[0]) / edge) as i64,
-        libm::floor((p[1] - origin[1]) / edge) as i64,
-        libm::floor((p[2] - origin[2]) / edge) as i64,
+        floor_i64((p[0] - origin[0]) / edge),
+        floor_i64((p[1] - origin[1]) / edge),
+        floor_i64((p[2] - origin[2]) / edge),
     ]
 }
 
@@ -160,6 +169,32 @@ mod tests {
         let m = |a: f32, b: f32| (f64::from(a) + f64::from(b)) / 2.0;
         assert_eq!(pos[0], [m(-1.0, -0.99), m(-2.0, -1.99), m(-0.5, -0.49)]);
         assert_eq!(pos[1], [-0.5, -2.0, -0.5]);
+    }
+
+    #[test]
+    fn floor_i64_is_floor() {
+        for x in [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999,
+            -2.000_001,
+            1e15 + 0.5,
+            -1e15 - 0.5,
+            4.5e15,
+            -4.5e15,
+            9.007_199_254_740_993e15,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ] {
+            assert_eq!(floor_i64(x), libm::floor(x) as i64, "{x}");
+        }
+        assert_eq!(floor_i64(f64::NAN), 0);
+        assert_eq!(floor_i64(1e300), i64::MAX);
+        assert_eq!(floor_i64(-1e300), i64::MIN);
     }
 
     #[test]

@@ -10,18 +10,27 @@
 //!   every cell closer than the radius. Buckets whose box is farther than the radius are
 //!   skipped. Candidates with squared distance `< radius^2` (nanoflann's strict test, with the
 //!   distance summed `dx*dx + dy*dy + dz*dz` in that order like nanoflann's `L2_Adaptor`) are
-//!   offered to a bounded max-heap that keeps the `max_nn` nearest.
+//!   appended to the neighbour scratch; past `max_nn` of them the scratch becomes a max-heap
+//!   that keeps the `max_nn` nearest.
 //! - k nearest (Open3D `SearchKNN`): rings of buckets (Chebyshev shells) are scanned outwards
 //!   until `k` cells are held and the nearest unscanned cell is provably farther than the k-th.
 //!
-//! Neighbours are ordered by `(squared distance, cell index)`, so equal distances are broken
-//! the same way on every run. Nanoflann breaks them by tree traversal order instead; this only
-//! matters for exact ties at the `max_nn` boundary and for the summation order of the
-//! covariance (last-bit effects).
+//! Which neighbours are kept is decided by `(squared distance, slot)` (the slot: a cell's
+//! position in the bucket-sorted arrays, a deterministic function of the input), so equal
+//! distances at the `max_nn` boundary are broken the same way on every run (nanoflann breaks
+//! them by tree traversal order; exact ties there are vanishingly rare on real scans).
+//!
+//! Neighbourhoods are handed out in the order they were found, not sorted by distance:
+//! Open3D's covariance sums its neighbours in nanoflann's ascending-distance order, so the
+//! `f64` sums here can differ from Open3D's in the last bits. Sorting every neighbourhood
+//! cost about a fifth of the whole preprocessing, and made no difference after the
+//! features' rounding to `f32`: on both bundled real scans every feature is bit-identical to
+//! Open3D's either way (`tests/tests/preprocess_open3d.rs` checks it).
 //!
 //! No scan is all-pairs: a query touches at most 27 buckets (hybrid) or the shells it needs
 //! (k nearest).
 
+use super::downsample::floor_i64;
 use super::table::{AXIS_LIMIT, KeyTable, pack};
 use crate::Error;
 
@@ -31,9 +40,10 @@ use crate::Error;
 pub struct Neighbour {
     /// Squared distance to the query, `f64`.
     pub d2: f64,
-    /// Cell index.
+    /// Cell index (filled in when the neighbourhood is handed out).
     pub cell: u32,
-    /// Position of the cell in the grid's bucket-sorted arrays.
+    /// Position of the cell in the grid's bucket-sorted arrays: the tie-breaker of equal
+    /// distances.
     pub slot: u32,
 }
 
@@ -47,7 +57,7 @@ impl Neighbour {
 
     #[inline]
     fn before(&self, other: &Self) -> bool {
-        self.d2 < other.d2 || (self.d2 == other.d2 && self.cell < other.cell)
+        self.d2 < other.d2 || (self.d2 == other.d2 && self.slot < other.slot)
     }
 }
 
@@ -100,7 +110,11 @@ impl<'s> Selector<'s> {
     /// The farthest neighbour held, once full (`None` before).
     #[inline]
     pub fn worst(&self) -> Option<&Neighbour> {
-        if self.len == 0 || !self.is_full() { None } else { self.heap.first() }
+        if self.len == 0 || !self.is_full() {
+            None
+        } else {
+            self.heap.first()
+        }
     }
 
     /// True when `n` would be kept.
@@ -113,22 +127,35 @@ impl<'s> Selector<'s> {
     }
 
     /// Offers a neighbour.
-    #[inline]
+    #[inline(always)]
     pub fn offer(&mut self, n: Neighbour) {
-        if self.len < self.heap.len() {
-            if let Some(slot) = self.heap.get_mut(self.len) {
-                *slot = n;
-            }
+        // `get_mut(len)` is `Some` exactly while fewer than `cap` are held.
+        if let Some(slot) = self.heap.get_mut(self.len) {
+            *slot = n;
             self.len += 1;
             if self.len == self.heap.len() {
-                // Heapify bottom-up.
-                let mut i = self.len / 2;
-                while i > 0 {
-                    i -= 1;
-                    self.sift_down(i);
-                }
+                self.heapify();
             }
-        } else if let Some(root) = self.heap.first_mut() {
+        } else {
+            self.replace_worst(n);
+        }
+    }
+
+    /// Bottom-up heap construction, once `cap` neighbours are held.
+    #[cold]
+    #[inline(never)]
+    fn heapify(&mut self) {
+        let mut i = self.len / 2;
+        while i > 0 {
+            i -= 1;
+            self.sift_down(i);
+        }
+    }
+
+    /// Heap mode: `n` replaces the farthest held neighbour if it is nearer.
+    #[inline]
+    fn replace_worst(&mut self, n: Neighbour) {
+        if let Some(root) = self.heap.first_mut() {
             if n.before(root) {
                 *root = n;
                 self.sift_down(0);
@@ -170,35 +197,15 @@ impl<'s> Selector<'s> {
         }
     }
 
-    /// The neighbours held, nearest first (ties by cell index); forgets them.
-    pub fn sorted(&mut self) -> &[Neighbour] {
-        // Insertion sort (at most a few hundred entries, usually a few dozen). `slice::sort*`
-        // keeps a panic path for inconsistent comparators that the optimiser cannot remove;
-        // `before` is a strict total order on distinct neighbours.
+    /// The neighbours held, in the order they were found (append mode) or in heap order
+    /// (once `cap` were exceeded); forgets them. Both orders are deterministic.
+    pub fn take(&mut self) -> &mut [Neighbour] {
         let len = self.len.min(self.heap.len());
-        let held = match self.heap.get_mut(..len) {
+        self.len = 0;
+        match self.heap.get_mut(..len) {
             Some(h) => h,
             None => &mut [],
-        };
-        for i in 1..held.len() {
-            let Some(&x) = held.get(i) else { break };
-            let mut j = i;
-            while j > 0 {
-                let Some(&y) = held.get(j - 1) else { break };
-                if !x.before(&y) {
-                    break;
-                }
-                if let Some(slot) = held.get_mut(j) {
-                    *slot = y;
-                }
-                j -= 1;
-            }
-            if let Some(slot) = held.get_mut(j) {
-                *slot = x;
-            }
         }
-        self.len = 0;
-        held
     }
 }
 
@@ -246,9 +253,9 @@ pub struct GridBuffers<'a> {
 #[inline]
 fn bucket_coords(p: &[f64; 3], origin: &[f64; 3], edge: f64) -> [i64; 3] {
     [
-        libm::floor((p[0] - origin[0]) / edge) as i64 + 1,
-        libm::floor((p[1] - origin[1]) / edge) as i64 + 1,
-        libm::floor((p[2] - origin[2]) / edge) as i64 + 1,
+        floor_i64((p[0] - origin[0]) / edge).saturating_add(1),
+        floor_i64((p[1] - origin[1]) / edge).saturating_add(1),
+        floor_i64((p[2] - origin[2]) / edge).saturating_add(1),
     ]
 }
 
@@ -327,6 +334,15 @@ impl<'a> BucketGrid<'a> {
         }
         let sorted_cell = buf.sorted_cell.get_mut(..n).ok_or(Error::ShapeMismatch)?;
         let sorted_pos = buf.sorted_pos.get_mut(..n).ok_or(Error::ShapeMismatch)?;
+        // Rebuild the bucket table over four slots per bucket (load 1/4; it had two per cell):
+        // the neighbour queries, most of which miss, then probe a smaller, mostly
+        // cache-resident table with short probe sequences.
+        table.reset(4 * n_buckets as usize);
+        for (b, &s) in starts.iter().enumerate() {
+            let p = sorted_pos.get(s as usize).ok_or(Error::ShapeMismatch)?;
+            let key = pack(bucket_coords(p, &origin, edge)).ok_or(Error::CoordinateOutOfRange)?;
+            table.get_or_insert(key, b as u32)?; // b < n_buckets <= n <= u32::MAX
+        }
         Ok(Self {
             table,
             start: starts,
@@ -373,7 +389,7 @@ impl<'a> BucketGrid<'a> {
     }
 
     /// Calls `f(cell, neighbours)` for every cell, with its hybrid neighbourhood: of the
-    /// cells with squared distance `< r2`, the `max_nn` nearest, sorted nearest first.
+    /// cells with squared distance `< r2`, the `max_nn` nearest (in a deterministic order).
     /// The bucket edge must be at least `sqrt(r2)`.
     ///
     /// # Errors
@@ -399,17 +415,20 @@ impl<'a> BucketGrid<'a> {
                 continue;
             };
             let bc = bucket_coords(first, &self.origin, self.edge);
-            // The (up to) 27 occupied buckets around b, with their boxes.
-            let mut near = [(0usize, 0usize, [0.0f64; 3]); 27];
+            let lo = self.corner(bc);
+            // The (up to) 27 occupied buckets around b: slot range and offset per axis
+            // (0, 1, 2 for -1, 0, +1).
+            let mut near = [(0u32, 0u32, [0u8; 3]); 27];
             let mut n_near = 0;
-            for dz in -1..=1 {
-                for dy in -1..=1 {
-                    for dx in -1..=1 {
+            for (iz, dz) in (-1i64..=1).enumerate() {
+                for (iy, dy) in (-1i64..=1).enumerate() {
+                    for (ix, dx) in (-1i64..=1).enumerate() {
                         let c = [bc[0] + dx, bc[1] + dy, bc[2] + dz];
                         if let (Some((rs, re)), Some(slot)) =
                             (self.range_at(c), near.get_mut(n_near))
                         {
-                            *slot = (rs, re, self.corner(c));
+                            // Slots are < n_cells <= u32::MAX.
+                            *slot = (rs as u32, re as u32, [ix as u8, iy as u8, iz as u8]);
                             n_near += 1;
                         }
                     }
@@ -418,39 +437,42 @@ impl<'a> BucketGrid<'a> {
             let near = near.get(..n_near).unwrap_or(&[]);
             let cells = self.sorted_cell.get(s..e).unwrap_or(&[]);
             let poss = self.sorted_pos.get(s..e).unwrap_or(&[]);
-            for (&qc, q) in cells.iter().zip(poss) {
+            for (&qc, &q) in cells.iter().zip(poss) {
+                let q = &q; // a local copy: stays in registers across the selector's writes
                 sel.clear();
-                for &(rs, re, lo) in near {
-                    if box_d2(q, &lo, self.edge, margin) >= r2 {
+                // Squared distance from q to the neighbour boxes along each axis: the box
+                // below (offset -1), its own (0) and the box above (+1).
+                let mut w = [[0.0f64; 3]; 3];
+                for ((wa, &qa), &la) in w.iter_mut().zip(q).zip(&lo) {
+                    let below = (qa - la - margin).max(0.0);
+                    let above = (la + self.edge - margin - qa).max(0.0);
+                    *wa = [below * below, 0.0, above * above];
+                }
+                for &(rs, re, [ix, iy, iz]) in near {
+                    let bd2 = w[0].get(ix as usize).copied().unwrap_or(0.0)
+                        + w[1].get(iy as usize).copied().unwrap_or(0.0)
+                        + w[2].get(iz as usize).copied().unwrap_or(0.0);
+                    if bd2 >= r2 {
                         continue;
                     }
-                    let (Some(pc), Some(pp)) =
-                        (self.sorted_cell.get(rs..re), self.sorted_pos.get(rs..re))
-                    else {
+                    let Some(pp) = self.sorted_pos.get(rs as usize..re as usize) else {
                         continue;
                     };
-                    for (k, (&c, p)) in pc.iter().zip(pp).enumerate() {
+                    for (slot, p) in (rs..).zip(pp) {
                         let d2 = dist2(q, p);
                         if d2 < r2 {
-                            let n = Neighbour {
-                                d2,
-                                cell: c,
-                                slot: (rs + k) as u32,
-                            };
-                            if sel.accepts(&n) {
-                                sel.offer(n);
-                            }
+                            sel.offer(Neighbour { d2, cell: 0, slot });
                         }
                     }
                 }
-                f(qc, sel.sorted(), self.sorted_pos)?;
+                f(qc, self.fill_cells(sel.take()), self.sorted_pos)?;
             }
         }
         Ok(())
     }
 
     /// Calls `f(cell, neighbours)` for every cell with its `k` nearest cells (all of them
-    /// when there are fewer), sorted nearest first.
+    /// when there are fewer), in a deterministic order.
     ///
     /// # Errors
     /// Whatever `f` returns.
@@ -480,16 +502,15 @@ impl<'a> BucketGrid<'a> {
             loop {
                 self.scan_shell(bc, ring, |rs, re| {
                     seen += re - rs;
-                    let (Some(pc), Some(pp)) =
-                        (self.sorted_cell.get(rs..re), self.sorted_pos.get(rs..re))
-                    else {
+                    let Some(pp) = self.sorted_pos.get(rs..re) else {
                         return;
                     };
-                    for (j, (&c, p)) in pc.iter().zip(pp).enumerate() {
+                    // Slots are < n_cells <= u32::MAX.
+                    for (slot, p) in (rs as u32..).zip(pp) {
                         let n = Neighbour {
                             d2: dist2(q, p),
-                            cell: c,
-                            slot: (rs + j) as u32,
+                            cell: 0,
+                            slot,
                         };
                         if sel.accepts(&n) {
                             sel.offer(n);
@@ -508,9 +529,18 @@ impl<'a> BucketGrid<'a> {
                 }
                 ring += 1;
             }
-            f(qc, sel.sorted(), self.sorted_pos)?;
+            f(qc, self.fill_cells(sel.take()), self.sorted_pos)?;
         }
         Ok(())
+    }
+
+    /// Sets the cell index of each neighbour from its slot.
+    #[inline]
+    fn fill_cells<'n>(&self, nb: &'n mut [Neighbour]) -> &'n [Neighbour] {
+        for n in nb.iter_mut() {
+            n.cell = self.sorted_cell.get(n.slot as usize).copied().unwrap_or(0);
+        }
+        nb
     }
 
     /// Calls `visit(start, end)` for every occupied bucket at Chebyshev distance `ring` from
@@ -536,25 +566,6 @@ impl<'a> BucketGrid<'a> {
             }
         }
     }
-}
-
-/// Squared distance from `q` to the box `[lo - margin, lo + edge + margin]^3`.
-#[inline]
-fn box_d2(q: &[f64; 3], lo: &[f64; 3], edge: f64, margin: f64) -> f64 {
-    let mut d2 = 0.0;
-    for (&qa, &la) in q.iter().zip(lo) {
-        let l = la - margin;
-        let h = la + edge + margin;
-        let d = if qa < l {
-            l - qa
-        } else if qa > h {
-            qa - h
-        } else {
-            0.0
-        };
-        d2 += d * d;
-    }
-    d2
 }
 
 #[cfg(test)]
@@ -643,7 +654,8 @@ mod tests {
         let mut scratch = vec![Neighbour::ZERO; 40];
         let mut seen = vec![false; pos.len()];
         g.for_each_hybrid(r * r, 40, &mut scratch, |c, n, _| {
-            let got: Vec<(f64, u32)> = n.iter().map(|n| (n.d2, n.cell)).collect();
+            let mut got: Vec<(f64, u32)> = n.iter().map(|n| (n.d2, n.cell)).collect();
+            got.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             assert_eq!(got, brute(&pos, c as usize, r * r, 40), "cell {c}");
             seen[c as usize] = true;
             Ok(())
@@ -660,7 +672,8 @@ mod tests {
         let g = grid(&pos, 0.15, &mut o);
         let mut scratch = vec![Neighbour::ZERO; 6];
         g.for_each_knn(6, &mut scratch, |c, n, _| {
-            let got: Vec<(f64, u32)> = n.iter().map(|n| (n.d2, n.cell)).collect();
+            let mut got: Vec<(f64, u32)> = n.iter().map(|n| (n.d2, n.cell)).collect();
+            got.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             assert_eq!(got, brute(&pos, c as usize, f64::INFINITY, 6), "cell {c}");
             Ok(())
         })
@@ -677,7 +690,7 @@ mod tests {
     }
 
     #[test]
-    fn exact_radius_is_excluded_and_ties_break_by_index() {
+    fn exact_radius_is_excluded_and_ties_break_by_slot() {
         // Binary-exact positions: distances 0.25 (= radius) and 0.125 twice.
         let pos = [
             [0.0, 0.0, 0.0],
@@ -690,8 +703,16 @@ mod tests {
         let mut scratch = vec![Neighbour::ZERO; 2];
         g.for_each_hybrid(0.25 * 0.25, 2, &mut scratch, |c, n, _| {
             if c == 0 {
-                let cells: Vec<u32> = n.iter().map(|n| n.cell).collect();
-                assert_eq!(cells, [0, 2]); // self, then the lower index of the 0.125 tie
+                // Self, then one of the 0.125 tie: the one of lower slot (bucket-sorted
+                // position), the same on every run.
+                let mut cells: Vec<u32> = n.iter().map(|n| n.cell).collect();
+                cells.sort();
+                assert_eq!(cells.len(), 2);
+                assert_eq!(cells[0], 0);
+                assert!(cells[1] == 2 || cells[1] == 3);
+                let slot_of = |cell: u32| g.sorted_cell.iter().position(|&x| x == cell).unwrap();
+                let other = 5 - cells[1];
+                assert!(slot_of(cells[1]) < slot_of(other));
             }
             if c == 1 {
                 assert_eq!(n.len(), 1); // only itself: cell 0 is exactly at the radius
@@ -712,11 +733,12 @@ mod tests {
                 slot: 0,
             });
         }
-        let d: Vec<f64> = s.sorted().iter().map(|n| n.d2).collect();
+        let mut d: Vec<f64> = s.take().iter().map(|n| n.d2).collect();
+        d.sort_by(f64::total_cmp);
         assert_eq!(d, [0.5, 1.0, 2.0]);
         let mut none: [Neighbour; 0] = [];
         let mut s = Selector::new(&mut none, 3);
         s.offer(Neighbour::ZERO);
-        assert!(s.sorted().is_empty());
+        assert!(s.take().is_empty());
     }
 }

@@ -8,7 +8,8 @@
 //! - fewer than 3 neighbours: Open3D stores the identity as the covariance, whose solution
 //!   is `(0, 0, 1)`; such cells are counted as degenerate;
 //! - covariance in cumulant form: the 9 sums `x, y, z, xx, xy, xz, yy, yz, zz` over the
-//!   neighbours in search order, divided by the count, `E[ab] - E[a] E[b]`;
+//!   neighbours (in the order the search found them, see [`super::grid_hash`]), divided by the
+//!   count, `E[ab] - E[a] E[b]`;
 //! - `FastEigen3x3` (Geometric Tools' robust symmetric solver): scale by the largest
 //!   coefficient, closed-form eigenvalues by `acos`/`cos`, the eigenvector of the smallest
 //!   through cross products, and its special cases (a zero matrix gives the zero vector, a
@@ -278,7 +279,7 @@ pub enum NormalKind {
     NonFinite,
 }
 
-/// The +z-oriented normal of a cell from its sorted neighbourhood (positions `pos[slot]`),
+/// The +z-oriented normal of a cell from its neighbourhood (positions `pos[slot]`),
 /// as Open3D's `estimate_normals` + `orient_normals_to_align_with_direction()` give it.
 pub fn cell_normal(neighbours: &[Neighbour], pos: &[[f64; 3]]) -> (Vec3, NormalKind) {
     if neighbours.len() < 3 {

@@ -62,17 +62,50 @@ impl<'a> KeyTable<'a> {
     /// A cleared table over the first `slots` entries of `keys` and `vals` (fewer when they
     /// are shorter).
     pub fn new(keys: &'a mut [u64], vals: &'a mut [u32], slots: usize) -> Self {
-        let n = slots.min(keys.len()).min(vals.len());
-        let (keys, _) = keys.split_at_mut(n);
-        let (vals, _) = vals.split_at_mut(n);
-        keys.fill(EMPTY);
-        Self { keys, vals }
+        let mut t = Self { keys, vals };
+        t.reset(slots);
+        t
     }
 
+    /// Empties the table and shrinks it to `slots` slots (never grows it).
+    pub fn reset(&mut self, slots: usize) {
+        let n = slots.min(self.keys.len()).min(self.vals.len());
+        let keys = core::mem::take(&mut self.keys);
+        let vals = core::mem::take(&mut self.vals);
+        self.keys = match keys.get_mut(..n) {
+            Some(k) => k,
+            None => &mut [],
+        };
+        self.vals = match vals.get_mut(..n) {
+            Some(v) => v,
+            None => &mut [],
+        };
+        self.keys.fill(EMPTY);
+    }
+
+    /// Number of slots.
+    pub fn slots(&self) -> usize {
+        self.keys.len()
+    }
+
+    /// Home slot of a key. Keys differing only in the two low bits of x (4 neighbouring cells
+    /// along x) get consecutive home slots, so the x-neighbours that grid queries look up
+    /// together share cache lines; groups are scattered by the hash.
     #[inline]
     fn home(&self, key: u64) -> usize {
+        let len = self.keys.len();
         // Multiply-shift reduction: (h * len) >> 64 < len for every h.
-        ((u128::from(mix(key)) * self.keys.len() as u128) >> 64) as usize
+        let base = ((u128::from(mix(key & !3)) * len as u128) >> 64) as usize;
+        let i = base + (key & 3) as usize;
+        if i < len {
+            i
+        } else if len >= 4 {
+            i - len // base < len and key & 3 <= 3, so i < 2 len
+        } else {
+            // Tiny tables (and len == 0, where every slot access misses: the callers treat
+            // that as a full / empty table).
+            i.checked_rem(len).unwrap_or(0)
+        }
     }
 
     /// The value of `key`, inserting `value` first when the key is absent. Returns the value
@@ -164,6 +197,22 @@ mod tests {
             t.get_or_insert(pack([9, 9, 9]).unwrap(), 8),
             Err(Error::HashTableFull)
         );
+        for len in 1..6 {
+            let mut keys = [0u64; 6];
+            let mut vals = [0u32; 6];
+            let mut t = KeyTable::new(&mut keys, &mut vals, len);
+            for x in 0..len as i64 {
+                let k = pack([x + 3, 1, 2]).unwrap();
+                assert_eq!(
+                    t.get_or_insert(k, x as u32).unwrap(),
+                    (x as u32, true),
+                    "len {len}"
+                );
+            }
+            for x in 0..len as i64 {
+                assert_eq!(t.get(pack([x + 3, 1, 2]).unwrap()), Some(x as u32));
+            }
+        }
         let mut none_k: [u64; 0] = [];
         let mut none_v: [u32; 0] = [];
         let mut empty = KeyTable::new(&mut none_k, &mut none_v, 4);

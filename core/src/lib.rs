@@ -42,6 +42,7 @@
 #![forbid(unsafe_code)]
 #![deny(clippy::indexing_slicing)]
 
+pub mod engine;
 pub mod error;
 pub mod kernels;
 pub mod model;
@@ -50,6 +51,7 @@ pub mod preprocess;
 pub mod quant;
 pub mod sparse;
 pub mod voxel;
+pub mod workspace;
 
 pub use error::Error;
 pub use point::Point;

@@ -77,7 +77,10 @@ impl Histogram {
 
     /// Adds values.
     pub fn add(&mut self, values: &[f32]) {
-        let m = values.iter().filter(|v| v.is_finite()).fold(0.0f64, |m, &v| m.max(f64::from(v).abs()));
+        let m = values
+            .iter()
+            .filter(|v| v.is_finite())
+            .fold(0.0f64, |m, &v| m.max(f64::from(v).abs()));
         if self.width == 0.0 && m > 0.0 {
             self.width = m / (BINS as f64) * 1.000_001;
         }
@@ -93,8 +96,16 @@ impl Histogram {
             self.min = self.min.min(v);
             self.max = self.max.max(v);
             self.count += 1;
-            let (h, a) = if v >= 0.0 { (&mut self.pos, v) } else { (&mut self.neg, -v) };
-            let i = if self.width > 0.0 { ((a / self.width) as usize).min(BINS - 1) } else { 0 };
+            let (h, a) = if v >= 0.0 {
+                (&mut self.pos, v)
+            } else {
+                (&mut self.neg, -v)
+            };
+            let i = if self.width > 0.0 {
+                ((a / self.width) as usize).min(BINS - 1)
+            } else {
+                0
+            };
             h[i] += 1;
         }
     }
@@ -197,7 +208,16 @@ impl Collector {
                     Method::Percentile(p) => h.percentile_range(p),
                     Method::MinMax => (h.min.min(0.0), h.max.max(0.0)),
                 };
-                (k.clone(), TensorRange { lo, hi, min: h.min, max: h.max, count: h.count })
+                (
+                    k.clone(),
+                    TensorRange {
+                        lo,
+                        hi,
+                        min: h.min,
+                        max: h.max,
+                        count: h.count,
+                    },
+                )
             })
             .collect();
         Calibration {

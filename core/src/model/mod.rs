@@ -6,5 +6,8 @@
 //! host harness, integer path here).
 
 pub mod config;
+pub mod minkunet;
+pub mod quantized;
 
 pub use config::{ConvKind, ConvLayer, LayerId, MinkUNetConfig};
+pub use quantized::{QConv, QuantizedModel};

@@ -6,6 +6,8 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 pub mod eval;
+pub mod calibrate;
+pub mod compare;
 pub mod features;
 pub mod infer;
 pub mod voxelize;
@@ -26,6 +28,10 @@ enum Command {
     Voxelize(voxelize::Args),
     /// Per-point traversability probabilities and labels of a scan.
     Infer(infer::Args),
+    /// Activation ranges of a model over calibration scans (`<model>.calib.json`).
+    Calibrate(calibrate::Args),
+    /// int8 and float results of scans side by side.
+    Compare(compare::Args),
     /// The paper's evaluation over a labelled dataset: metrics, PR curves, rotation and distance studies, plots.
     Eval(eval::Args),
 }
@@ -37,6 +43,8 @@ pub fn main() -> ExitCode {
         Command::Features(a) => features::run(&a),
         Command::Voxelize(a) => voxelize::run(&a),
         Command::Infer(a) => infer::run(&a),
+        Command::Calibrate(a) => calibrate::run(&a),
+        Command::Compare(a) => compare::run(&a),
         Command::Eval(a) => eval::run(&a),
     };
     match result {

@@ -18,7 +18,9 @@
 //!   per-channel scales are folded into the stem weights, so the stem sees scale 1;
 //! - requantisation: `quantize_multiplier(s_in * s_w[c] / s_out)`, CMSIS-NN rounding.
 
-use super::{Checkpoint, ConvKind, ConvLayer, LayerId, MinkUNetConfig, Requant, quantize_multiplier};
+use super::{
+    Checkpoint, ConvKind, ConvLayer, LayerId, MinkUNetConfig, Requant, quantize_multiplier,
+};
 use std::collections::BTreeMap;
 
 /// BatchNorm epsilon (PyTorch default, as MinkowskiEngine uses it).
@@ -65,7 +67,10 @@ impl TensorQuant {
     /// A post-ReLU tensor `[0, hi]`: zero point -128, all 256 codes used.
     pub fn relu(r: Range) -> Self {
         let hi = r.hi.max(1e-6);
-        Self { scale: hi / 255.0, zero_point: -128 }
+        Self {
+            scale: hi / 255.0,
+            zero_point: -128,
+        }
     }
 
     /// A signed tensor: asymmetric over `[lo, hi]` (extended to contain 0).
@@ -73,7 +78,10 @@ impl TensorQuant {
         let r = r.with_zero();
         let scale = (r.hi - r.lo) / 255.0;
         let zp = libm::round(-128.0 - r.lo / scale).clamp(-128.0, 127.0) as i32;
-        Self { scale, zero_point: zp }
+        Self {
+            scale,
+            zero_point: zp,
+        }
     }
 }
 
@@ -181,7 +189,12 @@ pub fn point_names(config: &MinkUNetConfig) -> Vec<String> {
     let mut v = vec!["input.0".to_string(), "input.1".to_string()];
     for l in config.conv_layers() {
         v.push(l.id.to_string());
-        if let LayerId::BlockConv { stage, block, conv: 2 } = l.id {
+        if let LayerId::BlockConv {
+            stage,
+            block,
+            conv: 2,
+        } = l.id
+        {
             let ds = LayerId::BlockDownsample { stage, block };
             if !config.conv_layers().any(|x| x.id == ds) {
                 v.push(format!("block{stage}.{block}"));
@@ -196,13 +209,20 @@ pub fn point_names(config: &MinkUNetConfig) -> Vec<String> {
 
 /// Whether a conv's output is taken after a ReLU.
 pub fn relu_after(id: LayerId) -> bool {
-    matches!(id, LayerId::Stem | LayerId::Down(_) | LayerId::Up(_) | LayerId::BlockConv { conv: 1, .. })
+    matches!(
+        id,
+        LayerId::Stem | LayerId::Down(_) | LayerId::Up(_) | LayerId::BlockConv { conv: 1, .. }
+    )
 }
 
 /// Reads the architecture from the kernel shapes of a MinkUNet checkpoint (any widths and
 /// depths, not only the named family members).
 pub fn config_from_checkpoint(ck: &Checkpoint) -> Result<MinkUNetConfig, String> {
-    let shape = |k: &str| ck.get(k).map(|t| t.shape.clone()).ok_or(format!("missing `{k}`"));
+    let shape = |k: &str| {
+        ck.get(k)
+            .map(|t| t.shape.clone())
+            .ok_or(format!("missing `{k}`"))
+    };
     let stem = shape("conv0p1s1.kernel")?;
     let (in_channels, init_dim) = match stem.as_slice() {
         [_, i, o] => (*i, *o),
@@ -214,7 +234,10 @@ pub fn config_from_checkpoint(ck: &Checkpoint) -> Result<MinkUNetConfig, String>
     let mut planes = [0u16; 8];
     for s in 0..8 {
         let mut n = 0u8;
-        while ck.get(&format!("block{}.{n}.conv1.kernel", s + 1)).is_some() {
+        while ck
+            .get(&format!("block{}.{n}.conv1.kernel", s + 1))
+            .is_some()
+        {
             n = n.checked_add(1).ok_or("too many blocks")?;
         }
         if n == 0 {
@@ -236,11 +259,20 @@ pub fn config_from_checkpoint(ck: &Checkpoint) -> Result<MinkUNetConfig, String>
 
 /// Parses the `tensors` object of a calibration JSON (`{"name": {"lo": .., "hi": ..}}`).
 pub fn ranges_from_json(v: &serde_json::Value) -> Result<Ranges, String> {
-    let t = v.get("tensors").and_then(|t| t.as_object()).ok_or("calibration has no `tensors` object")?;
+    let t = v
+        .get("tensors")
+        .and_then(|t| t.as_object())
+        .ok_or("calibration has no `tensors` object")?;
     let mut out = Ranges::new();
     for (k, r) in t {
-        let lo = r.get("lo").and_then(serde_json::Value::as_f64).ok_or(format!("`{k}` has no lo"))?;
-        let hi = r.get("hi").and_then(serde_json::Value::as_f64).ok_or(format!("`{k}` has no hi"))?;
+        let lo = r
+            .get("lo")
+            .and_then(serde_json::Value::as_f64)
+            .ok_or(format!("`{k}` has no lo"))?;
+        let hi = r
+            .get("hi")
+            .and_then(serde_json::Value::as_f64)
+            .ok_or(format!("`{k}` has no hi"))?;
         if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
             return Err(format!("`{k}`: bad range [{lo}, {hi}]"));
         }
@@ -259,7 +291,11 @@ pub fn pack(k: usize, c_in: usize, c_out: usize, w: &[i8]) -> Vec<i8> {
     let n_cb = c_out.div_ceil(PACK_NR);
     let mut out = Vec::with_capacity(n_cb * k * blen);
     let at = |j: usize, ci: usize, co: usize| -> i8 {
-        if ci < c_in && co < c_out { w.get((j * c_in + ci) * c_out + co).copied().unwrap_or(0) } else { 0 }
+        if ci < c_in && co < c_out {
+            w.get((j * c_in + ci) * c_out + co).copied().unwrap_or(0)
+        } else {
+            0
+        }
     };
     for cb in 0..n_cb {
         for j in 0..k {
@@ -298,11 +334,16 @@ struct Folded {
 
 fn fold(ck: &Checkpoint, l: &ConvLayer) -> Result<Folded, String> {
     let name = l.id.to_string();
-    let kt = ck.get(&format!("{name}.kernel")).ok_or(format!("missing `{name}.kernel`"))?;
+    let kt = ck
+        .get(&format!("{name}.kernel"))
+        .ok_or(format!("missing `{name}.kernel`"))?;
     let c_out = usize::from(l.c_out);
     let n = l.kind.kernel_volume() as usize * usize::from(l.c_in) * c_out;
     if kt.data.len() != n {
-        return Err(format!("`{name}.kernel` has {} values, expected {n}", kt.data.len()));
+        return Err(format!(
+            "`{name}.kernel` has {} values, expected {n}",
+            kt.data.len()
+        ));
     }
     let mut w: Vec<f64> = kt.data.iter().map(|&x| f64::from(x)).collect();
     let mut b = vec![0.0f64; c_out];
@@ -310,13 +351,23 @@ fn fold(ck: &Checkpoint, l: &ConvLayer) -> Result<Folded, String> {
         let mut bn = String::new();
         let _ = l.id.fmt_bn(&mut bn);
         let get = |s: &str| -> Result<Vec<f64>, String> {
-            let t = ck.get(&format!("{bn}.bn.{s}")).ok_or(format!("missing `{bn}.bn.{s}`"))?;
+            let t = ck
+                .get(&format!("{bn}.bn.{s}"))
+                .ok_or(format!("missing `{bn}.bn.{s}`"))?;
             if t.data.len() != c_out {
-                return Err(format!("`{bn}.bn.{s}` has {} values, expected {c_out}", t.data.len()));
+                return Err(format!(
+                    "`{bn}.bn.{s}` has {} values, expected {c_out}",
+                    t.data.len()
+                ));
             }
             Ok(t.data.iter().map(|&x| f64::from(x)).collect())
         };
-        let (g, be, m, v) = (get("weight")?, get("bias")?, get("running_mean")?, get("running_var")?);
+        let (g, be, m, v) = (
+            get("weight")?,
+            get("bias")?,
+            get("running_mean")?,
+            get("running_var")?,
+        );
         for c in 0..c_out {
             // Scale computed as the float reference does (f32 sqrt), so folding adds no drift.
             let s = f64::from(g[c] as f32 / ((v[c] as f32) + BN_EPS as f32).sqrt());
@@ -326,7 +377,9 @@ fn fold(ck: &Checkpoint, l: &ConvLayer) -> Result<Folded, String> {
             }
         }
     } else if l.has_bias {
-        let t = ck.get(&format!("{name}.bias")).ok_or(format!("missing `{name}.bias`"))?;
+        let t = ck
+            .get(&format!("{name}.bias"))
+            .ok_or(format!("missing `{name}.bias`"))?;
         if t.data.len() != c_out {
             return Err(format!("`{name}.bias` has {} values", t.data.len()));
         }
@@ -355,7 +408,10 @@ fn quant_conv(
     }
     let mut weight_scale = vec![0.0f64; c_out];
     for c in 0..c_out {
-        let maxabs = f.w.chunks_exact(c_out).map(|r| r[c].abs()).fold(0.0f64, f64::max);
+        let maxabs =
+            f.w.chunks_exact(c_out)
+                .map(|r| r[c].abs())
+                .fold(0.0f64, f64::max);
         // Large enough that the bias fits well inside i32 even for a dead channel.
         let floor = f.b[c].abs() / (input.scale * f64::from(1u32 << 26));
         weight_scale[c] = (maxabs / 127.0).max(floor).max(1e-12);
@@ -365,7 +421,10 @@ fn quant_conv(
         *q = libm::round(x / weight_scale[i % c_out]).clamp(-127.0, 127.0) as i8;
     }
     let bias: Vec<i32> = (0..c_out)
-        .map(|c| libm::round(f.b[c] / (input.scale * weight_scale[c])).clamp(-(2f64.powi(28)), 2f64.powi(28)) as i32)
+        .map(|c| {
+            libm::round(f.b[c] / (input.scale * weight_scale[c]))
+                .clamp(-(2f64.powi(28)), 2f64.powi(28)) as i32
+        })
         .collect();
     let requant = (0..c_out)
         .map(|c| quantize_multiplier(input.scale * weight_scale[c] / output.scale))
@@ -395,7 +454,9 @@ fn quant_conv(
 }
 
 fn range(r: &Ranges, name: &str) -> Result<Range, String> {
-    r.get(name).copied().ok_or(format!("calibration has no range for `{name}`"))
+    r.get(name)
+        .copied()
+        .ok_or(format!("calibration has no range for `{name}`"))
 }
 
 /// Quantises `ck` (architecture `config`) with the activation ranges `ranges` and the
@@ -403,9 +464,17 @@ fn range(r: &Ranges, name: &str) -> Result<Range, String> {
 ///
 /// # Errors
 /// A missing or mis-shaped tensor, a missing range.
-pub fn plan(ck: &Checkpoint, config: &MinkUNetConfig, ranges: &Ranges, threshold: f64) -> Result<Plan, String> {
+pub fn plan(
+    ck: &Checkpoint,
+    config: &MinkUNetConfig,
+    ranges: &Ranges,
+    threshold: f64,
+) -> Result<Plan, String> {
     if config.in_channels != 2 {
-        return Err(format!("the integer engine takes 2 input channels, the model {}", config.in_channels));
+        return Err(format!(
+            "the integer engine takes 2 input channels, the model {}",
+            config.in_channels
+        ));
     }
     let layers: Vec<ConvLayer> = config.conv_layers().collect();
     let mut convs = Vec::with_capacity(layers.len());
@@ -427,27 +496,60 @@ pub fn plan(ck: &Checkpoint, config: &MinkUNetConfig, ranges: &Ranges, threshold
     let (in_zp, cs) = if nonneg {
         (-128, [r0.hi.max(1e-6) / 255.0, r1.hi.max(1e-6) / 255.0])
     } else {
-        (0, [r0.lo.abs().max(r0.hi).max(1e-6) / 127.0, r1.lo.abs().max(r1.hi).max(1e-6) / 127.0])
+        (
+            0,
+            [
+                r0.lo.abs().max(r0.hi).max(1e-6) / 127.0,
+                r1.lo.abs().max(r1.hi).max(1e-6) / 127.0,
+            ],
+        )
     };
-    let input = TensorQuant { scale: 1.0, zero_point: in_zp };
+    let input = TensorQuant {
+        scale: 1.0,
+        zero_point: in_zp,
+    };
     let l = next(&|id| id == LayerId::Stem)?;
     let out = TensorQuant::relu(range(ranges, "conv0p1s1")?);
     convs.push(quant_conv(ck, &l, input, Some(&cs), out, true, false)?);
     let mut skips = vec![out];
-    let stage = |stage_no: u8, mut x: TensorQuant, next: &mut dyn FnMut(&dyn Fn(LayerId) -> bool) -> Result<ConvLayer, String>,
-                 convs: &mut Vec<QConv>, adds: &mut Vec<QAdd>|
+    let stage = |stage_no: u8,
+                 mut x: TensorQuant,
+                 next: &mut dyn FnMut(&dyn Fn(LayerId) -> bool) -> Result<ConvLayer, String>,
+                 convs: &mut Vec<QConv>,
+                 adds: &mut Vec<QAdd>|
      -> Result<TensorQuant, String> {
-        let n = config.layers.get(usize::from(stage_no - 1)).copied().unwrap_or(0);
+        let n = config
+            .layers
+            .get(usize::from(stage_no - 1))
+            .copied()
+            .unwrap_or(0);
         for block in 0..n {
-            let l1 = next(&|id| id == LayerId::BlockConv { stage: stage_no, block, conv: 1 })?;
+            let l1 = next(&|id| {
+                id == LayerId::BlockConv {
+                    stage: stage_no,
+                    block,
+                    conv: 1,
+                }
+            })?;
             let h1 = TensorQuant::relu(range(ranges, &l1.id.to_string())?);
             convs.push(quant_conv(ck, &l1, x, None, h1, true, false)?);
-            let l2 = next(&|id| id == LayerId::BlockConv { stage: stage_no, block, conv: 2 })?;
+            let l2 = next(&|id| {
+                id == LayerId::BlockConv {
+                    stage: stage_no,
+                    block,
+                    conv: 2,
+                }
+            })?;
             let h2 = TensorQuant::signed(range(ranges, &l2.id.to_string())?);
             convs.push(quant_conv(ck, &l2, h1, None, h2, false, false)?);
             let needs_ds = block == 0 && l1.c_in != l1.c_out;
             let res = if needs_ds {
-                let ld = next(&|id| id == LayerId::BlockDownsample { stage: stage_no, block })?;
+                let ld = next(&|id| {
+                    id == LayerId::BlockDownsample {
+                        stage: stage_no,
+                        block,
+                    }
+                })?;
                 let r = TensorQuant::signed(range(ranges, &ld.id.to_string())?);
                 convs.push(quant_conv(ck, &ld, x, None, r, false, false)?);
                 r
@@ -464,7 +566,9 @@ pub fn plan(ck: &Checkpoint, config: &MinkUNetConfig, ranges: &Ranges, threshold
                 b_offset: -res.zero_point,
                 b_requant: quantize_multiplier(res.scale / twice),
                 left_shift: ADD_LEFT_SHIFT,
-                out_requant: quantize_multiplier(twice / (f64::from(1u32 << ADD_LEFT_SHIFT) * o.scale)),
+                out_requant: quantize_multiplier(
+                    twice / (f64::from(1u32 << ADD_LEFT_SHIFT) * o.scale),
+                ),
                 output_offset: o.zero_point,
             });
             x = o;
@@ -485,7 +589,10 @@ pub fn plan(ck: &Checkpoint, config: &MinkUNetConfig, ranges: &Ranges, threshold
         let up = TensorQuant::relu(range(ranges, &l.id.to_string())?);
         convs.push(quant_conv(ck, &l, x, None, up, true, false)?);
         let skip = skips.pop().ok_or("no skip")?;
-        let cat = TensorQuant { scale: up.scale.max(skip.scale), zero_point: -128 };
+        let cat = TensorQuant {
+            scale: up.scale.max(skip.scale),
+            zero_point: -128,
+        };
         concats.push(QConcat {
             a_offset: -up.zero_point,
             a_requant: quantize_multiplier(up.scale / cat.scale),
@@ -500,12 +607,23 @@ pub fn plan(ck: &Checkpoint, config: &MinkUNetConfig, ranges: &Ranges, threshold
         return Err("final is not a 1x1 convolution".into());
     }
     let lr = range(ranges, "final")?;
-    let lr = Range { lo: lr.lo.max(-LOGIT_CLAMP), hi: lr.hi.min(LOGIT_CLAMP) };
+    let lr = Range {
+        lo: lr.lo.max(-LOGIT_CLAMP),
+        hi: lr.hi.min(LOGIT_CLAMP),
+    };
     let logit = TensorQuant::signed(lr);
     let fc = quant_conv(ck, &l, x, None, logit, false, true)?;
-    let logit_requant = fc.weight_scale.iter().map(|&sw| quantize_multiplier(x.scale * sw / logit.scale)).collect();
+    let logit_requant = fc
+        .weight_scale
+        .iter()
+        .map(|&sw| quantize_multiplier(x.scale * sw / logit.scale))
+        .collect();
     convs.push(fc);
-    let thr = if threshold.is_finite() { threshold.clamp(0.0, 1.0) } else { 0.5 };
+    let thr = if threshold.is_finite() {
+        threshold.clamp(0.0, 1.0)
+    } else {
+        0.5
+    };
     Ok(Plan {
         config: *config,
         input_inv_scale: [(1.0 / cs[0]) as f32, (1.0 / cs[1]) as f32],
@@ -520,4 +638,22 @@ pub fn plan(ck: &Checkpoint, config: &MinkUNetConfig, ranges: &Ranges, threshold
         threshold_u8: libm::round(255.0 * thr).clamp(0.0, 255.0) as u8,
         threshold: thr,
     })
+}
+
+/// The calibration and model-card files stored beside a model `M.safetensors` / `M.pth`:
+/// `M.calib.json` and `M.json`.
+pub fn sidecars(model: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let stem = model.with_extension("");
+    let mut calib = stem.clone().into_os_string();
+    calib.push(".calib.json");
+    let mut card = stem.into_os_string();
+    card.push(".json");
+    (calib.into(), card.into())
+}
+
+/// The decision threshold recorded in a model card (`{"threshold": t}`), 0.5 without one.
+pub fn card_threshold(card: Option<&serde_json::Value>) -> f64 {
+    card.and_then(|c| c.get("threshold"))
+        .and_then(serde_json::Value::as_f64)
+        .unwrap_or(0.5)
 }

@@ -1,0 +1,218 @@
+//! The integer traversability engine: scan in, per-point u8 probability and label out.
+//!
+//! ```text
+//! points -> preprocess (f64/f32, Open3D-exact) -> voxelize (f32 averages)
+//!        -> int8 input features (the one float -> int step) -> levels + kernel maps
+//!        -> MinkUNet on int8 (crate::model::minkunet) -> i32 logits -> i8 -> sigmoid LUT
+//!        -> u8 probability per voxel -> sliced to points -> label = prob >= threshold_u8
+//! ```
+//!
+//! [`Engine`] borrows a [`QuantizedModel`] (plain data, usually the generated
+//! [`crate::weights::MODEL`]); every buffer comes from the caller ([`Workspace`],
+//! `PreprocessBuffers`, the output slices). Nothing is allocated, nothing panics, and the
+//! same input gives the same output bits. This module wires stages; the arithmetic is in
+//! the kernels.
+
+use crate::Error;
+use crate::Point;
+use crate::model::minkunet::{Parts, forward};
+use crate::model::quantized::QuantizedModel;
+use crate::preprocess::{PreprocessBuffers, PreprocessConfig, PreprocessStats};
+use crate::voxel::map::slots_for;
+use crate::voxel::{self, NO_VOXEL, VoxelBuffers, VoxelCoord, VoxelStats};
+use crate::workspace::Workspace;
+
+/// Label of a point that preprocessing or voxelisation dropped (no prediction).
+pub const LABEL_DROPPED: u8 = 255;
+
+/// What a run did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RunStats {
+    /// Preprocessing counts.
+    pub preprocess: PreprocessStats,
+    /// Voxelisation counts.
+    pub voxels: VoxelStats,
+    /// Points labelled traversable.
+    pub traversable: u32,
+}
+
+/// The integer engine over one quantised model.
+#[derive(Clone, Copy, Debug)]
+pub struct Engine<'m> {
+    model: &'m QuantizedModel<'m>,
+}
+
+fn split<'x, T>(
+    buf: &'x mut [T],
+    n: usize,
+    what: &'static str,
+) -> Result<(&'x mut [T], &'x mut [T]), Error> {
+    buf.split_at_mut_checked(n).ok_or(Error::BufferTooSmall {
+        what,
+        needed: u32::try_from(n).unwrap_or(u32::MAX),
+    })
+}
+
+impl<'m> Engine<'m> {
+    /// An engine after [`QuantizedModel::validate`].
+    ///
+    /// # Errors
+    /// The model's validation error.
+    pub fn new(model: &'m QuantizedModel<'m>) -> Result<Self, Error> {
+        model.validate()?;
+        Ok(Self { model })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &'m QuantizedModel<'m> {
+        self.model
+    }
+
+    /// Runs the network on given level-0 voxels (unique coordinates, averaged features);
+    /// returns the u8 probability of every voxel (borrowed from the workspace).
+    ///
+    /// # Errors
+    /// [`Error::TooManyVoxels`] over capacity, [`Error::ShapeMismatch`] when the lengths
+    /// differ, duplicate coordinates, and any kernel error.
+    pub fn forward_voxels<'w>(
+        &self,
+        coords: &[VoxelCoord],
+        features: &[[f32; 2]],
+        ws: &'w mut Workspace<'_>,
+    ) -> Result<&'w [u8], Error> {
+        if coords.len() != features.len() {
+            return Err(Error::ShapeMismatch);
+        }
+        let n0 = coords.len();
+        let cap = ws.cap;
+        let v0 = cap.max_voxels[0] as usize;
+        if n0 > v0 {
+            return Err(Error::TooManyVoxels {
+                level: 0,
+                max: cap.max_voxels[0],
+            });
+        }
+        let p = cap.max_points as usize;
+        ws.coords
+            .get_mut(..n0)
+            .ok_or(Error::ShapeMismatch)?
+            .copy_from_slice(coords);
+        let (_, vf) = split(ws.feats, p, "workspace feats")?;
+        vf.get_mut(..n0)
+            .ok_or(Error::ShapeMismatch)?
+            .copy_from_slice(features);
+        let (_, maps) = split(ws.index, v0 + p, "workspace index")?;
+        forward(
+            self.model,
+            Parts {
+                cap,
+                slots: ws.slots,
+                coords: ws.coords,
+                maps,
+                act: ws.act,
+                wide: ws.wide,
+                feats: vf.get(..n0).ok_or(Error::ShapeMismatch)?,
+                probs: ws.probs,
+            },
+            n0,
+        )?;
+        ws.probs.get(..n0).ok_or(Error::ShapeMismatch)
+    }
+
+    /// The whole chain on one scan: `probs[i]` is point `i`'s u8 probability (0 for a
+    /// dropped point) and `labels[i]` 1 (traversable), 0, or [`LABEL_DROPPED`].
+    ///
+    /// # Errors
+    /// Preprocessing, voxelisation and forward errors; [`Error::TooManyPoints`] over the
+    /// workspace's point capacity; [`Error::BufferTooSmall`] for short outputs.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        &self,
+        points: &[Point],
+        pre_config: &PreprocessConfig,
+        pre: &mut PreprocessBuffers<'_>,
+        voxel_size: f64,
+        ws: &mut Workspace<'_>,
+        probs: &mut [u8],
+        labels: &mut [u8],
+    ) -> Result<RunStats, Error> {
+        let cap = ws.cap;
+        let np = points.len();
+        if np > cap.max_points as usize {
+            return Err(Error::TooManyPoints {
+                max: cap.max_points,
+            });
+        }
+        let needed = u32::try_from(np).unwrap_or(u32::MAX);
+        if probs.len() < np {
+            return Err(Error::BufferTooSmall {
+                what: "probs",
+                needed,
+            });
+        }
+        if labels.len() < np {
+            return Err(Error::BufferTooSmall {
+                what: "labels",
+                needed,
+            });
+        }
+        let p = cap.max_points as usize;
+        let v0 = cap.max_voxels[0] as usize;
+        let (pf, vf) = split(ws.feats, p, "workspace feats")?;
+        let pf = pf.get_mut(..np).ok_or(Error::ShapeMismatch)?;
+        let preprocess = pre.run(points, pre_config, pf)?;
+        let (vidx, maps) = split(ws.index, v0 + p, "workspace index")?;
+        let (counts, p2v) = split(vidx, v0, "workspace index")?;
+        let p2v = p2v.get_mut(..np).ok_or(Error::ShapeMismatch)?;
+        let (s0, _) = split(ws.slots, slots_for(cap.max_voxels[0]), "workspace slots")?;
+        let (c0, _) = split(ws.coords, v0, "workspace coords")?;
+        let vf = vf.get_mut(..v0).ok_or(Error::ShapeMismatch)?;
+        let vstats = voxel::voxelize(
+            points,
+            pf,
+            voxel_size,
+            VoxelBuffers {
+                slots: s0,
+                coords: c0,
+                features: vf,
+                counts,
+                point_to_voxel: p2v,
+            },
+        )?;
+        let n0 = vstats.voxels as usize;
+        forward(
+            self.model,
+            Parts {
+                cap,
+                slots: ws.slots,
+                coords: ws.coords,
+                maps,
+                act: ws.act,
+                wide: ws.wide,
+                feats: vf.get(..n0).ok_or(Error::ShapeMismatch)?,
+                probs: ws.probs,
+            },
+            n0,
+        )?;
+        let thr = self.model.threshold_u8;
+        let mut traversable = 0u32;
+        for ((pr, lb), &v) in probs.iter_mut().zip(labels.iter_mut()).zip(p2v.iter()) {
+            match ws.probs.get(v as usize) {
+                Some(&q) if v != NO_VOXEL => {
+                    *pr = q;
+                    *lb = u8::from(q >= thr);
+                    traversable = traversable.saturating_add(u32::from(q >= thr));
+                }
+                _ => {
+                    *pr = 0;
+                    *lb = LABEL_DROPPED;
+                }
+            }
+        }
+        Ok(RunStats {
+            preprocess,
+            voxels: vstats,
+            traversable,
+        })
+    }
+}

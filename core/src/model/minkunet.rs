@@ -1,0 +1,490 @@
+//! The integer MinkUNet forward pass: MinkowskiEngine's `examples/minkunet.py` topology
+//! (stem k5, four encoder stages of k2 s2 down-sampling and BasicBlocks, four decoder
+//! stages of transposed k2 s2, concatenation decoder-first and BasicBlocks, `final` k1)
+//! walked over a [`QuantizedModel`], every layer a `crate::kernels` call.
+//!
+//! From the int8 input features to the u8 probabilities everything is integer. Geometry
+//! (levels and kernel maps) and activations live in buffers carved from a
+//! [`crate::workspace::Workspace`]; nothing is allocated, nothing panics, every short buffer
+//! or over-full level is an [`Error`]. Must not: use float after the input quantisation,
+//! read weights other than through the model, or depend on anything but its inputs (same
+//! input, same output bits).
+
+use crate::Error;
+use crate::kernels::{
+    ConvDims, PerChannelQuant, add_s8, concat_channels_s8, conv1x1_s8, conv1x1_s8_s32,
+    sigmoid_lut_u8, sparse_conv_s8,
+};
+use crate::model::quantized::{QConv, QuantizedModel};
+use crate::model::{ConvKind, ConvLayer, LayerId};
+use crate::quant::requant_clamp;
+use crate::sparse::{self, KernelMap, LEVELS, Level};
+use crate::voxel::map::slots_for;
+use crate::voxel::{Slot, VoxelCoord};
+use crate::workspace::{Capacity, scratch_len, skip_channels};
+
+/// The buffers of one forward pass (split off a workspace by the engine).
+pub(crate) struct Parts<'x> {
+    pub cap: Capacity,
+    pub slots: &'x mut [Slot],
+    /// Level-0 coordinates in the first `n0` entries, then room for levels 1..5.
+    pub coords: &'x mut [VoxelCoord],
+    /// Kernel-map tables.
+    pub maps: &'x mut [u32],
+    pub act: &'x mut [i8],
+    pub wide: &'x mut [i32],
+    /// Level-0 voxel features, `n0` entries.
+    pub feats: &'x [[f32; 2]],
+    pub probs: &'x mut [u8],
+}
+
+fn take<'x, T>(buf: &mut &'x mut [T], n: usize, what: &'static str) -> Result<&'x mut [T], Error> {
+    let b = core::mem::take(buf);
+    match b.split_at_mut_checked(n) {
+        Some((head, tail)) => {
+            *buf = tail;
+            Ok(head)
+        }
+        None => Err(Error::BufferTooSmall {
+            what,
+            needed: u32::try_from(n).unwrap_or(u32::MAX),
+        }),
+    }
+}
+
+fn mul(a: usize, b: usize) -> Result<usize, Error> {
+    a.checked_mul(b).ok_or(Error::ShapeMismatch)
+}
+
+/// Walks the model's convolutions in lockstep with the configuration's layer list.
+struct Cursor<'m, 'a> {
+    layers: crate::model::config::ConvLayers,
+    convs: core::slice::Iter<'m, QConv<'a>>,
+}
+
+impl<'m, 'a> Cursor<'m, 'a> {
+    fn next(&mut self, want: LayerId) -> Result<(ConvLayer, &'m QConv<'a>), Error> {
+        match (self.layers.next(), self.convs.next()) {
+            (Some(l), Some(q)) if l.id == want => Ok((l, q)),
+            _ => Err(Error::InvalidConfig {
+                what: "quantized model: layer order differs from the topology",
+            }),
+        }
+    }
+}
+
+fn conv(
+    q: &QConv<'_>,
+    map: Option<&KernelMap<'_>>,
+    n_in: usize,
+    n_out: usize,
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    let packed: &[i8] = bytemuck::cast_slice(q.packed);
+    let d = ConvDims {
+        n_in,
+        n_out,
+        k: q.k as usize,
+        c_in: usize::from(q.c_in),
+        c_out: usize::from(q.c_out),
+    };
+    let pq = PerChannelQuant { requant: q.requant };
+    match map {
+        Some(m) => sparse_conv_s8(&q.params, &pq, &d, packed, q.bias, m.nbr, input, output),
+        None => conv1x1_s8(&q.params, &pq, &d, packed, q.bias, input, output),
+    }
+}
+
+/// Shared source `a` and destination `d` among the scratch buffers (`a != d`).
+fn pair<'b>(
+    s: &'b mut [&mut [i8]; 4],
+    a: usize,
+    d: usize,
+) -> Result<(&'b [i8], &'b mut [i8]), Error> {
+    let (mut src, mut dst) = (None, None);
+    for (i, b) in s.iter_mut().enumerate() {
+        if i == a {
+            src = Some(&**b);
+        } else if i == d {
+            dst = Some(&mut **b);
+        }
+    }
+    match (src, dst) {
+        (Some(x), Some(y)) => Ok((x, y)),
+        _ => Err(Error::ShapeMismatch),
+    }
+}
+
+/// Two sources and a destination among the scratch buffers (all distinct).
+#[allow(clippy::type_complexity)]
+fn triple<'b>(
+    s: &'b mut [&mut [i8]; 4],
+    a: usize,
+    b: usize,
+    d: usize,
+) -> Result<(&'b [i8], &'b [i8], &'b mut [i8]), Error> {
+    let (mut x, mut y, mut z) = (None, None, None);
+    for (i, buf) in s.iter_mut().enumerate() {
+        if i == a {
+            x = Some(&**buf);
+        } else if i == b {
+            y = Some(&**buf);
+        } else if i == d {
+            z = Some(&mut **buf);
+        }
+    }
+    match (x, y, z) {
+        (Some(x), Some(y), Some(z)) => Ok((x, y, z)),
+        _ => Err(Error::ShapeMismatch),
+    }
+}
+
+/// Map `l` of a table of optional maps.
+fn get<'t>(t: &[Option<KernelMap<'t>>], l: usize) -> Result<KernelMap<'t>, Error> {
+    t.get(l).copied().flatten().ok_or(Error::ShapeMismatch)
+}
+
+/// The first scratch index not in `used`.
+fn free(used: &[usize]) -> usize {
+    (0..4).find(|i| !used.contains(i)).unwrap_or(3)
+}
+
+fn part(s: &[i8], n: usize) -> Result<&[i8], Error> {
+    s.get(..n).ok_or(Error::ShapeMismatch)
+}
+
+fn part_mut(s: &mut [i8], n: usize) -> Result<&mut [i8], Error> {
+    s.get_mut(..n).ok_or(Error::BufferTooSmall {
+        what: "activation scratch",
+        needed: u32::try_from(n).unwrap_or(u32::MAX),
+    })
+}
+
+struct Stage<'g, 'm, 'a> {
+    model: &'g QuantizedModel<'a>,
+    cur: Cursor<'m, 'a>,
+    add: usize,
+}
+
+impl Stage<'_, '_, '_> {
+    /// Runs the blocks of `stage` on scratch `x` (`n` voxels, kernel map `k3`); returns the
+    /// scratch index holding the stage output.
+    fn blocks(
+        &mut self,
+        stage: u8,
+        n: usize,
+        k3: &KernelMap<'_>,
+        s: &mut [&mut [i8]; 4],
+        mut x: usize,
+    ) -> Result<usize, Error> {
+        let nb = self
+            .model
+            .config
+            .layers
+            .get(usize::from(stage.saturating_sub(1)))
+            .copied()
+            .unwrap_or(0);
+        for block in 0..nb {
+            let (l1, q1) = self.cur.next(LayerId::BlockConv {
+                stage,
+                block,
+                conv: 1,
+            })?;
+            let a = free(&[x]);
+            let b = free(&[x, a]);
+            let c = free(&[x, a, b]);
+            let c_in = usize::from(l1.c_in);
+            let c_mid = usize::from(l1.c_out);
+            {
+                let (src, dst) = pair(s, x, a)?;
+                conv(
+                    q1,
+                    Some(k3),
+                    n,
+                    n,
+                    part(src, mul(n, c_in)?)?,
+                    part_mut(dst, mul(n, c_mid)?)?,
+                )?;
+            }
+            let (_, q2) = self.cur.next(LayerId::BlockConv {
+                stage,
+                block,
+                conv: 2,
+            })?;
+            {
+                let (src, dst) = pair(s, a, b)?;
+                conv(
+                    q2,
+                    Some(k3),
+                    n,
+                    n,
+                    part(src, mul(n, c_mid)?)?,
+                    part_mut(dst, mul(n, c_mid)?)?,
+                )?;
+            }
+            let res = if block == 0 && l1.c_in != l1.c_out {
+                let (_, qd) = self.cur.next(LayerId::BlockDownsample { stage, block })?;
+                let (src, dst) = pair(s, x, c)?;
+                conv(
+                    qd,
+                    None,
+                    n,
+                    n,
+                    part(src, mul(n, c_in)?)?,
+                    part_mut(dst, mul(n, c_mid)?)?,
+                )?;
+                c
+            } else {
+                x
+            };
+            let p = self.model.adds.get(self.add).ok_or(Error::ShapeMismatch)?;
+            self.add += 1;
+            let m = mul(n, c_mid)?;
+            let (ya, yb, out) = triple(s, b, res, a)?;
+            add_s8(p, part(ya, m)?, part(yb, m)?, part_mut(out, m)?)?;
+            x = a;
+        }
+        Ok(x)
+    }
+}
+
+/// Runs the network on the `n0` level-0 voxels whose coordinates are the first `n0` entries
+/// of `p.coords` and whose features are `p.feats`; writes the u8 probability of every voxel
+/// into `p.probs[..n0]`.
+pub(crate) fn forward(model: &QuantizedModel<'_>, p: Parts<'_>, n0: usize) -> Result<(), Error> {
+    let cfg = &model.config;
+    let cap = p.cap;
+    let capv = |l: usize| cap.max_voxels.get(l).copied().unwrap_or(0) as usize;
+    if n0 > capv(0) {
+        return Err(Error::TooManyVoxels {
+            level: 0,
+            max: capv(0) as u32,
+        });
+    }
+    if n0 == 0 {
+        return Err(Error::NothingInCrop);
+    }
+    // Levels.
+    let mut slots = p.slots;
+    let mut coords = p.coords;
+    let s0 = take(&mut slots, slots_for(capv(0) as u32), "workspace slots")?;
+    let c0 = take(&mut coords, capv(0), "workspace coords")?;
+    let c0: &[VoxelCoord] = c0;
+    let l0 = Level::new(c0.get(..n0).ok_or(Error::ShapeMismatch)?, 1, s0)?;
+    let mut lv: [Option<Level<'_>>; LEVELS] = [Some(l0), None, None, None, None];
+    for l in 1..LEVELS {
+        let s = take(&mut slots, slots_for(capv(l) as u32), "workspace slots")?;
+        let c = take(&mut coords, capv(l), "workspace coords")?;
+        let fine = lv
+            .get(l - 1)
+            .and_then(Option::as_ref)
+            .ok_or(Error::ShapeMismatch)?;
+        let coarse = fine.coarsen(s, c, l as u8)?;
+        if let Some(e) = lv.get_mut(l) {
+            *e = Some(coarse);
+        }
+    }
+    let level = |l: usize| {
+        lv.get(l)
+            .and_then(Option::as_ref)
+            .ok_or(Error::ShapeMismatch)
+    };
+    let n = |l: usize| level(l).map(|x| x.len() as usize);
+    // Kernel maps.
+    let mut maps = p.maps;
+    let k5 = sparse::submanifold(
+        level(0)?,
+        5,
+        take(&mut maps, mul(n(0)?, 125)?, "workspace index")?,
+    )?;
+    let mut k3: [Option<KernelMap<'_>>; LEVELS] = [None; LEVELS];
+    let mut dn: [Option<KernelMap<'_>>; 4] = [None; 4];
+    let mut up: [Option<KernelMap<'_>>; 4] = [None; 4];
+    for l in 0..LEVELS {
+        let m = sparse::submanifold(
+            level(l)?,
+            3,
+            take(&mut maps, mul(n(l)?, 27)?, "workspace index")?,
+        )?;
+        if let Some(e) = k3.get_mut(l) {
+            *e = Some(m);
+        }
+        if l + 1 < LEVELS {
+            let d = sparse::down(
+                level(l)?,
+                level(l + 1)?,
+                take(&mut maps, mul(n(l + 1)?, 8)?, "workspace index")?,
+            )?;
+            let u = sparse::up(
+                level(l + 1)?,
+                level(l)?,
+                take(&mut maps, mul(n(l)?, 8)?, "workspace index")?,
+            )?;
+            if let (Some(a), Some(b)) = (dn.get_mut(l), up.get_mut(l)) {
+                *a = Some(d);
+                *b = Some(u);
+            }
+        }
+    }
+    // Activations.
+    let mut act = p.act;
+    let input = take(&mut act, 2 * capv(0), "workspace act")?;
+    let mut skips: [&mut [i8]; 4] = [&mut [], &mut [], &mut [], &mut []];
+    for (l, sk) in skips.iter_mut().enumerate() {
+        *sk = take(
+            &mut act,
+            mul(capv(l), skip_channels(cfg, l))?,
+            "workspace act",
+        )?;
+    }
+    let sl = scratch_len(cfg, &cap);
+    let mut scratch: [&mut [i8]; 4] = [&mut [], &mut [], &mut [], &mut []];
+    for sc in scratch.iter_mut() {
+        *sc = take(&mut act, sl, "workspace act")?;
+    }
+    let logit8 = take(&mut act, capv(0), "workspace act")?;
+
+    // Input quantisation: the one float -> int step.
+    for (q, f) in input.chunks_exact_mut(2).zip(p.feats.iter().take(n0)) {
+        for ((d, &x), &inv) in q.iter_mut().zip(f.iter()).zip(model.input_inv_scale.iter()) {
+            let v = (libm::roundf(x * inv) as i32).saturating_add(model.input_zero_point);
+            *d = v.clamp(-128, 127) as i8;
+        }
+    }
+    let mut st = Stage {
+        model,
+        cur: Cursor {
+            layers: cfg.conv_layers(),
+            convs: model.convs.iter(),
+        },
+        add: 0,
+    };
+    // Stem.
+    let (ls, qs) = st.cur.next(LayerId::Stem)?;
+    {
+        let [s0, ..] = &mut skips;
+        conv(
+            qs,
+            Some(&k5),
+            n0,
+            n0,
+            part(input, mul(n0, 2)?)?,
+            part_mut(s0, mul(n0, usize::from(ls.c_out))?)?,
+        )?;
+    }
+    // Encoder.
+    let mut x = 0usize;
+    for s in 1..=4u8 {
+        let l = usize::from(s);
+        let (ld, qd) = st.cur.next(LayerId::Down(s))?;
+        let c = usize::from(ld.c_in);
+        let (nf, nc) = (n(l - 1)?, n(l)?);
+        {
+            let src = skips.get(l - 1).ok_or(Error::ShapeMismatch)?;
+            let dst = scratch.get_mut(0).ok_or(Error::ShapeMismatch)?;
+            conv(
+                qd,
+                Some(&get(&dn, l - 1)?),
+                nf,
+                nc,
+                part(src, mul(nf, c)?)?,
+                part_mut(dst, mul(nc, c)?)?,
+            )?;
+        }
+        x = st.blocks(s, nc, &get(&k3, l)?, &mut scratch, 0)?;
+        if l < 4 {
+            let m = mul(nc, skip_channels(cfg, l))?;
+            let src = scratch.get(x).ok_or(Error::ShapeMismatch)?;
+            let dst = skips.get_mut(l).ok_or(Error::ShapeMismatch)?;
+            part_mut(dst, m)?.copy_from_slice(part(src, m)?);
+        }
+    }
+    // Decoder.
+    for s in 4..=7u8 {
+        let lc = usize::from(8 - s); // coarse level of the up-sampling input (stage s)
+        let lf = lc - 1;
+        let (lu, qu) = st.cur.next(LayerId::Up(s))?;
+        let (nc, nf) = (n(lc)?, n(lf)?);
+        let u = free(&[x]);
+        {
+            let (src, dst) = pair(&mut scratch, x, u)?;
+            let cu = usize::from(lu.c_out);
+            conv(
+                qu,
+                Some(&get(&up, lf)?),
+                nc,
+                nf,
+                part(src, mul(nc, usize::from(lu.c_in))?)?,
+                part_mut(dst, mul(nf, cu)?)?,
+            )?;
+        }
+        let ca = usize::from(lu.c_out);
+        let cb = skip_channels(cfg, lf);
+        let cat = free(&[u]);
+        {
+            let cp = model
+                .concats
+                .get(usize::from(s - 4))
+                .ok_or(Error::ShapeMismatch)?;
+            let (a, dst) = pair(&mut scratch, u, cat)?;
+            let b = skips.get(lf).ok_or(Error::ShapeMismatch)?;
+            concat_channels_s8(
+                cp,
+                nf,
+                part(a, mul(nf, ca)?)?,
+                ca,
+                part(b, mul(nf, cb)?)?,
+                cb,
+                part_mut(dst, mul(nf, ca + cb)?)?,
+            )?;
+        }
+        x = st.blocks(s + 1, nf, &get(&k3, lf)?, &mut scratch, cat)?;
+    }
+    // Head.
+    let (lf, qf) = st.cur.next(LayerId::Final)?;
+    if !matches!(lf.kind, ConvKind::Submanifold { size: 1 }) || lf.c_out != 1 {
+        return Err(Error::InvalidConfig {
+            what: "final must be k1 with one output",
+        });
+    }
+    let wide = p.wide.get_mut(..n0).ok_or(Error::BufferTooSmall {
+        what: "workspace wide",
+        needed: n0 as u32,
+    })?;
+    {
+        let src = scratch.get(x).ok_or(Error::ShapeMismatch)?;
+        let d = ConvDims {
+            n_in: n0,
+            n_out: n0,
+            k: 1,
+            c_in: usize::from(qf.c_in),
+            c_out: 1,
+        };
+        let packed: &[i8] = bytemuck::cast_slice(qf.packed);
+        conv1x1_s8_s32(
+            qf.params.input_offset,
+            &d,
+            packed,
+            qf.bias,
+            part(src, mul(n0, usize::from(qf.c_in))?)?,
+            wide,
+        )?;
+    }
+    let rq = *model.logit_requant.first().ok_or(Error::ShapeMismatch)?;
+    let logit8 = part_mut(logit8, n0)?;
+    for (q, &acc) in logit8.iter_mut().zip(wide.iter()) {
+        *q = requant_clamp(acc, rq, model.logit_zero_point, -128, 127);
+    }
+    let probs = p.probs.get_mut(..n0).ok_or(Error::BufferTooSmall {
+        what: "workspace probs",
+        needed: n0 as u32,
+    })?;
+    sigmoid_lut_u8(&model.sigmoid_lut, logit8, probs)?;
+    if st.cur.layers.next().is_some() || st.add != model.adds.len() {
+        return Err(Error::InvalidConfig {
+            what: "quantized model: layers left over",
+        });
+    }
+    Ok(())
+}

@@ -6,6 +6,7 @@
 //!
 //! The network is the random-weight narrow fixture (`tests/fixtures/minkowski/narrow_os1_64_v0.2`):
 //! its metrics mean nothing, but every stage runs.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};

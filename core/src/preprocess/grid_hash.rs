@@ -12,8 +12,9 @@
 //!   distance summed `dx*dx + dy*dy + dz*dz` in that order like nanoflann's `L2_Adaptor`) are
 //!   appended to the neighbour scratch; past `max_nn` of them the scratch becomes a max-heap
 //!   that keeps the `max_nn` nearest.
-//! - k nearest (Open3D `SearchKNN`): rings of buckets (Chebyshev shells) are scanned outwards
-//!   until `k` cells are held and the nearest unscanned cell is provably farther than the k-th.
+//! - k nearest (Open3D `SearchKNN`): the 27 buckets around the query's bucket first (farther
+//!   ones skipped once `k` nearer cells are held), then rings of buckets (Chebyshev shells)
+//!   outwards until the nearest unscanned cell is provably farther than the k-th.
 //!
 //! Which neighbours are kept is decided by `(squared distance, slot)` (the slot: a cell's
 //! position in the bucket-sorted arrays, a deterministic function of the input), so equal
@@ -487,26 +488,68 @@ impl<'a> BucketGrid<'a> {
     {
         let mut sel = Selector::new(scratch, k);
         let margin = self.edge * 1e-9;
-        for (&qc, q) in self.sorted_cell.iter().zip(self.sorted_pos) {
-            sel.clear();
-            let bc = bucket_coords(q, &self.origin, self.edge);
+        for b in 0..self.buckets() {
+            let Some((s, e)) = self.range(b) else {
+                continue;
+            };
+            let Some(first) = self.sorted_pos.get(s) else {
+                continue;
+            };
+            let bc = bucket_coords(first, &self.origin, self.edge);
             let lo = self.corner(bc);
-            // Distance from q to the nearest wall of its own bucket.
-            let mut wall = f64::INFINITY;
-            for (&qa, &la) in q.iter().zip(&lo) {
-                wall = wall.min(qa - la).min(la + self.edge - qa);
+            // Rings 0 and 1 around b, gathered once for all its cells, its own bucket first
+            // (the nearest cells fill the selector early, so farther buckets get culled).
+            let mut near = [(0u32, 0u32, [1u8; 3]); 27];
+            // Slots are < n_cells <= u32::MAX.
+            near[0] = (s as u32, e as u32, [1, 1, 1]);
+            let mut n_near = 1;
+            let mut near_cells = e - s;
+            for (iz, dz) in (-1i64..=1).enumerate() {
+                for (iy, dy) in (-1i64..=1).enumerate() {
+                    for (ix, dx) in (-1i64..=1).enumerate() {
+                        if dx == 0 && dy == 0 && dz == 0 {
+                            continue;
+                        }
+                        let c = [bc[0] + dx, bc[1] + dy, bc[2] + dz];
+                        if let (Some((rs, re)), Some(slot)) =
+                            (self.range_at(c), near.get_mut(n_near))
+                        {
+                            *slot = (rs as u32, re as u32, [ix as u8, iy as u8, iz as u8]);
+                            n_near += 1;
+                            near_cells += re - rs;
+                        }
+                    }
+                }
             }
-            let wall = wall.max(0.0);
-            let mut seen = 0usize;
-            let mut ring: i64 = 0;
-            loop {
-                self.scan_shell(bc, ring, |rs, re| {
-                    seen += re - rs;
-                    let Some(pp) = self.sorted_pos.get(rs..re) else {
-                        return;
+            let near = near.get(..n_near).unwrap_or(&[]);
+            let cells = self.sorted_cell.get(s..e).unwrap_or(&[]);
+            let poss = self.sorted_pos.get(s..e).unwrap_or(&[]);
+            for (&qc, &q) in cells.iter().zip(poss) {
+                let q = &q;
+                sel.clear();
+                let mut w = [[0.0f64; 3]; 3];
+                let mut wall = f64::INFINITY;
+                for ((wa, &qa), &la) in w.iter_mut().zip(q).zip(&lo) {
+                    let below = (qa - la - margin).max(0.0);
+                    let above = (la + self.edge - margin - qa).max(0.0);
+                    *wa = [below * below, 0.0, above * above];
+                    wall = wall.min(below).min(above);
+                }
+                for &(rs, re, [ix, iy, iz]) in near {
+                    if let Some(worst) = sel.worst() {
+                        let bd2 = w[0].get(ix as usize).copied().unwrap_or(0.0)
+                            + w[1].get(iy as usize).copied().unwrap_or(0.0)
+                            + w[2].get(iz as usize).copied().unwrap_or(0.0);
+                        // Every cell of that bucket is at least this far: none can beat the
+                        // k-th (a tie could still win on its slot, hence `>`).
+                        if bd2 > worst.d2 {
+                            continue;
+                        }
+                    }
+                    let Some(pp) = self.sorted_pos.get(rs as usize..re as usize) else {
+                        continue;
                     };
-                    // Slots are < n_cells <= u32::MAX.
-                    for (slot, p) in (rs as u32..).zip(pp) {
+                    for (slot, p) in (rs..).zip(pp) {
                         let n = Neighbour {
                             d2: dist2(q, p),
                             cell: 0,
@@ -516,20 +559,41 @@ impl<'a> BucketGrid<'a> {
                             sel.offer(n);
                         }
                     }
-                });
-                if seen >= self.n_cells || ring >= AXIS_LIMIT {
-                    break;
                 }
-                if sel.is_full() {
-                    // Every unscanned cell is at least this far from q.
-                    let bound = wall + ring as f64 * self.edge - margin;
-                    if bound > 0.0 && sel.worst().is_some_and(|w| w.d2 < bound * bound) {
+                // Further rings, for the cells whose k-th neighbour may lie beyond ring 1.
+                let mut seen = near_cells;
+                let mut ring: i64 = 1;
+                loop {
+                    if seen >= self.n_cells || ring >= AXIS_LIMIT {
                         break;
                     }
+                    if sel.is_full() {
+                        // Every cell beyond ring `ring` is at least this far from q.
+                        let bound = wall + ring as f64 * self.edge - margin;
+                        if bound > 0.0 && sel.worst().is_some_and(|w| w.d2 < bound * bound) {
+                            break;
+                        }
+                    }
+                    ring += 1;
+                    self.scan_shell(bc, ring, |rs, re| {
+                        seen += re - rs;
+                        let Some(pp) = self.sorted_pos.get(rs..re) else {
+                            return;
+                        };
+                        for (slot, p) in (rs as u32..).zip(pp) {
+                            let n = Neighbour {
+                                d2: dist2(q, p),
+                                cell: 0,
+                                slot,
+                            };
+                            if sel.accepts(&n) {
+                                sel.offer(n);
+                            }
+                        }
+                    });
                 }
-                ring += 1;
+                f(qc, self.fill_cells(sel.take()), self.sorted_pos)?;
             }
-            f(qc, self.fill_cells(sel.take()), self.sorted_pos)?;
         }
         Ok(())
     }

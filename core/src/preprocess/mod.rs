@@ -68,8 +68,12 @@ use normals::NormalKind;
 use status::MAX_CELLS_LIMIT;
 use table::KeyTable;
 
-/// Bucket edge of the k-nearest search, in cells (15 cm at the default 3 cm).
-pub const KNN_BUCKET_CELLS: f64 = 5.0;
+/// Bucket edge of the k-nearest search, in cells (48 cm at the default 3 cm). The k nearest
+/// of a cell far from the sensor lie tens of centimetres away (scan rings thin out with
+/// range); with this edge almost every query is answered by its 27 surrounding buckets.
+/// Measured on KITTI 00/000000 with k = 6: 3 cells 500 ms, 5 cells 160 ms, 10 cells 77 ms,
+/// 16 cells 71 ms, 24 cells 88 ms.
+pub const KNN_BUCKET_CELLS: f64 = 16.0;
 
 /// Enlargement of the hybrid search's bucket edge over its radius (see [`grid_hash`]).
 const BUCKET_SLACK: f64 = 1.0 + 1e-6;

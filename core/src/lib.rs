@@ -51,6 +51,7 @@ pub mod preprocess;
 pub mod quant;
 pub mod sparse;
 pub mod voxel;
+pub mod weights;
 pub mod workspace;
 
 pub use error::Error;

@@ -1,0 +1,163 @@
+//! The int8 engine against the float reference on every bundled real labelled scan, the
+//! generated (build-time) model against the run-time quantiser, and determinism.
+//!
+//! Until the trained MinkUNet34C lands, the model is the narrow MinkowskiEngine fixture
+//! (random weights, 33 convs) with the calibration in `core/weights/`: on it the bounds are
+//! the measured ones with a margin, not the product targets. The product targets
+//! (agreement >= 99.5 %, |dF1| <= 0.005, mean |dp| <= 0.01) are asserted by
+//! `trained_model_meets_the_targets`, ignored until `models/minkunet34c_v0.2.safetensors`
+//! and its `.calib.json` exist.
+
+use std::path::{Path, PathBuf};
+use trav_host::cli::compare::{ScanComparison, compare_scan, run_int8};
+use trav_host::cli::features::{PreprocessArgs, read_points};
+use trav_host::reference::FloatModel;
+use trav_weights_gen::quantize::{HostModel, load_plan_with};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn scans() -> Vec<PathBuf> {
+    let r = root();
+    vec![
+        r.join("data/semantickitti/sequences/00/velodyne/000000.bin"),
+        r.join("data/semantickitti/sequences/00/velodyne/000001.bin"),
+        r.join("data/semantickitti/sequences/00/velodyne/000002.bin"),
+        r.join("data/rellis3d/00000/os1_cloud_node_kitti_bin/000104.bin"),
+    ]
+}
+
+fn pre() -> PreprocessArgs {
+    use trav_core::preprocess::config as c;
+    PreprocessArgs {
+        crop: c::DEFAULT_CROP_RADIUS,
+        cell: c::DEFAULT_CELL_SIZE,
+        normal_radius: c::DEFAULT_NORMAL_RADIUS,
+        max_nn: c::DEFAULT_MAX_NN,
+        knn: None,
+        reject_non_finite: false,
+    }
+}
+
+fn fixture() -> (PathBuf, PathBuf) {
+    let r = root();
+    (
+        r.join("tests/fixtures/minkowski/narrow_os1_64_v0.2/model.pth"),
+        r.join("core/weights/narrow_os1_64_v0.2.calib.json"),
+    )
+}
+
+fn compare_all(model: &Path, calib: &Path, voxel: f64) -> Vec<ScanComparison> {
+    let plan = load_plan_with(model, Some(calib)).unwrap();
+    let thr = plan.threshold;
+    let ck = trav_weights_gen::load(model).unwrap();
+    let float = FloatModel::from_checkpoint(plan.config, &ck).unwrap();
+    let hm = HostModel::new(plan);
+    let convs = hm.convs();
+    let m = hm.model(&convs);
+    scans()
+        .iter()
+        .map(|s| {
+            let c = compare_scan(&float, thr, &m, s, voxel, &pre()).unwrap();
+            eprintln!(
+                "{}: agree {:.4} mean|dp| {:.5} max|dp| {:.4} F1 int8 {:?} float {:?}",
+                s.display(),
+                c.agreement,
+                c.mean_abs_prob_diff,
+                c.max_abs_prob_diff,
+                c.f1_int8,
+                c.f1_float
+            );
+            c
+        })
+        .collect()
+}
+
+#[test]
+fn narrow_fixture_int8_tracks_float_on_every_labelled_scan() {
+    let (m, c) = fixture();
+    for r in compare_all(&m, &c, 0.2) {
+        assert!(r.kept > 10_000);
+        assert!(r.agreement >= 0.95, "agreement {}", r.agreement);
+        assert!(
+            r.mean_abs_prob_diff <= 0.04,
+            "mean |dp| {}",
+            r.mean_abs_prob_diff
+        );
+        let (a, b) = (r.f1_int8.unwrap(), r.f1_float.unwrap());
+        assert!((a - b).abs() <= 0.02, "F1 int8 {a} float {b}");
+    }
+}
+
+#[test]
+#[ignore = "needs the trained models/minkunet34c_v0.2.safetensors and its .calib.json"]
+fn trained_model_meets_the_targets() {
+    let m = root().join("models/minkunet34c_v0.2.safetensors");
+    let c = trav_weights_gen::quantize::sidecars(&m).0;
+    for r in compare_all(&m, &c, 0.1) {
+        assert!(r.agreement >= 0.995, "agreement {}", r.agreement);
+        assert!(
+            r.mean_abs_prob_diff <= 0.01,
+            "mean |dp| {}",
+            r.mean_abs_prob_diff
+        );
+        let (a, b) = (r.f1_int8.unwrap(), r.f1_float.unwrap());
+        assert!((a - b).abs() <= 0.005, "F1 int8 {a} float {b}");
+    }
+}
+
+#[test]
+fn int8_output_bits_repeat() {
+    let (m, c) = fixture();
+    let hm = HostModel::new(load_plan_with(&m, Some(&c)).unwrap());
+    let convs = hm.convs();
+    let model = hm.model(&convs);
+    let pts = read_points(&scans()[3]).unwrap();
+    let cfg = pre().config();
+    let a = run_int8(&model, &pts, &cfg, 0.2).unwrap();
+    let b = run_int8(&model, &pts, &cfg, 0.2).unwrap();
+    assert_eq!(a, b);
+    assert!(a.probs.iter().any(|&p| p != a.probs[0]), "constant output");
+}
+
+/// The build script compiles the same plan from source; when it built the fixture (no
+/// TRAV_MODEL, no shipped model yet), its consts must equal the run-time quantiser's.
+#[test]
+fn generated_model_equals_the_runtime_quantiser() {
+    let g = &trav_core::weights::MODEL;
+    g.validate().unwrap();
+    let path = PathBuf::from(trav_core::weights::MODEL_PATH);
+    let calib = if path.ends_with("narrow_os1_64_v0.2/model.pth") {
+        fixture().1
+    } else {
+        trav_weights_gen::quantize::sidecars(&path).0
+    };
+    let hm = HostModel::new(load_plan_with(&path, Some(&calib)).unwrap());
+    let convs = hm.convs();
+    let h = hm.model(&convs);
+    assert_eq!(g.config, h.config);
+    assert_eq!(g.convs.len(), h.convs.len());
+    for (a, b) in g.convs.iter().zip(h.convs.iter()) {
+        assert_eq!(
+            (a.k, a.c_in, a.c_out, a.params),
+            (b.k, b.c_in, b.c_out, b.params)
+        );
+        assert_eq!(a.requant, b.requant);
+        assert_eq!(a.bias, b.bias);
+        assert_eq!(a.packed, b.packed);
+    }
+    assert_eq!(g.adds, h.adds);
+    assert_eq!(g.concats, h.concats);
+    assert_eq!(g.sigmoid_lut, h.sigmoid_lut);
+    assert_eq!(
+        (g.threshold_u8, g.input_zero_point),
+        (h.threshold_u8, h.input_zero_point)
+    );
+    assert_eq!(
+        g.input_inv_scale.map(f32::to_bits),
+        h.input_inv_scale.map(f32::to_bits)
+    );
+    assert_eq!(g.logit_requant, h.logit_requant);
+    assert_eq!(g.weight_bytes(), trav_core::weights::WEIGHT_BYTES);
+}

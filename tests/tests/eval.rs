@@ -373,6 +373,7 @@ fn cli_args(dataset: &str, root: &str, out: &Path) -> trav_host::cli::eval::Args
         sequences: String::new(),
         label_map: None,
         engine: "float".into(),
+        calib: None,
         model: Some(narrow_model()),
         voxel: Some(0.2),
         threshold: None,
@@ -464,5 +465,34 @@ fn missing_model_and_unknown_engine_are_errors() {
     let mut a = cli_args("nuscenes", "semantickitti", &out);
     a.max_scans = Some(1);
     assert!(trav_host::cli::eval::run(&a).is_err());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Both engines side by side: the int8 core (with the narrow fixture's calibration) next to
+/// the float reference, close to it on the same scan.
+#[test]
+fn both_engines_side_by_side() {
+    let out = tmp("both");
+    let mut a = cli_args("semantickitti", "semantickitti", &out);
+    a.engine = "both".into();
+    a.calib = Some(trav_tests::repo_root().join("core/weights/narrow_os1_64_v0.2.calib.json"));
+    a.max_scans = Some(1);
+    a.rotation_step = 0.0;
+    trav_host::cli::eval::run(&a).unwrap();
+    let j: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(j["engines"], serde_json::json!(["float", "int8"]));
+    let f = j["summary"][0]["pooled"]["f1"].as_f64().unwrap();
+    let q = j["summary"][1]["pooled"]["f1"].as_f64().unwrap();
+    assert!((f - q).abs() < 0.05, "float F1 {f}, int8 F1 {q}");
+    assert!(j["summary"][0]["rotation"].is_null());
+    assert!(out.join("ply/00_000000_int8.ply").is_file());
+    assert_eq!(
+        std::fs::read_to_string(out.join("table1.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        3
+    );
     let _ = std::fs::remove_dir_all(&out);
 }

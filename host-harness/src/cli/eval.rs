@@ -1,13 +1,16 @@
 //! `trav eval`: the paper's evaluation over a labelled dataset folder (see [`crate::eval`]).
 //!
 //! Wires the command line to [`crate::eval::evaluate`], then writes the JSON / CSV report,
-//! the plots, and prints the summary table. Engines: `float` (the reference network);
-//! `int8` and `both` once the int8 engine is in the harness. A Patchwork++ baseline
-//! (`tools/eval/patchwork_baseline.py`) is shown as an extra column when its index is given
-//! with `--baseline` or found as `patchwork_baseline.json` in the output folder.
+//! the plots, and prints the summary table. Engines: `float` (the reference network),
+//! `int8` (the integer core, with the model's calibration), or `both` side by side. A
+//! Patchwork++ baseline (`tools/eval/patchwork_baseline.py`) is shown as an extra column
+//! when its index is given with `--baseline` or found as `patchwork_baseline.json` in the
+//! output folder.
 
 use crate::eval::report::{RunInfo, Table1Row};
-use crate::eval::{BaselineEngine, Engine, EvalOptions, Evaluation, FloatEngine, evaluate};
+use crate::eval::{
+    BaselineEngine, Engine, EvalOptions, Evaluation, FloatEngine, Int8Engine, evaluate,
+};
 use crate::io::{LabelMap, SequenceFilter, walk};
 use crate::model_card::{ModelCard, default_model, model_dir};
 use anyhow::{Context, Result, bail};
@@ -36,6 +39,9 @@ pub struct Args {
     /// Engine: `float` (reference network), `int8` (integer core) or `both`.
     #[arg(long, default_value = "float")]
     pub engine: String,
+    /// Calibration of the int8 engine (default: `<model>.calib.json` beside the model).
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
     /// Checkpoint (`.safetensors` / `.pth`); default: the shipped model.
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -121,7 +127,12 @@ fn spec_for(path: &Path, voxel: Option<f64>, threshold: Option<f32>) -> Result<M
     })
 }
 
-fn network_engines(kind: &str, spec: &ModelSpec) -> Result<Vec<Box<dyn Engine>>> {
+fn network_engines(
+    kind: &str,
+    spec: &ModelSpec,
+    calib: Option<&Path>,
+    threshold: Option<f32>,
+) -> Result<Vec<Box<dyn Engine>>> {
     let float = || -> Result<Box<dyn Engine>> {
         Ok(Box::new(FloatEngine::load(
             &spec.path,
@@ -130,11 +141,15 @@ fn network_engines(kind: &str, spec: &ModelSpec) -> Result<Vec<Box<dyn Engine>>>
             spec.pre,
         )?))
     };
+    let int8 = || -> Result<Box<dyn Engine>> {
+        Ok(Box::new(Int8Engine::load(
+            &spec.path, calib, spec.voxel, threshold, spec.pre,
+        )?))
+    };
     match kind {
         "float" => Ok(vec![float()?]),
-        "int8" | "both" => bail!(
-            "engine `{kind}` is not available in `trav eval` yet (the int8 core is not in the harness); use `--engine float`"
-        ),
+        "int8" => Ok(vec![int8()?]),
+        "both" => Ok(vec![float()?, int8()?]),
         other => bail!("unknown engine `{other}` (float, int8, both)"),
     }
 }
@@ -160,7 +175,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let model_path = args.model.clone().unwrap_or_else(default_model);
     let spec = spec_for(&model_path, args.voxel, args.threshold)?;
-    let mut engines = network_engines(&args.engine, &spec)?;
+    let mut engines = network_engines(&args.engine, &spec, args.calib.as_deref(), args.threshold)?;
     let baseline_path = args
         .baseline
         .clone()
@@ -256,7 +271,7 @@ fn table_rows(
             continue;
         }
         let spec = spec_for(&weights, None, None)?;
-        let engines = network_engines(&args.engine, &spec)?;
+        let engines = network_engines(&args.engine, &spec, None, None)?;
         let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
         let opts = EvalOptions {
             range_m: args.range,

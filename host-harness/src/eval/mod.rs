@@ -152,6 +152,73 @@ impl Engine for FloatEngine {
     }
 }
 
+/// The int8 core (`trav_core::engine`, run by [`crate::cli::compare::run_int8`]): u8
+/// probabilities as `u / 255`, NaN for dropped points; the threshold is the engine's
+/// `threshold_u8 / 255`, so a point is traversable here exactly when the core labels it so.
+#[derive(Debug)]
+pub struct Int8Engine {
+    model: trav_weights_gen::quantize::HostModel,
+    voxel: f64,
+    threshold_u8: u8,
+    pre: PreprocessConfig,
+}
+
+impl Int8Engine {
+    /// Quantises a checkpoint with its calibration (`<model>.calib.json` beside it unless
+    /// `calib` is given); `threshold` overrides the plan's (rounded to `round(255 t)`).
+    ///
+    /// # Errors
+    /// Unreadable checkpoint or calibration, quantisation errors.
+    pub fn load(
+        path: &Path,
+        calib: Option<&Path>,
+        voxel: f64,
+        threshold: Option<f32>,
+        pre: PreprocessConfig,
+    ) -> Result<Self> {
+        let plan = trav_weights_gen::quantize::load_plan_with(path, calib)
+            .with_context(|| format!("int8 plan of {}", path.display()))?;
+        let threshold_u8 = match threshold {
+            Some(t) => (255.0 * f64::from(t)).round().clamp(0.0, 255.0) as u8,
+            None => plan.threshold_u8,
+        };
+        Ok(Self {
+            model: trav_weights_gen::quantize::HostModel::new(plan),
+            voxel,
+            threshold_u8,
+            pre,
+        })
+    }
+}
+
+impl Engine for Int8Engine {
+    fn name(&self) -> &str {
+        "int8"
+    }
+
+    fn probabilities(&self, scan: &EvalScan<'_>) -> Result<Vec<f32>> {
+        let convs = self.model.convs();
+        let mut model = self.model.model(&convs);
+        model.threshold_u8 = self.threshold_u8;
+        let r = crate::cli::compare::run_int8(&model, scan.points, &self.pre, self.voxel)?;
+        Ok(r.probs
+            .iter()
+            .zip(&r.labels)
+            .map(|(&p, &l)| {
+                if l == trav_core::engine::LABEL_DROPPED {
+                    f32::NAN
+                } else {
+                    f32::from(p) / 255.0
+                }
+            })
+            .collect())
+    }
+
+    fn threshold(&self) -> f32 {
+        f32::from(self.threshold_u8) / 255.0
+    }
+}
+
 /// Per-point predictions of a baseline method read from files (see `tools/eval/`).
 ///
 /// The index JSON is `{"method": "...", "scans": [{"sequence": "00", "frame": "000000",

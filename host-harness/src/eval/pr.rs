@@ -279,7 +279,10 @@ mod tests {
         };
         assert_eq!(f(&c.precision), vec![0.5, 0.666667, 0.5, 1.0, 1.0]);
         assert_eq!(f(&c.recall), vec![1.0, 1.0, 0.5, 0.5, 0.0]);
-        assert_eq!(c.thresholds, [0.1f32, 0.35, 0.4, 0.8].map(f64::from).to_vec());
+        assert_eq!(
+            c.thresholds,
+            [0.1f32, 0.35, 0.4, 0.8].map(f64::from).to_vec()
+        );
     }
 
     #[test]

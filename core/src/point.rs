@@ -1,7 +1,9 @@
-//! The input point type shared by every stage and by the C ABI.
+//! The input point type shared by every stage and by the C ABI, and [`PointSource`], the
+//! random-access view through which the preprocessing reads a scan in place (a `[Point]`
+//! slice, or [`StridedPoints`] over a firmware / ROS `PointCloud2` / KITTI byte buffer).
 //!
-//! This module only defines the layout; it does not validate points (that is
-//! [`crate::preprocess::crop`]'s job).
+//! This module only defines layouts and reads coordinates; it does not validate points (that
+//! is [`crate::preprocess::crop`]'s job).
 
 /// One LiDAR return in the sensor frame, metres. `repr(C)` so firmware buffers can be viewed
 /// as `&[Point]` when their stride is 12 bytes.

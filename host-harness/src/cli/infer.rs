@@ -35,8 +35,9 @@ pub struct Args {
     /// Architecture name (`MinkUNet34C`, `MinkUNet14A`, ...); detected from the keys if absent.
     #[arg(long)]
     pub arch: Option<String>,
-    /// Engine: only `float` (the reference network) for now.
-    #[arg(long, default_value = "float")]
+    /// Engine: `int8` (the integer core, quantised from the model and its `.calib.json`)
+    /// or `float` (the reference network).
+    #[arg(long, default_value = "int8")]
     pub engine: String,
     /// Voxel size, metres (the model was trained at one: 0.05, 0.1, 0.2, 0.35 or 0.5).
     #[arg(long, default_value_t = 0.1)]
@@ -59,9 +60,12 @@ pub struct Args {
 /// Unknown engine or architecture, unreadable scan or checkpoint, a checkpoint that does not
 /// fit the architecture, preprocessing or voxelisation errors, unwritable outputs.
 pub fn run(args: &Args) -> Result<()> {
+    if args.engine == "int8" {
+        return run_int8_engine(args);
+    }
     if args.engine != "float" {
         bail!(
-            "engine `{}` is not available; use `--engine float`",
+            "engine `{}` is not available; use `--engine int8` or `--engine float`",
             args.engine
         );
     }
@@ -151,6 +155,76 @@ pub fn run(args: &Args) -> Result<()> {
         macs(&config, &geom) as f64 / 1e9,
         dt.as_secs_f64() * 1e3,
         config.family_name().unwrap_or("custom"),
+        npy_path.display(),
+        ply_path.display()
+    );
+    Ok(())
+}
+
+/// `--engine int8`: quantises the model with the calibration beside it and runs the core's
+/// integer engine; writes probabilities (`u8 / 255`, NaN for dropped points) and the PLY.
+fn run_int8_engine(args: &Args) -> Result<()> {
+    let plan = trav_weights_gen::quantize::load_plan(&args.model)?;
+    let hm = trav_weights_gen::quantize::HostModel::new(plan);
+    let convs = hm.convs();
+    let model = hm.model(&convs);
+    let points = read_points(&args.scan)?;
+    let t0 = Instant::now();
+    let r = crate::cli::compare::run_int8(&model, &points, &args.pre.config(), args.voxel)?;
+    let dt = t0.elapsed();
+    let probs: Vec<f32> = r
+        .probs
+        .iter()
+        .zip(&r.labels)
+        .map(|(&p, &l)| {
+            if l == trav_core::engine::LABEL_DROPPED {
+                f32::NAN
+            } else {
+                f32::from(p) / 255.0
+            }
+        })
+        .collect();
+    let npy_path = if args.out.extension().is_some_and(|e| e == "npy") {
+        args.out.clone()
+    } else {
+        let mut a = args.out.as_os_str().to_owned();
+        a.push(".npy");
+        PathBuf::from(a)
+    };
+    let ply_path = npy_path.with_extension("ply");
+    npy::write_f32(&npy_path, &[probs.len()], &probs)
+        .with_context(|| format!("writing {}", npy_path.display()))?;
+    let colors: Vec<[u8; 3]> = r
+        .labels
+        .iter()
+        .map(|&l| match l {
+            LABEL_TRAVERSABLE => GREEN,
+            LABEL_NOT_TRAVERSABLE => PURPLE,
+            _ => GREY,
+        })
+        .collect();
+    write_ply(
+        &ply_path,
+        &points,
+        &colors,
+        &[("label", PlyColumn::U8(&r.labels))],
+    )?;
+    let kept = r.labels.iter().filter(|&&l| l != LABEL_DROPPED).count();
+    let trav = r.labels.iter().filter(|&&l| l == LABEL_TRAVERSABLE).count();
+    println!(
+        "{}: {} points ({} kept), {} voxels at {} m, {:.1} % traversable (u8 >= {}), {:.0} ms (int8, incl. preprocessing); wrote {} and {}",
+        args.scan.display(),
+        points.len(),
+        kept,
+        r.voxels,
+        args.voxel,
+        if kept > 0 {
+            100.0 * trav as f64 / kept as f64
+        } else {
+            0.0
+        },
+        model.threshold_u8,
+        dt.as_secs_f64() * 1e3,
         npy_path.display(),
         ply_path.display()
     );

@@ -47,7 +47,7 @@ impl Range {
     fn with_zero(self) -> Self {
         let lo = self.lo.min(0.0);
         let mut hi = self.hi.max(0.0);
-        if !(hi - lo > 1e-12) {
+        if hi - lo <= 1e-12 {
             hi = lo + 1e-6;
         }
         Self { lo, hi }
@@ -464,6 +464,7 @@ fn range(r: &Ranges, name: &str) -> Result<Range, String> {
 ///
 /// # Errors
 /// A missing or mis-shaped tensor, a missing range.
+#[allow(clippy::type_complexity)]
 pub fn plan(
     ck: &Checkpoint,
     config: &MinkUNetConfig,

@@ -365,7 +365,16 @@ fn print_summary(ev: &Evaluation, table1: &[Table1Row]) {
         for r in table1 {
             println!(
                 "  {:>5} {:<12} {:.3} / {:.3} / {:.3} / {:.3}",
-                r.voxel, r.engine, r.f1, r.accuracy, r.miou_authors, r.mean_iou
+                if r.voxel.is_nan() {
+                    "-".to_string()
+                } else {
+                    r.voxel.to_string()
+                },
+                r.engine,
+                r.f1,
+                r.accuracy,
+                r.miou_authors,
+                r.mean_iou
             );
         }
     }

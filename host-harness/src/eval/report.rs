@@ -68,13 +68,22 @@ pub struct Table1Row {
 }
 
 impl Table1Row {
-    /// The rows of an evaluation (one per engine).
+    /// The rows of an evaluation (one per engine); a baseline (neither `float` nor `int8`)
+    /// gets its own name as the model and a NaN voxel size (it has none).
     pub fn from_evaluation(ev: &Evaluation, model: &str, voxel: f64) -> Vec<Self> {
         ev.summary
             .iter()
-            .map(|s| Self {
-                model: model.to_string(),
-                voxel,
+            .map(|s| {
+                let network = s.engine == "float" || s.engine == "int8";
+                (s, network)
+            })
+            .map(|(s, network)| Self {
+                model: if network {
+                    model.to_string()
+                } else {
+                    s.engine.clone()
+                },
+                voxel: if network { voxel } else { f64::NAN },
                 threshold: s.threshold,
                 engine: s.engine.clone(),
                 scans: s.scans,

@@ -5,8 +5,8 @@
 //! (random weights, 33 convs) with the calibration in `core/weights/`: on it the bounds are
 //! the measured ones with a margin, not the product targets. The product targets
 //! (agreement >= 99.5 %, |dF1| <= 0.005, mean |dp| <= 0.01) are asserted by
-//! `trained_model_meets_the_targets`, ignored until `models/minkunet34c_v0.2.safetensors`
-//! and its `.calib.json` exist.
+//! `trained_model_meets_the_targets` on the shipped `models/minkunet34c_v0.2.safetensors`
+//! with its `.calib.json`.
 
 use std::path::{Path, PathBuf};
 use trav_host::cli::compare::{ScanComparison, compare_scan, run_int8};
@@ -91,11 +91,10 @@ fn narrow_fixture_int8_tracks_float_on_every_labelled_scan() {
 }
 
 #[test]
-#[ignore = "needs the trained models/minkunet34c_v0.2.safetensors and its .calib.json"]
 fn trained_model_meets_the_targets() {
     let m = root().join("models/minkunet34c_v0.2.safetensors");
     let c = trav_weights_gen::quantize::sidecars(&m).0;
-    for r in compare_all(&m, &c, 0.1) {
+    for r in compare_all(&m, &c, 0.2) {
         assert!(r.agreement >= 0.995, "agreement {}", r.agreement);
         assert!(
             r.mean_abs_prob_diff <= 0.01,

@@ -14,6 +14,7 @@
 //! `TRAV_BENCH_NO_REF=1` to skip the reference. Must not assert on timings.
 
 #![allow(missing_docs)] // criterion_group! generates undocumented items
+#![allow(clippy::unwrap_used)] // a bench aborts on bad synthetic parameters
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use std::hint::black_box;

@@ -2,6 +2,7 @@
 //! its weights are the ones the card hashes, and the Rust float path reproduces the training
 //! tool's own per-point probabilities on the held-out scan (fixture written by
 //! `tools/train/verify_export.py`).
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
 use sha2::{Digest, Sha256};
 use trav_host::cli::features::{preprocess, read_points};

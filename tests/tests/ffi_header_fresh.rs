@@ -4,6 +4,7 @@
 //! stale. `TRAV_BLESS=1 cargo test -p trav-tests --test ffi_header_fresh` rewrites it.
 //! cbindgen is used as a library (no pinned CLI to install); it parses the ffi sources, it
 //! does not depend on the `trav-ffi` crate.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
 use std::fs;
 

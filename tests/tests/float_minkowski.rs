@@ -6,6 +6,7 @@
 //!
 //! Also internal checks that need no fixture: sparse convolution over every kernel-map kind
 //! against a direct coordinate-lookup convolution, and named errors for bad checkpoints.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
 use std::collections::HashMap;
 use std::path::Path;

@@ -7,6 +7,7 @@
 //! (agreement >= 99.5 %, |dF1| <= 0.005, mean |dp| <= 0.01) are asserted by
 //! `trained_model_meets_the_targets` on the shipped `models/minkunet34c_v0.2.safetensors`
 //! with its `.calib.json`.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
 use std::path::{Path, PathBuf};
 use trav_host::cli::compare::{ScanComparison, compare_scan, run_int8};

@@ -21,10 +21,10 @@ fn ground() -> Vec<Point> {
         .collect()
 }
 
-fn run(
-    pts: &[Point],
-    config: &PreprocessConfig,
-) -> Result<(PreprocessStats, Vec<[f32; 2]>, Vec<u32>), Error> {
+/// Stats, per-point features and per-point trace of one run.
+type RunOutput = (PreprocessStats, Vec<[f32; 2]>, Vec<u32>);
+
+fn run(pts: &[Point], config: &PreprocessConfig) -> Result<RunOutput, Error> {
     let mut host = HostPreprocess::for_points(pts.len());
     let mut out = vec![[0.0f32; 2]; pts.len()];
     let s = preprocess(pts, config, &mut host.buffers(), &mut out)?;

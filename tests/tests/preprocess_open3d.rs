@@ -37,7 +37,8 @@ fn golden(name: &str) -> Golden {
 fn meta_u64(m: &Value, key: &str) -> u64 {
     m[key]
         .as_u64()
-        .unwrap_or_else(|| panic!("meta.json lacks {key}"))
+        .ok_or_else(|| format!("meta.json lacks {key}"))
+        .unwrap()
 }
 
 fn check(name: &str) {

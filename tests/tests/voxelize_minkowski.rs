@@ -6,6 +6,7 @@
 //! dropped points), `voxel_coords.npy` (M x 3 integer), `voxel_features.npy` (M x 2 f32),
 //! `point_to_voxel.npy` (N, -1 or any negative for dropped points) and `meta.json` with
 //! `voxel_size`. Voxel order may differ from ours: voxels are matched by coordinate.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
 use std::collections::HashMap;
 use std::path::Path;

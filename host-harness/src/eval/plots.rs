@@ -1,8 +1,9 @@
 //! PNG plots of an [`Evaluation`] with `plotters` (bitmap backend, a bundled ASCII subset of
 //! DejaVu Sans so that text renders without system fonts):
 //!
-//! - `pr_curve.png`: per engine, the pooled curve (solid) and the mean per-scan curve
-//!   (dashed look: thinner), with the F1-optimal points marked;
+//! - `pr_curve.png`: per engine, the pooled curve (thick) and the mean of the per-scan curves
+//!   (thin), with the pooled F1-optimal points marked; both axes start a little below the
+//!   lowest F1-optimal precision / recall, so that good curves are not squeezed into a corner;
 //! - `rotation.png`: per-scan-mean precision and recall against the rotation angle;
 //! - `distance_density.png`: density of point distance to the sensor, all / per class.
 
@@ -73,6 +74,14 @@ pub fn write_all(ev: &Evaluation, dir: &Path) -> Result<Vec<PathBuf>> {
 /// # Errors
 /// Drawing or writing errors.
 pub fn pr_curve(ev: &Evaluation, path: &Path) -> Result<()> {
+    // Zoom on the region of the F1-optimal points (a good model's curve hugs the corner).
+    let lo = ev
+        .summary
+        .iter()
+        .filter_map(|s| s.pr.pooled_best)
+        .map(|b| b.precision.min(b.recall))
+        .fold(1.0f64, f64::min);
+    let lo = ((lo - 0.15).max(0.0) * 20.0).floor() / 20.0;
     let root = BitMapBackend::new(path, (PLOT_W, PLOT_H)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(path, e))?;
     let mut chart = ChartBuilder::on(&root)
@@ -86,7 +95,7 @@ pub fn pr_curve(ev: &Evaluation, path: &Path) -> Result<()> {
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(55)
-        .build_cartesian_2d(0.0f64..1.0, 0.0f64..1.0)
+        .build_cartesian_2d(lo..1.0, lo..1.0)
         .map_err(|e| err(path, e))?;
     chart
         .configure_mesh()
@@ -101,7 +110,7 @@ pub fn pr_curve(ev: &Evaluation, path: &Path) -> Result<()> {
         let pts: Vec<(f64, f64)> = r
             .iter()
             .zip(&p)
-            .filter(|(_, p)| **p > 0.0)
+            .filter(|(r, p)| **p >= lo && **r >= lo)
             .map(|(&r, &p)| (r, p))
             .collect();
         chart
@@ -113,7 +122,7 @@ pub fn pr_curve(ev: &Evaluation, path: &Path) -> Result<()> {
             s.pr.mean_curve_recall
                 .iter()
                 .zip(&s.pr.mean_curve_precision)
-                .filter(|(_, p)| **p > 0.0)
+                .filter(|(r, p)| **p >= lo && **r >= lo)
                 .map(|(&r, &p)| (r, p))
                 .collect();
         let cm = c.mix(0.6);

@@ -52,6 +52,13 @@ fn rq(r: &Requant) -> String {
 }
 
 fn main() {
+    // The `defmt` derives are keyed on a cfg of their own, set here for the library only:
+    // this build script compiles some of the library's files itself (without defmt), and
+    // Cargo gives build scripts the package's `feature = ".."` cfgs too.
+    println!("cargo::rustc-check-cfg=cfg(trav_defmt)");
+    if std::env::var_os("CARGO_FEATURE_DEFMT").is_some() {
+        println!("cargo::rustc-cfg=trav_defmt");
+    }
     if let Err(e) = run() {
         eprintln!("trav-core build: {e}");
         std::process::exit(1);

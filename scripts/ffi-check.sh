@@ -22,6 +22,11 @@ ROOT=$PWD
 SCAN=${1:-data/semantickitti/sequences/00/velodyne/000000.bin}
 TARGET=${CARGO_TARGET_DIR:-$ROOT/target}
 OUT=$TARGET/ffi-check
+# The C libraries are built for baseline x86-64 (v2) in a target dir of their own: valgrind
+# 3.19 cannot execute AVX-512, which the repo's native-CPU flags (.cargo/config.toml) enable.
+# RUSTFLAGS in the environment replaces the config's flags for these builds only.
+FFI_ENV=(env RUSTFLAGS="-C target-cpu=x86-64-v2" CARGO_TARGET_DIR="$TARGET/ffi-build")
+FFI_RELEASE=$TARGET/ffi-build/release
 CC=${CC:-cc}
 CFLAGS=(-std=c11 -Wall -Wextra -Werror -O2 -I"$ROOT/ffi/include")
 VALGRIND=(valgrind --error-exitcode=1 --leak-check=full --errors-for-leak-kinds=all -q)
@@ -30,8 +35,8 @@ mkdir -p "$OUT/check" "$OUT/static" "$OUT/shared"
 step() { printf '\n== ffi-check: %s\n' "$*"; }
 
 step "1/5 no_std gate: trav-ffi alone, release, panic-link-check"
-cargo rustc -p trav-ffi --release --lib --crate-type staticlib --features panic-link-check "${ABORT[@]}"
-cp "$TARGET/release/libtrav_ffi.a" "$OUT/check/libtrav_ffi.a"
+"${FFI_ENV[@]}" cargo rustc -p trav-ffi --release --lib --crate-type staticlib --features panic-link-check "${ABORT[@]}"
+cp "$FFI_RELEASE/libtrav_ffi.a" "$OUT/check/libtrav_ffi.a"
 step "1/5 no-panic link check (-Wl,--gc-sections)"
 PANIC_FREE=1
 for prog in trav_features trav_status; do
@@ -43,9 +48,9 @@ for prog in trav_features trav_status; do
 done
 
 step "2/5 static and shared libraries"
-cargo rustc -p trav-ffi --release --lib --crate-type staticlib,cdylib "${ABORT[@]}"
-cp "$TARGET/release/libtrav_ffi.a" "$OUT/static/"
-cp "$TARGET/release/libtrav_ffi.so" "$OUT/shared/"
+"${FFI_ENV[@]}" cargo rustc -p trav-ffi --release --lib --crate-type staticlib,cdylib "${ABORT[@]}"
+cp "$FFI_RELEASE/libtrav_ffi.a" "$OUT/static/"
+cp "$FFI_RELEASE/libtrav_ffi.so" "$OUT/shared/"
 
 if [ "$PANIC_FREE" = 1 ]; then
     echo "linked: no reachable panic"

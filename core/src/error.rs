@@ -10,7 +10,7 @@ use core::fmt;
 /// statistics instead.
 #[non_exhaustive]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub enum Error {
     /// The scan holds no points at all.
     EmptyScan,

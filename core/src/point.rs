@@ -8,7 +8,7 @@
 /// One LiDAR return in the sensor frame, metres. `repr(C)` so firmware buffers can be viewed
 /// as `&[Point]` when their stride is 12 bytes.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 #[repr(C)]
 pub struct Point {
     /// Forward, metres.

@@ -26,7 +26,7 @@ pub const MAX_SHIFT: i8 = 30;
 
 /// A fixed-point scale: `real ≈ multiplier * 2^shift / 2^31`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct Requant {
     /// Q31 multiplier, normally in `[2^30, 2^31)`; 0 encodes the scale 0.
     pub multiplier: i32,

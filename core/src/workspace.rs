@@ -16,7 +16,7 @@ use crate::voxel::{Slot, VoxelCoord};
 
 /// Capacities of a workspace.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct Capacity {
     /// Most input points of a scan.
     pub max_points: u32,

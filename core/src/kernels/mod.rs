@@ -47,7 +47,7 @@ pub const INPUT_OFFSET_RANGE: core::ops::RangeInclusive<i32> = -256..=256;
 /// Quantisation parameters of a convolution (CMSIS `cmsis_nn_conv_params` without the
 /// dense geometry).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct ConvParams {
     /// Added to every input value before the multiply (`-input_zero_point`), in
     /// [`INPUT_OFFSET_RANGE`].
@@ -79,7 +79,7 @@ pub struct PerChannelQuant<'a> {
 
 /// Shape of a convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct ConvDims {
     /// Input voxels (rows of `input`).
     pub n_in: usize,

@@ -22,7 +22,7 @@ pub const MAX_ADD_LEFT_SHIFT: u8 = 20;
 /// scale; the two rescaled values are added with saturation. Fused ReLU: `act_min =
 /// output_offset`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct AddParams {
     /// Added to `a` (`-a_zero_point`), in [`INPUT_OFFSET_RANGE`].
     pub a_offset: i32,
@@ -116,7 +116,7 @@ pub fn add_s8(p: &AddParams, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<()
 /// Parameters of a channel concatenation: each input is requantised to the output scale,
 /// `out = sat_i8(requant_x(x + x_offset) + output_offset)`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct ConcatParams {
     /// Added to `a`, in [`INPUT_OFFSET_RANGE`].
     pub a_offset: i32,

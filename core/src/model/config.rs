@@ -11,7 +11,7 @@ use core::fmt;
 /// One MinkUNet architecture: `BasicBlock`, residual stages of `layers[i]` blocks with
 /// `planes[i]` channels, a stem of `init_dim` channels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct MinkUNetConfig {
     /// Blocks per stage: encoder 1-4 then decoder 5-8.
     pub layers: [u8; 8],
@@ -37,7 +37,13 @@ const LAYERS_34: [u8; 8] = [2, 3, 4, 6, 2, 2, 2, 2];
 
 impl MinkUNetConfig {
     const fn make(layers: [u8; 8], planes: [u16; 8]) -> Self {
-        Self { layers, planes, init_dim: 32, in_channels: 2, out_channels: 1 }
+        Self {
+            layers,
+            planes,
+            init_dim: 32,
+            in_channels: 2,
+            out_channels: 1,
+        }
     }
 
     /// MinkUNet34C, the paper's network.
@@ -61,7 +67,10 @@ impl MinkUNetConfig {
 
     /// The family member of this name (`"MinkUNet34C"`, ...), with 2 in and 1 out channels.
     pub fn by_name(name: &str) -> Option<Self> {
-        Self::FAMILY.iter().find(|(n, _)| *n == name).map(|(_, c)| *c)
+        Self::FAMILY
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, c)| *c)
     }
 
     /// The family name of this configuration, if it is one of [`Self::FAMILY`] up to the
@@ -95,7 +104,10 @@ impl MinkUNetConfig {
 
     /// Every convolution, in MinkowskiEngine's state-dict order.
     pub fn conv_layers(&self) -> ConvLayers {
-        ConvLayers { cfg: *self, state: Cursor::Stem }
+        ConvLayers {
+            cfg: *self,
+            state: Cursor::Stem,
+        }
     }
 
     /// Number of learnable parameters as PyTorch's `model.parameters()` counts them:
@@ -116,7 +128,7 @@ impl MinkUNetConfig {
 
 /// What a convolution does to coordinates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub enum ConvKind {
     /// Sub-manifold, stride 1, odd kernel size `n` (5, 3 or 1): output coordinates are the
     /// input coordinates.
@@ -145,7 +157,7 @@ impl ConvKind {
 
 /// Which convolution of the network, in MinkowskiEngine's naming.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub enum LayerId {
     /// `conv0p1s1` (k5), BN `bn0`.
     Stem,
@@ -208,7 +220,7 @@ impl fmt::Display for LayerId {
 
 /// One convolution of the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct ConvLayer {
     /// Its name.
     pub id: LayerId,
@@ -258,11 +270,19 @@ pub struct ConvLayers {
 
 impl ConvLayers {
     fn stage_planes(&self, stage: u8) -> u16 {
-        self.cfg.planes.get(usize::from(stage.saturating_sub(1))).copied().unwrap_or(0)
+        self.cfg
+            .planes
+            .get(usize::from(stage.saturating_sub(1)))
+            .copied()
+            .unwrap_or(0)
     }
 
     fn stage_layers(&self, stage: u8) -> u8 {
-        self.cfg.layers.get(usize::from(stage.saturating_sub(1))).copied().unwrap_or(0)
+        self.cfg
+            .layers
+            .get(usize::from(stage.saturating_sub(1)))
+            .copied()
+            .unwrap_or(0)
     }
 
     /// Channels entering the first block of `stage`.
@@ -288,7 +308,11 @@ impl ConvLayers {
 
     /// Channels of the tensor entering a `Down(s)` convolution (its output keeps them).
     fn down_channels(&self, s: u8) -> u16 {
-        if s == 1 { self.cfg.init_dim } else { self.stage_planes(s - 1) }
+        if s == 1 {
+            self.cfg.init_dim
+        } else {
+            self.stage_planes(s - 1)
+        }
     }
 
     /// After the blocks of `stage`, where the walk goes next.
@@ -301,7 +325,11 @@ impl ConvLayers {
     }
 
     fn first_block(stage: u8) -> Cursor {
-        Cursor::Block { stage, block: 0, conv: 1 }
+        Cursor::Block {
+            stage,
+            block: 0,
+            conv: 1,
+        }
     }
 }
 
@@ -338,7 +366,11 @@ impl Iterator for ConvLayers {
             }
             Cursor::Block { stage, block, conv } => {
                 let planes = self.stage_planes(stage);
-                let c_in_block = if block == 0 { self.stage_in(stage) } else { planes };
+                let c_in_block = if block == 0 {
+                    self.stage_in(stage)
+                } else {
+                    planes
+                };
                 let stride = Self::stage_stride(stage);
                 let n_blocks = self.stage_layers(stage);
                 let needs_ds = block == 0 && c_in_block != planes;
@@ -346,7 +378,11 @@ impl Iterator for ConvLayers {
                 let (layer, next) = match conv {
                     1 => (
                         ConvLayer {
-                            id: LayerId::BlockConv { stage, block, conv: 1 },
+                            id: LayerId::BlockConv {
+                                stage,
+                                block,
+                                conv: 1,
+                            },
                             kind: ConvKind::Submanifold { size: 3 },
                             c_in: c_in_block,
                             c_out: planes,
@@ -354,19 +390,35 @@ impl Iterator for ConvLayers {
                             has_bias: false,
                             stride_in: stride,
                         },
-                        Cursor::Block { stage, block, conv: 2 },
+                        Cursor::Block {
+                            stage,
+                            block,
+                            conv: 2,
+                        },
                     ),
                     2 => {
                         let next = if needs_ds {
-                            Cursor::Block { stage, block, conv: 3 }
+                            Cursor::Block {
+                                stage,
+                                block,
+                                conv: 3,
+                            }
                         } else if block + 1 < n_blocks {
-                            Cursor::Block { stage, block: block + 1, conv: 1 }
+                            Cursor::Block {
+                                stage,
+                                block: block + 1,
+                                conv: 1,
+                            }
                         } else {
                             Self::after_stage(stage)
                         };
                         (
                             ConvLayer {
-                                id: LayerId::BlockConv { stage, block, conv: 2 },
+                                id: LayerId::BlockConv {
+                                    stage,
+                                    block,
+                                    conv: 2,
+                                },
                                 kind: ConvKind::Submanifold { size: 3 },
                                 c_in: planes,
                                 c_out: planes,
@@ -379,7 +431,11 @@ impl Iterator for ConvLayers {
                     }
                     _ => {
                         let next = if block + 1 < n_blocks {
-                            Cursor::Block { stage, block: block + 1, conv: 1 }
+                            Cursor::Block {
+                                stage,
+                                block: block + 1,
+                                conv: 1,
+                            }
                         } else {
                             Self::after_stage(stage)
                         };
@@ -469,10 +525,42 @@ mod tests {
         let l: Vec<ConvLayer> = MinkUNetConfig::MINKUNET34C.conv_layers().collect();
         let find = |id: LayerId| l.iter().find(|x| x.id == id).copied().unwrap();
         assert_eq!(find(LayerId::Up(4)).c_in, 256);
-        assert_eq!(find(LayerId::BlockConv { stage: 5, block: 0, conv: 1 }).c_in, 384);
-        assert_eq!(find(LayerId::BlockConv { stage: 6, block: 0, conv: 1 }).c_in, 192);
-        assert_eq!(find(LayerId::BlockConv { stage: 7, block: 0, conv: 1 }).c_in, 128);
-        assert_eq!(find(LayerId::BlockConv { stage: 8, block: 0, conv: 1 }).c_in, 128);
+        assert_eq!(
+            find(LayerId::BlockConv {
+                stage: 5,
+                block: 0,
+                conv: 1
+            })
+            .c_in,
+            384
+        );
+        assert_eq!(
+            find(LayerId::BlockConv {
+                stage: 6,
+                block: 0,
+                conv: 1
+            })
+            .c_in,
+            192
+        );
+        assert_eq!(
+            find(LayerId::BlockConv {
+                stage: 7,
+                block: 0,
+                conv: 1
+            })
+            .c_in,
+            128
+        );
+        assert_eq!(
+            find(LayerId::BlockConv {
+                stage: 8,
+                block: 0,
+                conv: 1
+            })
+            .c_in,
+            128
+        );
         assert_eq!(find(LayerId::Final).c_in, 96);
         assert_eq!(find(LayerId::Up(7)).stride_in, 2);
     }

@@ -24,7 +24,7 @@ pub const MAX_NEIGHBOURS: u32 = 256;
 
 /// How the neighbourhood of a down-sampled cell is chosen for its normal.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub enum NormalSearch {
     /// Open3D `KDTreeSearchParamHybrid(radius, max_nn)`: of the cells whose squared distance is
     /// strictly below `radius^2`, the `max_nn` nearest (the query cell itself included).
@@ -61,7 +61,7 @@ impl NormalSearch {
 
 /// What to do with a point whose coordinates are NaN or infinite.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub enum NonFinitePolicy {
     /// Drop the point and count it in [`super::PreprocessStats::dropped_non_finite`].
     #[default]
@@ -72,7 +72,7 @@ pub enum NonFinitePolicy {
 
 /// All settings of the preprocessing.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct PreprocessConfig {
     /// Keep points with `sqrt(x^2 + y^2 + z^2) < crop_radius` (metres, > 0;
     /// `f64::INFINITY` keeps every finite point).

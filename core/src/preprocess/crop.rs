@@ -15,7 +15,7 @@ use crate::point::PointSource;
 
 /// What the crop kept and dropped, and the kept points' bounds.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct CropSummary {
     /// Points in the scan.
     pub input: u32,

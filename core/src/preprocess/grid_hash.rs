@@ -37,7 +37,7 @@ use crate::Error;
 
 /// One neighbour of a query cell.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct Neighbour {
     /// Squared distance to the query, `f64`.
     pub d2: f64,

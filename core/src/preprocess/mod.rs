@@ -80,7 +80,7 @@ const BUCKET_SLACK: f64 = 1.0 + 1e-6;
 
 /// Counts of one preprocessing run.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct PreprocessStats {
     /// Points in the scan.
     pub input: u32,
@@ -117,7 +117,7 @@ impl PreprocessStats {
 
 /// Capacities of a set of buffers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct Capacity {
     /// Most input points.
     pub max_points: usize,

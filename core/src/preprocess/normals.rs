@@ -29,7 +29,7 @@ type Mat3 = [[f64; 3]; 3];
 
 /// Counts of the normal estimation.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct NormalStats {
     /// Cells whose neighbourhood held fewer than 3 cells (normal `(0, 0, 1)`).
     pub degenerate: u32,

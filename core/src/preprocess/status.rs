@@ -16,7 +16,7 @@ pub const MAX_CELLS_LIMIT: u32 = u32::MAX - 3;
 
 /// A decoded trace entry.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub enum PointStatus {
     /// Kept, in this 3 cm cell.
     Cell(u32),

@@ -19,7 +19,7 @@ pub const NO_VOXEL: u32 = u32::MAX;
 /// An integer voxel coordinate (at tensor stride 1: `floor(p / v)`; at stride `s`, a
 /// multiple of `s`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 #[repr(C)]
 pub struct VoxelCoord {
     /// x index.
@@ -69,7 +69,7 @@ impl VoxelBuffers<'_> {
 
 /// What [`voxelize`] did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub struct VoxelStats {
     /// Input points.
     pub points: u32,

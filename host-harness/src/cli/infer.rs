@@ -29,9 +29,11 @@ const GREY: [u8; 3] = [128, 128, 128];
 pub struct Args {
     /// Scan file (`.bin` KITTI / RELLIS-3D, `.ply`, `.pcd`).
     pub scan: PathBuf,
-    /// Checkpoint: `.pth` (MinkowskiEngine `state_dict`) or `.safetensors`.
+    /// Checkpoint: `.pth` (MinkowskiEngine `state_dict`) or `.safetensors`; default: the
+    /// shipped model (`models/minkunet34c_v0.2.safetensors`). Its card (`<stem>.json`
+    /// beside it) gives the voxel size and threshold.
     #[arg(long)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
     /// Architecture name (`MinkUNet34C`, `MinkUNet14A`, ...); detected from the keys if absent.
     #[arg(long)]
     pub arch: Option<String>,
@@ -39,12 +41,12 @@ pub struct Args {
     /// or `float` (the reference network).
     #[arg(long, default_value = "int8")]
     pub engine: String,
-    /// Voxel size, metres (the model was trained at one: 0.05, 0.1, 0.2, 0.35 or 0.5).
-    #[arg(long, default_value_t = 0.1)]
-    pub voxel: f64,
-    /// Probability at or above which a point is traversable.
-    #[arg(long, default_value_t = 0.5)]
-    pub threshold: f32,
+    /// Voxel size, metres; default: the model card's (a model is trained at one voxel size).
+    #[arg(long)]
+    pub voxel: Option<f64>,
+    /// Probability at or above which a point is traversable; default: the model card's.
+    #[arg(long)]
+    pub threshold: Option<f32>,
     /// Output prefix: writes `OUT.npy` (probabilities) and `OUT.ply` (labels); a path ending
     /// in `.npy` names the `.npy` and the PLY goes beside it.
     #[arg(long)]
@@ -54,14 +56,46 @@ pub struct Args {
     pub pre: PreprocessArgs,
 }
 
+/// What `trav infer` runs with, after the model card filled in what the user left out.
+#[derive(Debug)]
+struct Resolved {
+    model: PathBuf,
+    voxel: f64,
+    threshold: f32,
+    source: &'static str,
+}
+
+fn resolve(args: &Args) -> Result<Resolved> {
+    let model = args.model.clone().unwrap_or_else(crate::model_card::default_model);
+    let card = crate::model_card::ModelCard::beside(&model)?;
+    let voxel = match (args.voxel, &card) {
+        (Some(v), _) => v,
+        (None, Some(c)) => c.voxel_size,
+        (None, None) => bail!("{} has no model card: give --voxel", model.display()),
+    };
+    if !(voxel.is_finite() && voxel > 0.0) {
+        bail!("--voxel must be a positive number of metres");
+    }
+    let (threshold, source) = match (args.threshold, &card) {
+        (Some(t), _) => (t, "--threshold"),
+        (None, Some(c)) => (c.threshold as f32, "model card"),
+        (None, None) => (0.5, "default 0.5, no model card"),
+    };
+    if !(0.0..=1.0).contains(&threshold) {
+        bail!("--threshold must lie in [0, 1]");
+    }
+    Ok(Resolved { model, voxel, threshold, source })
+}
+
 /// Runs `trav infer`.
 ///
 /// # Errors
 /// Unknown engine or architecture, unreadable scan or checkpoint, a checkpoint that does not
 /// fit the architecture, preprocessing or voxelisation errors, unwritable outputs.
 pub fn run(args: &Args) -> Result<()> {
+    let r = resolve(args)?;
     if args.engine == "int8" {
-        return run_int8_engine(args);
+        return run_int8_engine(args, &r);
     }
     if args.engine != "float" {
         bail!(
@@ -69,10 +103,7 @@ pub fn run(args: &Args) -> Result<()> {
             args.engine
         );
     }
-    if !(args.voxel.is_finite() && args.voxel > 0.0) {
-        bail!("--voxel must be a positive number of metres");
-    }
-    let ck = trav_weights_gen::load(&args.model)?;
+    let ck = trav_weights_gen::load(&r.model)?;
     let config = match &args.arch {
         Some(name) => {
             MinkUNetConfig::by_name(name).ok_or_else(|| anyhow!("unknown architecture `{name}`"))?
@@ -80,7 +111,7 @@ pub fn run(args: &Args) -> Result<()> {
         None => {
             trav_weights_gen::detect_architecture(&ck)
                 .ok_or_else(|| {
-                    anyhow!("cannot detect the architecture of {}", args.model.display())
+                    anyhow!("cannot detect the architecture of {}", r.model.display())
                 })?
                 .1
         }
@@ -91,7 +122,7 @@ pub fn run(args: &Args) -> Result<()> {
     let t0 = Instant::now();
     let pre_cfg = args.pre.config();
     let (features, stats, _) = preprocess(&points, &pre_cfg)?;
-    let vox = voxelize_owned(&points, &features, args.voxel)?;
+    let vox = voxelize_owned(&points, &features, r.voxel)?;
     let geom = Geometry::build(&vox.coords)?;
     let out = model.forward(&geom, &vox.feature_matrix(), false)?;
     let probs = slice_to_points(&out.probs, &vox.point_to_voxel);
@@ -114,7 +145,7 @@ pub fn run(args: &Args) -> Result<()> {
         .map(|&p| {
             if p.is_nan() {
                 LABEL_DROPPED
-            } else if p >= args.threshold {
+            } else if p >= r.threshold {
                 LABEL_TRAVERSABLE
             } else {
                 LABEL_NOT_TRAVERSABLE
@@ -143,15 +174,16 @@ pub fn run(args: &Args) -> Result<()> {
         0.0
     };
     println!(
-        "{}: {} points ({} kept, {} dropped), {} voxels at {} m, {:.1} % traversable (p >= {}), {:.2} GMACs, {:.0} ms (float {}); wrote {} and {}",
+        "{}: {} points ({} kept, {} dropped), {} voxels at {} m, {:.1} % traversable (p >= {}, {}), {:.2} GMACs, {:.0} ms (float {}); wrote {} and {}",
         args.scan.display(),
         points.len(),
         kept,
         stats.dropped(),
         vox.coords.len(),
-        args.voxel,
+        r.voxel,
         share,
-        args.threshold,
+        r.threshold,
+        r.source,
         macs(&config, &geom) as f64 / 1e9,
         dt.as_secs_f64() * 1e3,
         config.family_name().unwrap_or("custom"),
@@ -163,14 +195,18 @@ pub fn run(args: &Args) -> Result<()> {
 
 /// `--engine int8`: quantises the model with the calibration beside it and runs the core's
 /// integer engine; writes probabilities (`u8 / 255`, NaN for dropped points) and the PLY.
-fn run_int8_engine(args: &Args) -> Result<()> {
-    let plan = trav_weights_gen::quantize::load_plan(&args.model)?;
+fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
+    let mut plan = trav_weights_gen::quantize::load_plan(&res.model)?;
+    if args.threshold.is_some() {
+        plan.threshold = f64::from(res.threshold);
+        plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
+    }
     let hm = trav_weights_gen::quantize::HostModel::new(plan);
     let convs = hm.convs();
     let model = hm.model(&convs);
     let points = read_points(&args.scan)?;
     let t0 = Instant::now();
-    let r = crate::cli::compare::run_int8(&model, &points, &args.pre.config(), args.voxel)?;
+    let r = crate::cli::compare::run_int8(&model, &points, &args.pre.config(), res.voxel)?;
     let dt = t0.elapsed();
     let probs: Vec<f32> = r
         .probs
@@ -212,19 +248,22 @@ fn run_int8_engine(args: &Args) -> Result<()> {
     let kept = r.labels.iter().filter(|&&l| l != LABEL_DROPPED).count();
     let trav = r.labels.iter().filter(|&&l| l == LABEL_TRAVERSABLE).count();
     println!(
-        "{}: {} points ({} kept), {} voxels at {} m, {:.1} % traversable (u8 >= {}), {:.0} ms (int8, incl. preprocessing); wrote {} and {}",
+        "{}: {} points ({} kept), {} voxels at {} m, {:.1} % traversable (u8 >= {}, threshold {} from {}), {:.0} ms (int8 {}, incl. preprocessing); wrote {} and {}",
         args.scan.display(),
         points.len(),
         kept,
         r.voxels,
-        args.voxel,
+        res.voxel,
         if kept > 0 {
             100.0 * trav as f64 / kept as f64
         } else {
             0.0
         },
         model.threshold_u8,
+        res.threshold,
+        res.source,
         dt.as_secs_f64() * 1e3,
+        res.model.file_name().map(|f| f.to_string_lossy()).unwrap_or_default(),
         npy_path.display(),
         ply_path.display()
     );

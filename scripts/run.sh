@@ -15,3 +15,6 @@ name=$(basename "$SCAN" .bin)
 case "$SCAN" in *sequences/00/*) name="kitti00_$name" ;; esac
 ./target/release/trav infer "$SCAN" --out "out/$name" "$@"
 echo "outputs: out/$name.npy out/$name.ply"
+echo
+echo "int8 core vs float reference on the same scan (F1 against the SemanticKITTI labels):"
+./target/release/trav compare "$SCAN"

@@ -235,15 +235,16 @@ pub struct Args {
     /// Scans.
     #[arg(required = true)]
     pub scans: Vec<PathBuf>,
-    /// Checkpoint with its `.calib.json` (and optional `.json` card) beside it.
+    /// Checkpoint with its `.calib.json` (and optional `.json` card) beside it; default: the
+    /// shipped model.
     #[arg(long)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
     /// Calibration (default: `<model>.calib.json`).
     #[arg(long)]
     pub calib: Option<PathBuf>,
-    /// Voxel size, metres.
-    #[arg(long, default_value_t = 0.1)]
-    pub voxel: f64,
+    /// Voxel size, metres; default: the model card's.
+    #[arg(long)]
+    pub voxel: Option<f64>,
     /// Preprocessing options.
     #[command(flatten)]
     pub pre: PreprocessArgs,
@@ -254,9 +255,15 @@ pub struct Args {
 /// # Errors
 /// Unreadable model, calibration or scans; engine errors.
 pub fn run(args: &Args) -> Result<()> {
-    let plan = load_plan_with(&args.model, args.calib.as_deref())?;
+    let model_path = args.model.clone().unwrap_or_else(crate::model_card::default_model);
+    let voxel = match (args.voxel, crate::model_card::ModelCard::beside(&model_path)?) {
+        (Some(v), _) => v,
+        (None, Some(card)) => card.voxel_size,
+        (None, None) => anyhow::bail!("{} has no model card: give --voxel", model_path.display()),
+    };
+    let plan = load_plan_with(&model_path, args.calib.as_deref())?;
     let threshold = plan.threshold;
-    let ck = trav_weights_gen::load(&args.model)?;
+    let ck = trav_weights_gen::load(&model_path)?;
     let float = FloatModel::from_checkpoint(plan.config, &ck)?;
     let hm = HostModel::new(plan);
     let convs = hm.convs();
@@ -267,7 +274,7 @@ pub fn run(args: &Args) -> Result<()> {
     );
     let fmt = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.4}"));
     for s in &args.scans {
-        let c = compare_scan(&float, threshold, &model, s, args.voxel, &args.pre)?;
+        let c = compare_scan(&float, threshold, &model, s, voxel, &args.pre)?;
         println!(
             "{:<60} {:>8} {:>9.3} {:>10.5} {:>10.5} {:>8} {:>8}",
             s.display(),

@@ -59,7 +59,8 @@ impl ModelCard {
     pub fn read(path: &Path) -> Result<Self> {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        serde_json::from_str(&text).with_context(|| format!("parsing model card {}", path.display()))
+        serde_json::from_str(&text)
+            .with_context(|| format!("parsing model card {}", path.display()))
     }
 
     /// The card beside a weights file (`m.safetensors` -> `m.json`), if there is one.
@@ -68,7 +69,11 @@ impl ModelCard {
     /// A card that exists but cannot be read.
     pub fn beside(weights: &Path) -> Result<Option<Self>> {
         let card = weights.with_extension("json");
-        if card.is_file() { Self::read(&card).map(Some) } else { Ok(None) }
+        if card.is_file() {
+            Self::read(&card).map(Some)
+        } else {
+            Ok(None)
+        }
     }
 }
 
@@ -79,7 +84,11 @@ pub const DEFAULT_MODEL: &str = "minkunet34c_v0.2.safetensors";
 pub fn model_dir() -> PathBuf {
     std::env::var_os("TRAV_MODEL_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("models"))
+        .unwrap_or_else(|| {
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("..")
+                .join("models")
+        })
 }
 
 /// The shipped default model's weights path.
@@ -108,7 +117,11 @@ mod tests {
         assert_eq!(c.voxel_size, 0.2);
         assert_eq!(c.threshold, 0.6);
         assert_eq!(c.preprocessing.cell_size_m, 0.03);
-        assert!(ModelCard::beside(&dir.join("none.safetensors")).unwrap().is_none());
+        assert!(
+            ModelCard::beside(&dir.join("none.safetensors"))
+                .unwrap()
+                .is_none()
+        );
         std::fs::write(dir.join("bad.json"), "{}").unwrap();
         assert!(ModelCard::beside(&dir.join("bad.safetensors")).is_err());
     }

@@ -13,7 +13,9 @@ use trav_tests::{data, fixture};
 #[test]
 fn card_names_what_trav_needs_and_reports_validation_f1_of_at_least_0_9() {
     let weights = default_model();
-    let card = ModelCard::beside(&weights).unwrap().expect("the default model has a card");
+    let card = ModelCard::beside(&weights)
+        .unwrap()
+        .expect("the default model has a card");
     assert_eq!(card.architecture, "MinkUNet34C");
     assert_eq!(card.voxel_size, 0.2);
     assert!(card.threshold > 0.0 && card.threshold < 1.0);
@@ -24,8 +26,15 @@ fn card_names_what_trav_needs_and_reports_validation_f1_of_at_least_0_9() {
     let f1 = card.validation["f1"].as_f64().unwrap();
     assert!(f1 >= 0.9, "validation F1 {f1}");
     let bytes = std::fs::read(&weights).unwrap();
-    let digest: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
-    assert_eq!(Some(digest), card.sha256, "weights differ from the card's sha256");
+    let digest: String = Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    assert_eq!(
+        Some(digest),
+        card.sha256,
+        "weights differ from the card's sha256"
+    );
 }
 
 #[test]
@@ -54,6 +63,9 @@ fn rust_float_path_matches_the_training_tool_on_the_held_out_scan() {
         let got = probs[usize::try_from(i).unwrap()];
         worst = worst.max((got - w).abs());
     }
-    println!("max |p_rust - p_training| over {} points: {worst:e}", idx.len());
+    println!(
+        "max |p_rust - p_training| over {} points: {worst:e}",
+        idx.len()
+    );
     assert!(worst <= 1e-4, "max difference {worst}");
 }

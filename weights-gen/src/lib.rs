@@ -13,6 +13,7 @@
 //! - [`dtype`]: stored element types and their conversion to `f32`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+pub mod calibrate;
 pub mod checkpoint;
 pub mod dtype;
 pub mod load;
@@ -20,7 +21,6 @@ pub mod metadata;
 pub mod pickle;
 pub mod pth;
 pub mod quantize;
-pub mod calibrate;
 pub mod safetensors;
 pub mod synthetic;
 pub mod validate;

@@ -255,8 +255,14 @@ pub struct Args {
 /// # Errors
 /// Unreadable model, calibration or scans; engine errors.
 pub fn run(args: &Args) -> Result<()> {
-    let model_path = args.model.clone().unwrap_or_else(crate::model_card::default_model);
-    let voxel = match (args.voxel, crate::model_card::ModelCard::beside(&model_path)?) {
+    let model_path = args
+        .model
+        .clone()
+        .unwrap_or_else(crate::model_card::default_model);
+    let voxel = match (
+        args.voxel,
+        crate::model_card::ModelCard::beside(&model_path)?,
+    ) {
         (Some(v), _) => v,
         (None, Some(card)) => card.voxel_size,
         (None, None) => anyhow::bail!("{} has no model card: give --voxel", model_path.display()),

@@ -66,7 +66,10 @@ struct Resolved {
 }
 
 fn resolve(args: &Args) -> Result<Resolved> {
-    let model = args.model.clone().unwrap_or_else(crate::model_card::default_model);
+    let model = args
+        .model
+        .clone()
+        .unwrap_or_else(crate::model_card::default_model);
     let card = crate::model_card::ModelCard::beside(&model)?;
     let voxel = match (args.voxel, &card) {
         (Some(v), _) => v,
@@ -84,7 +87,12 @@ fn resolve(args: &Args) -> Result<Resolved> {
     if !(0.0..=1.0).contains(&threshold) {
         bail!("--threshold must lie in [0, 1]");
     }
-    Ok(Resolved { model, voxel, threshold, source })
+    Ok(Resolved {
+        model,
+        voxel,
+        threshold,
+        source,
+    })
 }
 
 /// Runs `trav infer`.
@@ -110,9 +118,7 @@ pub fn run(args: &Args) -> Result<()> {
         }
         None => {
             trav_weights_gen::detect_architecture(&ck)
-                .ok_or_else(|| {
-                    anyhow!("cannot detect the architecture of {}", r.model.display())
-                })?
+                .ok_or_else(|| anyhow!("cannot detect the architecture of {}", r.model.display()))?
                 .1
         }
     };
@@ -263,7 +269,10 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
         res.threshold,
         res.source,
         dt.as_secs_f64() * 1e3,
-        res.model.file_name().map(|f| f.to_string_lossy()).unwrap_or_default(),
+        res.model
+            .file_name()
+            .map(|f| f.to_string_lossy())
+            .unwrap_or_default(),
         npy_path.display(),
         ply_path.display()
     );

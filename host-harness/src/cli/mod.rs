@@ -5,9 +5,9 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
-pub mod eval;
 pub mod calibrate;
 pub mod compare;
+pub mod eval;
 pub mod features;
 pub mod infer;
 pub mod voxelize;

@@ -188,7 +188,10 @@ pub fn parse(bytes: &[u8]) -> Result<Array> {
             if bytes.len() < 12 {
                 bail!("truncated .npy header");
             }
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
+            (
+                u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+                12,
+            )
         }
         v => bail!("unsupported .npy version {v}"),
     };
@@ -196,7 +199,9 @@ pub fn parse(bytes: &[u8]) -> Result<Array> {
     let header = std::str::from_utf8(bytes.get(start..end).context("truncated .npy header")?)?;
     let field = |name: &str| -> Result<&str> {
         let key = format!("'{name}':");
-        let at = header.find(&key).with_context(|| format!("npy header lacks {name}"))?;
+        let at = header
+            .find(&key)
+            .with_context(|| format!("npy header lacks {name}"))?;
         Ok(header[at + key.len()..].trim_start())
     };
     let descr_rest = field("descr")?;
@@ -222,9 +227,18 @@ pub fn parse(bytes: &[u8]) -> Result<Array> {
     let n: usize = shape.iter().product();
     let data = bytes.get(end..).context("truncated .npy data")?;
     if data.len() != n * dtype.size() {
-        bail!("npy data holds {} bytes, shape {:?} needs {}", data.len(), shape, n * dtype.size());
+        bail!(
+            "npy data holds {} bytes, shape {:?} needs {}",
+            data.len(),
+            shape,
+            n * dtype.size()
+        );
     }
-    Ok(Array { shape, dtype, data: data.to_vec() })
+    Ok(Array {
+        shape,
+        dtype,
+        data: data.to_vec(),
+    })
 }
 
 /// Reads a `.npy` file.
@@ -240,10 +254,19 @@ pub fn read(path: &Path) -> Result<Array> {
 pub fn to_bytes(shape: &[usize], dtype: Dtype, data: &[u8]) -> Vec<u8> {
     let shape_s = match shape {
         [n] => format!("({n},)"),
-        _ => format!("({})", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
     };
-    let mut header =
-        format!("{{'descr': '{}', 'fortran_order': False, 'shape': {shape_s}, }}", dtype.descr());
+    let mut header = format!(
+        "{{'descr': '{}', 'fortran_order': False, 'shape': {shape_s}, }}",
+        dtype.descr()
+    );
     // Pad so that the data starts at a multiple of 64 bytes, header ends with '\n'.
     let total = 10 + header.len() + 1;
     header.push_str(&" ".repeat((64 - total % 64) % 64));
@@ -280,7 +303,8 @@ pub fn write_u8(path: &Path, shape: &[usize], data: &[u8]) -> Result<()> {
 }
 
 fn write_raw(path: &Path, shape: &[usize], dtype: Dtype, data: &[u8]) -> Result<()> {
-    let mut f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut f =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     f.write_all(&to_bytes(shape, dtype, data))?;
     Ok(())
 }
@@ -304,7 +328,11 @@ mod tests {
     fn header_is_64_byte_aligned_and_1d_shape_has_trailing_comma() {
         let b = to_bytes(&[5], Dtype::U8, &[1, 2, 3, 4, 5]);
         assert_eq!((b.len() - 5) % 64, 0);
-        assert!(std::str::from_utf8(&b[10..b.len() - 5]).unwrap().contains("(5,)"));
+        assert!(
+            std::str::from_utf8(&b[10..b.len() - 5])
+                .unwrap()
+                .contains("(5,)")
+        );
     }
 
     #[test]

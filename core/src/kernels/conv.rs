@@ -19,7 +19,7 @@
 //!   exist, which is why the sums are kept per offset rather than folded into the bias.
 //!
 //! Must not: allocate, use float, index unchecked or panic; all shapes are validated once at
-//! entry by [`super::validate_conv`].
+//! entry by `validate_conv`.
 
 use super::{ConvDims, ConvParams, NONE, PerChannelQuant, need, validate_conv};
 use crate::Error;

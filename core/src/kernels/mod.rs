@@ -15,7 +15,7 @@
 //! - the epilogue is always `requantize(acc + bias) + output_offset`, clamped to
 //!   `[act_min, act_max]` (fused ReLU: `act_min = output_offset`), see [`crate::quant`].
 //!
-//! [`reference`] holds the naive kernels, the oracle the optimised ones are tested against
+//! [`reference`](mod@reference) holds the naive kernels, the oracle the optimised ones are tested against
 //! bit for bit. Nothing here allocates or uses float (the host-side LUT builder in
 //! [`pointwise`] is the one `f64` function, documented as offline).
 

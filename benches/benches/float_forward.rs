@@ -1,5 +1,5 @@
 //! Float MinkUNet34C forward time per voxel size on a bundled KITTI scan, with synthetic
-//! weights (`trav_host::reference::synthetic`). Few samples: at 5 cm one forward pass takes
+//! weights (`trav_weights_gen::synthetic`, re-exported as `trav_host::synthetic`). Few samples: at 5 cm one forward pass takes
 //! seconds. Geometry (levels, kernel maps) is built outside the timed loop; the forward pass
 //! and `macs` are printed for GMAC/s.
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
@@ -10,7 +10,8 @@ use std::hint::black_box;
 use std::time::Duration;
 use trav_core::Point;
 use trav_core::model::MinkUNetConfig;
-use trav_host::reference::{FloatModel, Geometry, macs, synthetic, voxelize_owned};
+use trav_host::reference::{FloatModel, Geometry, macs, voxelize_owned};
+use trav_host::synthetic;
 
 const VOXELS: [f64; 5] = [0.05, 0.1, 0.2, 0.35, 0.5];
 
@@ -38,7 +39,8 @@ fn bench(c: &mut Criterion) {
     // Plausible features: n_z-like constant, Z from z.
     let feats: Vec<[f32; 2]> = pts.iter().map(|p| [0.9, (p.z + 3.0) / 6.0]).collect();
     let cfg = MinkUNetConfig::MINKUNET34C;
-    let model = FloatModel::from_checkpoint(cfg, &synthetic::checkpoint(&cfg, None)).unwrap();
+    let model =
+        FloatModel::from_checkpoint(cfg, &synthetic::synthetic_checkpoint(&cfg, 0)).unwrap();
     let mut group = c.benchmark_group("float_forward_34c");
     group
         .sample_size(10)

@@ -10,3 +10,6 @@ pub mod eval;
 pub mod io;
 pub mod model_card;
 pub mod reference;
+
+/// Deterministic synthetic weights (the spec of `tools/reference/SYNTHETIC_WEIGHTS.md`).
+pub use trav_weights_gen::synthetic;

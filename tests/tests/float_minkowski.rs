@@ -313,8 +313,11 @@ fn sparse_conv_matches_direct_convolution_on_every_map_kind() {
 #[test]
 fn forward_is_deterministic_and_macs_add_up() {
     let cfg = MinkUNetConfig::by_name("MinkUNet14A").unwrap();
-    let model =
-        FloatModel::from_checkpoint(cfg, &reference::synthetic::checkpoint(&cfg, None)).unwrap();
+    let model = FloatModel::from_checkpoint(
+        cfg,
+        &trav_weights_gen::synthetic::synthetic_checkpoint(&cfg, 0),
+    )
+    .unwrap();
     let coords = cloud(300, 5);
     let g = Geometry::build(&coords).unwrap();
     let x = Features {
@@ -352,7 +355,7 @@ fn forward_is_deterministic_and_macs_add_up() {
 #[test]
 fn bad_checkpoints_name_the_key() {
     let cfg = MinkUNetConfig::by_name("MinkUNet14A").unwrap();
-    let mut ck = reference::synthetic::checkpoint(&cfg, None);
+    let mut ck = trav_weights_gen::synthetic::synthetic_checkpoint(&cfg, 0);
     ck.tensors.remove("block3.0.conv2.kernel");
     let t = ck.tensors.get_mut("bn0.bn.running_var").unwrap();
     t.shape = vec![31];

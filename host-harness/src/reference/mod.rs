@@ -3,7 +3,6 @@
 //! - [`geometry`]: stride levels and kernel maps of a scan, built with `trav_core::sparse`;
 //! - [`model`]: weights from a [`trav_weights_gen::Checkpoint`], the forward pass, MAC count;
 //! - [`voxelize_owned`]: `trav_core::voxel::voxelize` with heap buffers;
-//! - [`synthetic`]: deterministic synthetic kernels (`tools/reference/synthetic_weights.py`).
 //!
 //! Host only: this module allocates freely and is never part of the robot build. It does not
 //! read files.
@@ -11,7 +10,6 @@
 pub mod gemm;
 pub mod geometry;
 pub mod model;
-pub mod synthetic;
 
 pub use geometry::{Geometry, Table};
 pub use model::{Features, FloatModel, Output, macs, slice_to_points};

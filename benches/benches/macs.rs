@@ -2,40 +2,20 @@
 //! convolutions of kernel-map pairs x C_in x C_out (`trav_host::reference::macs`). It prints
 //! the counts and times the geometry build (levels + kernel maps) per voxel size.
 //!
-//! Points: `data/semantickitti/sequences/00/velodyne/000000.bin`, cropped to 45 m (range in
-//! f64), as preprocessing keeps them.
+//! Points: `data/semantickitti/sequences/00/velodyne/000000.bin`, cropped to 45 m as preprocessing keeps them
+//! (`trav_benches::kitti_points_in_crop`).
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
 #![allow(clippy::unwrap_used)] // a bench aborts on bad bundled data
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
-use trav_core::Point;
 use trav_core::model::MinkUNetConfig;
 use trav_host::reference::{Geometry, macs, voxelize_owned};
 
 const VOXELS: [f64; 5] = [0.05, 0.1, 0.2, 0.35, 0.5];
 
-fn kitti_points() -> Vec<Point> {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../data/semantickitti/sequences/00/velodyne/000000.bin"
-    );
-    let bytes = std::fs::read(path).unwrap();
-    bytes
-        .chunks_exact(16)
-        .map(|c| {
-            let f = |k: usize| f32::from_le_bytes([c[k], c[k + 1], c[k + 2], c[k + 3]]);
-            Point::new(f(0), f(4), f(8))
-        })
-        .filter(|p| {
-            let (x, y, z) = (f64::from(p.x), f64::from(p.y), f64::from(p.z));
-            p.is_finite() && !p.is_no_return() && (x * x + y * y + z * z).sqrt() <= 45.0
-        })
-        .collect()
-}
-
 fn bench(c: &mut Criterion) {
-    let pts = kitti_points();
+    let pts = trav_benches::kitti_points_in_crop().unwrap();
     let feats = vec![[0.0f32; 2]; pts.len()];
     let cfg = MinkUNetConfig::MINKUNET34C;
     println!(

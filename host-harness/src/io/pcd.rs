@@ -207,10 +207,7 @@ fn layout(fields: &[Field]) -> Result<Layout> {
 /// # Errors
 /// I/O errors and everything [`parse_pcd`] rejects.
 pub fn read_pcd(path: &Path) -> Result<Scan> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut scan = parse_pcd(&bytes).with_context(|| format!("parsing {}", path.display()))?;
-    scan.source = path.to_path_buf();
-    Ok(scan)
+    super::scan::read_with(path, parse_pcd)
 }
 
 /// Parses PCD bytes; `source` of the result is empty.

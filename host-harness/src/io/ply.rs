@@ -195,10 +195,7 @@ fn vertex_layout(el: &Element) -> Result<VertexLayout> {
 /// # Errors
 /// I/O errors and everything [`parse_ply`] rejects.
 pub fn read_ply(path: &Path) -> Result<Scan> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut scan = parse_ply(&bytes).with_context(|| format!("parsing {}", path.display()))?;
-    scan.source = path.to_path_buf();
-    Ok(scan)
+    super::scan::read_with(path, parse_ply)
 }
 
 /// Parses PLY bytes; `source` of the result is empty.

@@ -133,6 +133,18 @@ pub fn read_scan_with_labels(path: &Path, labels: &Path) -> Result<Scan> {
     Ok(scan)
 }
 
+/// Reads `path` and parses it with `parse` (a format's byte parser), naming the file in
+/// errors and recording it as the scan's `source`.
+///
+/// # Errors
+/// I/O errors and whatever `parse` rejects.
+pub(crate) fn read_with(path: &Path, parse: fn(&[u8]) -> Result<Scan>) -> Result<Scan> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut scan = parse(&bytes).with_context(|| format!("parsing {}", path.display()))?;
+    scan.source = path.to_path_buf();
+    Ok(scan)
+}
+
 /// Reads a KITTI `.bin` scan (N x 4 little-endian `f32`: x, y, z, intensity) without labels.
 ///
 /// # Errors

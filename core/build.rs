@@ -126,7 +126,13 @@ fn run() -> Result<(), String> {
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
     let p = plan::plan(&ck, &cfg, &ranges, plan::card_threshold(cardv.as_ref()))?;
-    let src = emit(&p, &out, &model)?;
+    // Voxel size of the model card (the fixture fallback has no card: it is the 0.2 m one).
+    let voxel = cardv
+        .as_ref()
+        .and_then(|v| v.get("voxel_size"))
+        .and_then(serde_json::Value::as_f64)
+        .unwrap_or(0.2);
+    let src = emit(&p, &out, &model, voxel)?;
     std::fs::write(out.join("weights.rs"), src).map_err(|e| e.to_string())?;
     println!(
         "cargo:rustc-env=TRAV_MODEL_BUILD_MS={}",
@@ -135,7 +141,7 @@ fn run() -> Result<(), String> {
     Ok(())
 }
 
-fn emit(p: &plan::Plan, out: &Path, model: &Path) -> Result<String, String> {
+fn emit(p: &plan::Plan, out: &Path, model: &Path, voxel: f64) -> Result<String, String> {
     let mut s = String::new();
     let c = &p.config;
     let w = |s: &mut String, t: String| s.push_str(&t);
@@ -165,6 +171,12 @@ fn emit(p: &plan::Plan, out: &Path, model: &Path) -> Result<String, String> {
         format!(
             "/// Decision threshold (probability) of the model card.\npub const THRESHOLD: f64 = {:?};\n",
             p.threshold
+        ),
+    );
+    w(
+        &mut s,
+        format!(
+            "/// Voxel size (metres) the model was trained at, from its card.\npub const VOXEL_SIZE: f64 = {voxel:?};\n"
         ),
     );
     let mut total = 0usize;

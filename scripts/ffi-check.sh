@@ -7,9 +7,13 @@
 #      "undefined reference to `trav_panic_is_reachable'" if any panic path survives;
 #   2. the static and shared libraries (normal panic handler);
 #   3. the C programs of tests/c, `cc -std=c11 -Wall -Wextra -Werror`, against both;
-#   4. run them under `valgrind --error-exitcode=1 --leak-check=full`;
+#   4. run them under `valgrind --error-exitcode=1 --leak-check=full` (trav_run, the network,
+#      only on a 3,000-point crop of the scan: valgrind cannot execute AVX-512, so the
+#      libraries are built for x86-64-v2 and their portable kernels are slow under it);
 #   5. compare the C program's features on a KITTI scan with `trav features` (byte for byte
-#      against the .npy payload), when that command exists.
+#      against the .npy payload), when that command exists;
+#   6. run trav_run natively on the whole scan and compare its labels with `trav infer`'s
+#      (label = u8 probability >= the model's u8 threshold; NaN = dropped): must be identical.
 #
 # The crate lists only `rlib` (see ffi/Cargo.toml): the C libraries are built with
 # `cargo rustc --crate-type staticlib,cdylib` and `panic = "abort"` set on the command line.
@@ -34,12 +38,12 @@ ABORT=(--config 'profile.release.panic="abort"')
 mkdir -p "$OUT/check" "$OUT/static" "$OUT/shared"
 step() { printf '\n== ffi-check: %s\n' "$*"; }
 
-step "1/5 no_std gate: trav-ffi alone, release, panic-link-check"
+step "1/6 no_std gate: trav-ffi alone, release, panic-link-check"
 "${FFI_ENV[@]}" cargo rustc -p trav-ffi --release --lib --crate-type staticlib --features panic-link-check "${ABORT[@]}"
 cp "$FFI_RELEASE/libtrav_ffi.a" "$OUT/check/libtrav_ffi.a"
-step "1/5 no-panic link check (-Wl,--gc-sections)"
+step "1/6 no-panic link check (-Wl,--gc-sections)"
 PANIC_FREE=1
-for prog in trav_features trav_status; do
+for prog in trav_features trav_status trav_run; do
     if ! "$CC" "${CFLAGS[@]}" "tests/c/$prog.c" "$OUT/check/libtrav_ffi.a" -Wl,--gc-sections \
         -lm -o "$OUT/check/$prog" 2>"$OUT/check/$prog.link.log"; then
         cat "$OUT/check/$prog.link.log"
@@ -47,7 +51,7 @@ for prog in trav_features trav_status; do
     fi
 done
 
-step "2/5 static and shared libraries"
+step "2/6 static and shared libraries"
 "${FFI_ENV[@]}" cargo rustc -p trav-ffi --release --lib --crate-type staticlib,cdylib "${ABORT[@]}"
 cp "$FFI_RELEASE/libtrav_ffi.a" "$OUT/static/"
 cp "$FFI_RELEASE/libtrav_ffi.so" "$OUT/shared/"
@@ -73,15 +77,15 @@ else
             }'
 fi
 
-step "3/5 C programs (static and shared)"
-for prog in trav_features trav_status; do
+step "3/6 C programs (static and shared)"
+for prog in trav_features trav_status trav_run; do
     "$CC" "${CFLAGS[@]}" "tests/c/$prog.c" "$OUT/static/libtrav_ffi.a" -Wl,--gc-sections -lm \
         -o "$OUT/static/$prog"
     "$CC" "${CFLAGS[@]}" "tests/c/$prog.c" -L"$OUT/shared" -ltrav_ffi \
         -Wl,-rpath,"$OUT/shared" -lm -o "$OUT/shared/$prog"
 done
 
-step "4/5 valgrind"
+step "4/6 valgrind"
 if ! command -v valgrind >/dev/null 2>&1; then
     # Not in the base image: a fresh machine installs it (CI runs as root).
     echo "valgrind missing: installing it with apt-get"
@@ -93,8 +97,15 @@ fi
 "${VALGRIND[@]}" "$OUT/shared/trav_features" "$SCAN" "$OUT/features_c_shared.f32" >/dev/null
 cmp "$OUT/features_c.f32" "$OUT/features_c_shared.f32"
 echo "static and shared libraries agree"
+# The first 3,000 points (48,000 bytes) of the scan.
+CROP=$OUT/crop3000.bin
+head -c 48000 "$SCAN" >"$CROP"
+"${VALGRIND[@]}" "$OUT/static/trav_run" "$CROP" "$OUT/labels_crop_c.u8"
+"$OUT/shared/trav_run" "$CROP" "$OUT/labels_crop_c_shared.u8" >/dev/null
+cmp "$OUT/labels_crop_c.u8" "$OUT/labels_crop_c_shared.u8"
+echo "trav_run: valgrind clean on $(($(stat -c %s "$CROP") / 16)) points; static and shared agree"
 
-step "5/5 C features vs trav features"
+step "5/6 C features vs trav features"
 rm -f "$OUT/features_rust.npy"
 if cargo run -q -p trav-host --release --bin trav -- features "$SCAN" --out "$OUT/features_rust.npy" \
     >"$OUT/trav_features.log" 2>&1; then
@@ -137,6 +148,42 @@ else
     echo "ffi-check: \`trav features\` failed" >&2
     exit 1
 fi
+
+step "6/6 C trav_engine_run vs trav infer (whole scan, native)"
+"$OUT/static/trav_run" "$SCAN" "$OUT/labels_c.u8" | tee "$OUT/trav_run.log"
+THR_U8=$(sed -n 's/.*(u8 \([0-9]*\)).*/\1/p' "$OUT/trav_run.log" | head -n 1)
+rm -f "$OUT/infer_rust.npy"
+cargo run -q -p trav-host --release --bin trav -- infer "$SCAN" --out "$OUT/infer_rust.npy" \
+    >"$OUT/trav_infer.log" 2>&1 || { cat "$OUT/trav_infer.log"; echo "ffi-check: \`trav infer\` failed" >&2; exit 1; }
+python3 - "$OUT/infer_rust.npy" "$OUT/labels_c.u8" "$THR_U8" <<'PY'
+import ast, math, struct, sys
+npy, raw, thr = sys.argv[1], sys.argv[2], int(sys.argv[3])
+b = open(npy, "rb").read()
+if b[:6] != b"\x93NUMPY":
+    sys.exit(f"{npy}: not a .npy file")
+if b[6] == 1:
+    (hlen,), start = struct.unpack("<H", b[8:10]), 10
+else:
+    (hlen,), start = struct.unpack("<I", b[8:12]), 12
+header = ast.literal_eval(b[start:start + hlen].decode("latin1"))
+if header["descr"] != "<f4" or len(header["shape"]) != 1:
+    sys.exit(f"{npy}: expected an N <f4 array, got {header}")
+n = header["shape"][0]
+probs = struct.unpack(f"<{n}f", b[start + hlen:start + hlen + 4 * n])
+c = open(raw, "rb").read()
+if len(c) != n:
+    sys.exit(f"sizes differ: C {len(c)} labels, trav infer {n} probabilities")
+# trav infer writes the u8 probability / 255 as f32 (NaN for a dropped point).
+want = [255 if math.isnan(p) else int(round(p * 255.0) >= thr) for p in probs]
+same = sum(1 for a, w in zip(c, want) if a == w)
+kept = sum(1 for w in want if w != 255)
+trav = sum(1 for w in want if w == 1)
+print(f"labels: {same} of {n} identical ({100.0 * same / n:.4f}%); {kept} kept, "
+      f"{trav} traversable, u8 threshold {thr}")
+if same != n:
+    bad = [i for i in range(n) if c[i] != want[i]][:5]
+    sys.exit(f"labels differ in {n - same} points (first {bad})")
+PY
 
 if [ "$PANIC_FREE" != 1 ]; then
     printf '\nffi-check: FAILED (reachable panic, see step 1)\n' >&2

@@ -5,10 +5,8 @@
  * trav_status (0 = TRAV_STATUS_OK, errors negative, never renumbered); outputs are written
  * only on TRAV_STATUS_OK. Not thread-safe per engine.
  *
- * Reserved, not in this build: trav_engine_run(engine, points, uint8_t *prob_out, size_t,
- * uint8_t *label_out, size_t, trav_run_stats *) for the network, with
- * TRAV_STATUS_ERR_MODEL_UNAVAILABLE and trav_run_stats.voxels[1..4], points_traversable and
- * threshold kept for it. */
+ * ABI 1.1 added trav_engine_run() (preprocessing + the compiled-in int8 network: per-point
+ * u8 probability and label) and trav_model_info_get(). */
 
 #ifndef TRAV_H
 #define TRAV_H
@@ -19,7 +17,7 @@
 #include <stddef.h>
 #include <stdint.h>
 /* (major << 16) | minor of the ABI this header describes; compare with trav_abi_version(). */
-#define TRAV_ABI_VERSION 0x00010000u
+#define TRAV_ABI_VERSION 0x00010001u
 
 // Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
 #define TRAV_WORKSPACE_ALIGN 16
@@ -76,7 +74,8 @@ enum trav_status
   TRAV_STATUS_ERR_INTERNAL = -10,
   // An output buffer is shorter than the scan needs (e.g. `features_len < 2 * count`).
   TRAV_STATUS_ERR_BUFFER_TOO_SMALL = -11,
-  // Reserved for `trav_engine_run` (not in this build): the network is not compiled in.
+  // `trav_engine_run`: the compiled-in network failed its validation (no usable model in
+  // this build).
   TRAV_STATUS_ERR_MODEL_UNAVAILABLE = -12,
 };
 #ifndef __cplusplus
@@ -104,8 +103,9 @@ typedef struct trav_settings {
   // Hybrid search radius of the normals, metres (finite, > 0; unused by the k-nearest
   // search). Default 0.15.
   double normal_radius;
-  // Voxel edge, metres (finite, > 0). Default 0.05. A placeholder until the network lands:
-  // `trav_engine_run` will require it to equal the compiled-in model's.
+  // Voxel edge, metres (finite, > 0). Default: the compiled-in model's
+  // (`trav_model_info_get`); `trav_engine_run` requires it to equal the model's
+  // (`trav_engine_features` accepts any).
   double voxel_size;
   // Neighbour cap of the hybrid search, or `k` of the k-nearest search (1..=256).
   // Default 40.
@@ -115,8 +115,9 @@ typedef struct trav_settings {
   // `TRAV_NON_FINITE_SKIP` (default) or `TRAV_NON_FINITE_REJECT`.
   uint32_t non_finite_policy;
   // Probability above which `trav_engine_run` labels a point traversable, in `[0, 1]`; a
-  // negative value (default -1) uses the compiled-in model's own threshold. Validated now,
-  // used once the network lands.
+  // negative value (default -1) uses the compiled-in model's own threshold. Converted to
+  // the integer domain as `round(255 * p)`: a point is traversable when its u8 probability
+  // is at least that.
   float threshold_override;
   // Must be zero (room for settings added later without changing the struct's size).
   uint32_t reserved[4];
@@ -170,17 +171,45 @@ typedef struct trav_run_stats {
   // finite: their normal is (0, 0, 1).
   uint32_t degenerate_cells;
   // Voxels per tensor-stride level (1, 2, 4, 8, 16). `trav_engine_features` fills level 0
-  // only and leaves the others 0; `trav_engine_run` will fill all five.
+  // only and leaves the others 0; `trav_engine_run` fills all five.
   uint32_t voxels[TRAV_LEVELS];
-  // Reserved for `trav_engine_run`: points labelled traversable (0 from
-  // `trav_engine_features`).
+  // Points `trav_engine_run` labelled traversable (0 from `trav_engine_features`).
   uint32_t points_traversable;
-  // Reserved for `trav_engine_run`: the threshold it applied (0 from
-  // `trav_engine_features`).
+  // The threshold `trav_engine_run` applied, as a probability: its u8 threshold / 255 (0
+  // from `trav_engine_features`).
   float threshold;
   // Zero (room for statistics added later without changing the struct's size).
   uint32_t reserved[4];
 } trav_run_stats;
+
+// The compiled-in model, as `trav_model_info_get` reports it. The strings are static; never free
+// them.
+typedef struct trav_model_info {
+  // The model's name: the file stem of the checkpoint the build generated it from (e.g.
+  // `"minkunet34c_kitti"`), NUL-terminated.
+  const char *name;
+  // The architecture (`"MinkUNet34C"`, another MinkowskiEngine family name, or
+  // `"MinkUNet (custom)"`), NUL-terminated.
+  const char *architecture;
+  // The voxel edge the model was trained with, metres (`trav_settings.voxel_size` must
+  // equal it for `trav_engine_run`).
+  double voxel_size;
+  // The model card's decision threshold (probability).
+  double threshold;
+  // The same threshold in the integer domain: a point is traversable when its u8
+  // probability is at least this (unless `trav_settings.threshold_override` is set).
+  uint32_t threshold_u8;
+  // Number of convolutions.
+  uint32_t convolutions;
+  // Bytes of packed int8 weights.
+  uint64_t weight_bytes;
+  // FNV-1a 64 (offset basis 0xcbf29ce484222325, prime 0x100000001b3) of the packed int8
+  // weights of every convolution, concatenated in state-dict order: identifies the
+  // weights, not a cryptographic hash.
+  uint64_t weights_fnv1a64;
+  // Zero (room for fields added later without changing the struct's size).
+  uint32_t reserved[4];
+} trav_model_info;
 
 #ifdef __cplusplus
 extern "C" {
@@ -195,7 +224,7 @@ const char *trav_status_str(int32_t status);
 uint32_t trav_abi_version(void);
 
 // The default settings: the authors' final code (45 m crop, 3 cm cells, hybrid normals over
-// 0.15 m / 40 neighbours, NaN points skipped, 0.05 m voxels, the model's own threshold).
+// 0.15 m / 40 neighbours, NaN points skipped, the model's voxel size, the model's own threshold).
 struct trav_settings trav_settings_default(void);
 
 // Bytes of workspace `trav_engine_init` needs for `capacities` (a multiple of
@@ -244,6 +273,42 @@ trav_status trav_engine_init(void *mem, size_t mem_len, const struct trav_capaci
 // `features_out` points to `features_len` writable floats; a non-NULL `stats_out` points to a
 // writable `trav_run_stats`; none of them overlaps another or the workspace.
 trav_status trav_engine_features(struct trav_engine *engine, const struct trav_points *points, float *features_out, size_t features_len, struct trav_run_stats *stats_out);
+
+// Runs preprocessing, voxelisation and the compiled-in int8 network on one scan.
+//
+// On success writes, for every input point in input order, its u8 probability (0 for a
+// dropped point) to `prob_out` and its label (1 traversable, 0 not, 255 dropped) to
+// `label_out`, `points->count` bytes each; either pointer may be NULL (that output is not
+// wanted), but not both. A point is traversable when its u8 probability is at least the
+// threshold (`trav_settings.threshold_override` as `round(255 * p)`, else the model's).
+// When `stats_out` is not NULL it receives the statistics, all five voxel levels,
+// `points_traversable` and `threshold` included. On error nothing is written.
+//
+// Errors, in the order checked: `ERR_NULL` (`engine` or `points` NULL, or both outputs
+// NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, a length above
+// `PTRDIFF_MAX`), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT`
+// (the point layout, `trav_settings.voxel_size` other than the model's), `ERR_CAPACITY`
+// (more than `max_points`), `ERR_BUFFER_TOO_SMALL` (a non-NULL output shorter than
+// `points->count`), `ERR_MODEL_UNAVAILABLE` (the compiled-in model fails validation), then
+// what the scan yields: `ERR_NON_FINITE` (reject policy), `ERR_NOTHING_IN_CROP`,
+// `ERR_FLAT_SCAN`, `ERR_CAPACITY` (cells, voxels at any level), `ERR_INVALID_ARGUMENT` (a
+// coordinate beyond the voxel key range).
+//
+// # Safety
+// `engine` came from `trav_engine_init` and its workspace is valid; `points` points to a
+// readable `trav_points` whose `data` holds `count * point_step` readable bytes; a non-NULL
+// `prob_out` / `label_out` points to `prob_len` / `label_len` writable bytes; a non-NULL
+// `stats_out` points to a writable `trav_run_stats`; none of them overlaps another or the
+// workspace.
+trav_status trav_engine_run(struct trav_engine *engine, const struct trav_points *points, uint8_t *prob_out, size_t prob_len, uint8_t *label_out, size_t label_len, struct trav_run_stats *stats_out);
+
+// Describes the compiled-in model: name, architecture, voxel size, threshold and a hash of
+// its weights (`trav_model_info`). The strings are static. Errors: `ERR_NULL` (`out` NULL;
+// nothing is written).
+//
+// # Safety
+// A non-NULL `out` points to a writable `trav_model_info`.
+trav_status trav_model_info_get(struct trav_model_info *out);
 
 #ifdef __cplusplus
 }  // extern "C"

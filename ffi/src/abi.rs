@@ -16,7 +16,8 @@ use core::ffi::{c_char, c_void};
 use crate::engine;
 use crate::status::{self, trav_status};
 use crate::types::{
-    TRAV_WORKSPACE_ALIGN, trav_capacities, trav_engine, trav_points, trav_run_stats, trav_settings,
+    TRAV_WORKSPACE_ALIGN, trav_capacities, trav_engine, trav_model_info, trav_points,
+    trav_run_stats, trav_settings,
 };
 use crate::workspace::{self, HEADER_BYTES};
 
@@ -109,7 +110,7 @@ pub extern "C" fn trav_abi_version() -> u32 {
 }
 
 /// The default settings: the authors' final code (45 m crop, 3 cm cells, hybrid normals over
-/// 0.15 m / 40 neighbours, NaN points skipped, 0.05 m voxels, the model's own threshold).
+/// 0.15 m / 40 neighbours, NaN points skipped, the model's voxel size, the model's own threshold).
 #[unsafe(no_mangle)]
 pub extern "C" fn trav_settings_default() -> trav_settings {
     trav_settings::DEFAULT
@@ -251,6 +252,106 @@ pub unsafe extern "C" fn trav_engine_features(
         }
         Err(e) => e,
     }
+}
+
+/// Runs preprocessing, voxelisation and the compiled-in int8 network on one scan.
+///
+/// On success writes, for every input point in input order, its u8 probability (0 for a
+/// dropped point) to `prob_out` and its label (1 traversable, 0 not, 255 dropped) to
+/// `label_out`, `points->count` bytes each; either pointer may be NULL (that output is not
+/// wanted), but not both. A point is traversable when its u8 probability is at least the
+/// threshold (`trav_settings.threshold_override` as `round(255 * p)`, else the model's).
+/// When `stats_out` is not NULL it receives the statistics, all five voxel levels,
+/// `points_traversable` and `threshold` included. On error nothing is written.
+///
+/// Errors, in the order checked: `ERR_NULL` (`engine` or `points` NULL, or both outputs
+/// NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, a length above
+/// `PTRDIFF_MAX`), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT`
+/// (the point layout, `trav_settings.voxel_size` other than the model's), `ERR_CAPACITY`
+/// (more than `max_points`), `ERR_BUFFER_TOO_SMALL` (a non-NULL output shorter than
+/// `points->count`), `ERR_MODEL_UNAVAILABLE` (the compiled-in model fails validation), then
+/// what the scan yields: `ERR_NON_FINITE` (reject policy), `ERR_NOTHING_IN_CROP`,
+/// `ERR_FLAT_SCAN`, `ERR_CAPACITY` (cells, voxels at any level), `ERR_INVALID_ARGUMENT` (a
+/// coordinate beyond the voxel key range).
+///
+/// # Safety
+/// `engine` came from `trav_engine_init` and its workspace is valid; `points` points to a
+/// readable `trav_points` whose `data` holds `count * point_step` readable bytes; a non-NULL
+/// `prob_out` / `label_out` points to `prob_len` / `label_len` writable bytes; a non-NULL
+/// `stats_out` points to a writable `trav_run_stats`; none of them overlaps another or the
+/// workspace.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_engine_run(
+    engine: *mut trav_engine,
+    points: *const trav_points,
+    prob_out: *mut u8,
+    prob_len: usize,
+    label_out: *mut u8,
+    label_len: usize,
+    stats_out: *mut trav_run_stats,
+) -> trav_status {
+    if engine.is_null() || points.is_null() || (prob_out.is_null() && label_out.is_null()) {
+        return trav_status::ErrNull;
+    }
+    // SAFETY: forwarded contract of this function.
+    let arena = match unsafe { arena(engine) } {
+        Ok(a) => a,
+        Err(e) => return e,
+    };
+    if prob_len > isize::MAX as usize || label_len > isize::MAX as usize {
+        return trav_status::ErrInvalidArgument;
+    }
+    // SAFETY: forwarded contract of this function.
+    let layout = match unsafe { read_in(points) } {
+        Ok(p) => p,
+        Err(e) => return e,
+    };
+    let byte_len = match layout.byte_len() {
+        Ok(n) => n,
+        Err(e) => return e,
+    };
+    // SAFETY: `data` is non-NULL (checked by `byte_len`) and holds `count * point_step =
+    // byte_len <= isize::MAX` readable bytes (contract), not written during the call.
+    let bytes = unsafe { core::slice::from_raw_parts(layout.data.cast::<u8>(), byte_len) };
+    let probs = if prob_out.is_null() {
+        None
+    } else {
+        // SAFETY: non-NULL, `prob_len <= isize::MAX` writable bytes (contract), unaliased.
+        Some(unsafe { core::slice::from_raw_parts_mut(prob_out, prob_len) })
+    };
+    let labels = if label_out.is_null() {
+        None
+    } else {
+        // SAFETY: non-NULL, `label_len <= isize::MAX` writable bytes (contract), unaliased.
+        Some(unsafe { core::slice::from_raw_parts_mut(label_out, label_len) })
+    };
+    match engine::run(arena, bytes, &layout, probs, labels) {
+        Ok(stats) => {
+            if !stats_out.is_null() {
+                // SAFETY: non-NULL and writable (contract); unaligned writes are fine.
+                unsafe { stats_out.write_unaligned(stats) };
+            }
+            trav_status::Ok
+        }
+        Err(e) => e,
+    }
+}
+
+/// Describes the compiled-in model: name, architecture, voxel size, threshold and a hash of
+/// its weights (`trav_model_info`). The strings are static. Errors: `ERR_NULL` (`out` NULL;
+/// nothing is written).
+///
+/// # Safety
+/// A non-NULL `out` points to a writable `trav_model_info`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_model_info_get(out: *mut trav_model_info) -> trav_status {
+    if out.is_null() {
+        return trav_status::ErrNull;
+    }
+    let info = engine::model_info();
+    // SAFETY: non-NULL and writable (contract); unaligned writes are fine.
+    unsafe { out.write_unaligned(info) };
+    trav_status::Ok
 }
 
 /// The unwinder's personality routine, referenced by the unwind tables of the precompiled

@@ -1,16 +1,25 @@
-//! The engine's logic in safe Rust: initialising the arena header, and one features run.
+//! The engine's logic in safe Rust: initialising the arena header, one features run and one
+//! network run.
 //!
 //! `abi.rs` turns the C pointers into the slices these functions take; everything here is
 //! checked, safe code. Outputs are written only at the very end of a successful run.
 #![forbid(unsafe_code)]
 
+use core::ffi::{CStr, c_char};
+
 use trav_core::Point;
+use trav_core::engine::Engine;
+use trav_core::model::QuantizedModel;
 use trav_core::point::{PointSource, StridedPoints};
 use trav_core::preprocess::preprocess;
-use trav_core::voxel::voxelize;
+use trav_core::sparse::Level;
+use trav_core::voxel::{Slot, VoxelCoord, voxelize};
+use trav_core::workspace::{Capacity, Workspace};
 
 use crate::status::trav_status;
-use crate::types::{TRAV_LEVELS, trav_capacities, trav_points, trav_run_stats, trav_settings};
+use crate::types::{
+    TRAV_LEVELS, trav_capacities, trav_model_info, trav_points, trav_run_stats, trav_settings,
+};
 use crate::workspace::{self, HEADER_BYTES, HEADER_WORDS, Lens, MAGIC, word};
 
 /// The header words of `arena` (its first [`HEADER_BYTES`]).
@@ -180,4 +189,272 @@ pub fn features(
     let dst = out.get_mut(..needed).ok_or(trav_status::ErrInternal)?;
     dst.copy_from_slice(bytemuck::cast_slice(feats));
     Ok(stats)
+}
+
+/// The voxel edge (metres) the compiled-in model was trained with; `trav_engine_run` requires
+/// `trav_settings.voxel_size` to equal it.
+pub const MODEL_VOXEL_SIZE: f64 = crate::types::DEFAULT_VOXEL_SIZE;
+
+/// The u8 threshold a run applies: the override (`prob_threshold_u8`) when it is in `[0, 1]`,
+/// the compiled-in model's own otherwise.
+pub fn threshold_u8(settings: &trav_settings) -> u8 {
+    let t = settings.threshold_override;
+    if t >= 0.0 {
+        trav_core::kernels::prob_threshold_u8(f64::from(t))
+    } else {
+        trav_core::weights::MODEL.threshold_u8
+    }
+}
+
+/// Voxels of levels 1..5 rebuilt from the `n0` level-0 coordinates in `coords0`, using
+/// `slots0` for level 0 and `slots` / `coords` (each holding 4 chunks of `slot_len` /
+/// `voxel_cap`) for the coarser ones: the same coarsening the network ran.
+fn level_counts(
+    coords0: &[VoxelCoord],
+    slots0: &mut [Slot],
+    mut slots: &mut [Slot],
+    mut coords: &mut [VoxelCoord],
+    slot_len: usize,
+    voxel_cap: usize,
+) -> Result<[u32; TRAV_LEVELS], trav_status> {
+    let mut out = [0u32; TRAV_LEVELS];
+    let mut fine = Level::new(coords0, 1, slots0)?;
+    if let Some(o) = out.first_mut() {
+        *o = fine.len();
+    }
+    for (l, o) in out.iter_mut().enumerate().skip(1) {
+        let (s, srest) = core::mem::take(&mut slots)
+            .split_at_mut_checked(slot_len)
+            .ok_or(trav_status::ErrInternal)?;
+        let (c, crest) = core::mem::take(&mut coords)
+            .split_at_mut_checked(voxel_cap)
+            .ok_or(trav_status::ErrInternal)?;
+        slots = srest;
+        coords = crest;
+        let level = u8::try_from(l).map_err(|_| trav_status::ErrInternal)?;
+        let coarse = fine.coarsen(s, c, level)?;
+        *o = coarse.len();
+        fine = coarse;
+    }
+    Ok(out)
+}
+
+/// One full run (preprocessing, voxelisation, the compiled-in int8 network) over the engine
+/// in `arena`, the points in `bytes` (laid out as `layout` says, `layout.byte_len()` checked
+/// by the caller). Writes `count` u8 probabilities to `probs_out` and `count` labels to
+/// `labels_out` (each when given), only on success.
+///
+/// Order of checks: the engine header, `voxel_size` against the model's
+/// (`ERR_INVALID_ARGUMENT`), the point capacity (`ERR_CAPACITY`), the output lengths
+/// (`ERR_BUFFER_TOO_SMALL`), the model (`ERR_MODEL_UNAVAILABLE`), then the core's own errors.
+pub fn run(
+    arena: &mut [u8],
+    bytes: &[u8],
+    layout: &trav_points,
+    probs_out: Option<&mut [u8]>,
+    labels_out: Option<&mut [u8]>,
+) -> Result<trav_run_stats, trav_status> {
+    let (caps, settings) = read_header(arena)?;
+    let config = settings.to_config()?;
+    if settings.voxel_size != MODEL_VOXEL_SIZE {
+        return Err(trav_status::ErrInvalidArgument);
+    }
+    let n = layout.count;
+    if n > caps.max_points as usize {
+        return Err(trav_status::ErrCapacity);
+    }
+    let short = |o: &Option<&mut [u8]>| o.as_ref().is_some_and(|b| b.len() < n);
+    if short(&probs_out) || short(&labels_out) {
+        return Err(trav_status::ErrBufferTooSmall);
+    }
+    let thr = threshold_u8(&settings);
+    let model = QuantizedModel {
+        threshold_u8: thr,
+        ..trav_core::weights::MODEL
+    };
+    let net_engine = Engine::new(&model).map_err(|_| trav_status::ErrModelUnavailable)?;
+    let source = StridedPoints::new(
+        bytes,
+        layout.point_step,
+        layout.x_offset,
+        layout.y_offset,
+        layout.z_offset,
+    )
+    .map_err(trav_status::from)?;
+    if source.len() != n {
+        return Err(trav_status::ErrInternal);
+    }
+    let body = arena
+        .get_mut(HEADER_BYTES..)
+        .ok_or(trav_status::ErrInternal)?;
+    let (mut pre, rest) = workspace::carve(body, &Lens::new(&caps))?.split();
+    let pts = rest.points.get_mut(..n).ok_or(trav_status::ErrInternal)?;
+    for (i, p) in pts.iter_mut().enumerate() {
+        // A missing point cannot happen (i < len); NaN makes it a dropped point.
+        *p = source
+            .get(i)
+            .unwrap_or(Point::new(f32::NAN, f32::NAN, f32::NAN));
+    }
+    let net = rest.net;
+    let cap = Capacity::new(caps.max_points, caps.max_voxels);
+    let probs = net.run_probs.get_mut(..n).ok_or(trav_status::ErrInternal)?;
+    let labels = net
+        .run_labels
+        .get_mut(..n)
+        .ok_or(trav_status::ErrInternal)?;
+    let rs = {
+        let mut ws = Workspace::new(
+            &model.config,
+            cap,
+            &mut *net.slots,
+            &mut *net.coords,
+            &mut *net.index,
+            &mut *net.act,
+            &mut *net.wide,
+            &mut *net.feats,
+            &mut *net.probs,
+        )?;
+        net_engine.run(
+            pts,
+            &config,
+            &mut pre,
+            settings.voxel_size,
+            &mut ws,
+            probs,
+            labels,
+        )?
+    };
+    // Level-0 coordinates are the first `n0` of the network's coordinates; rebuild the coarser
+    // levels in the (now free) voxelisation and network buffers to count them.
+    let n0 = rs.voxels.voxels as usize;
+    let v = caps.max_voxels as usize;
+    let coords0 = rest
+        .voxels
+        .coords
+        .get_mut(..n0)
+        .ok_or(trav_status::ErrInternal)?;
+    coords0.copy_from_slice(net.coords.get(..n0).ok_or(trav_status::ErrInternal)?);
+    let slot_len = trav_core::voxel::map::slots_for(caps.max_voxels);
+    let voxels = level_counts(
+        coords0,
+        rest.voxels.slots,
+        net.slots,
+        net.coords,
+        slot_len,
+        v,
+    )?;
+    let ps = rs.preprocess;
+    if voxels[0] != rs.voxels.voxels || rs.voxels.voxelised != ps.kept {
+        return Err(trav_status::ErrInternal);
+    }
+    let stats = trav_run_stats {
+        points_in: ps.input,
+        points_used: ps.kept,
+        dropped_non_finite: ps.dropped_non_finite,
+        dropped_no_return: ps.dropped_no_return,
+        dropped_outside_crop: ps.dropped_outside_crop,
+        cells: ps.cells,
+        degenerate_cells: ps.degenerate_cells.saturating_add(ps.non_finite_normals),
+        voxels,
+        points_traversable: rs.traversable,
+        threshold: f32::from(thr) / 255.0,
+        reserved: [0; 4],
+    };
+    if let Some(dst) = probs_out {
+        dst.get_mut(..n)
+            .ok_or(trav_status::ErrInternal)?
+            .copy_from_slice(probs);
+    }
+    if let Some(dst) = labels_out {
+        dst.get_mut(..n)
+            .ok_or(trav_status::ErrInternal)?
+            .copy_from_slice(labels);
+    }
+    Ok(stats)
+}
+
+/// `bytes` with its NUL: the file stem of `path` (after the last `/` or `\`, before the last
+/// `.`), zero-padded to `N` (which must exceed the stem's length).
+const fn stem_c<const N: usize>(path: &str) -> [u8; N] {
+    let b = path.as_bytes();
+    let mut start = 0;
+    let mut end = b.len();
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'/' || b[i] == b'\\' {
+            start = i + 1;
+            end = b.len();
+        } else if b[i] == b'.' && i > start {
+            end = i;
+        }
+        i += 1;
+    }
+    let mut out = [0u8; N];
+    let mut j = 0;
+    while start + j < end && j + 1 < N {
+        // An interior NUL would only shorten the C string.
+        out[j] = b[start + j];
+        j += 1;
+    }
+    out
+}
+
+const MODEL_PATH: &str = trav_core::weights::MODEL_PATH;
+/// The model's name as a NUL-terminated string (see `trav_model_info.name`).
+static MODEL_NAME: [u8; MODEL_PATH.len() + 1] = stem_c(MODEL_PATH);
+
+/// MinkowskiEngine family names as C strings (`MinkUNetConfig::FAMILY`).
+const FAMILY_C: [&CStr; 11] = [
+    c"MinkUNet14",
+    c"MinkUNet14A",
+    c"MinkUNet14B",
+    c"MinkUNet14C",
+    c"MinkUNet18",
+    c"MinkUNet18A",
+    c"MinkUNet18B",
+    c"MinkUNet34",
+    c"MinkUNet34A",
+    c"MinkUNet34B",
+    c"MinkUNet34C",
+];
+
+/// The architecture name of the compiled-in model.
+pub fn architecture() -> &'static CStr {
+    let cfg = trav_core::weights::CONFIG;
+    // MinkUNet34 and MinkUNet34C share their shapes; the paper's name wins.
+    if cfg == trav_core::model::MinkUNetConfig::MINKUNET34C {
+        return c"MinkUNet34C";
+    }
+    cfg.family_name()
+        .and_then(|n| FAMILY_C.iter().find(|c| c.to_bytes() == n.as_bytes()))
+        .copied()
+        .unwrap_or(c"MinkUNet (custom)")
+}
+
+/// FNV-1a 64 of the packed weights of every convolution, in order.
+pub fn weights_fnv1a64() -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for conv in trav_core::weights::MODEL.convs {
+        for &b in conv.packed {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// What `trav_model_info_get` reports.
+pub fn model_info() -> trav_model_info {
+    let m = &trav_core::weights::MODEL;
+    trav_model_info {
+        name: MODEL_NAME.as_ptr().cast::<c_char>(),
+        architecture: architecture().as_ptr(),
+        voxel_size: MODEL_VOXEL_SIZE,
+        threshold: trav_core::weights::THRESHOLD,
+        threshold_u8: u32::from(m.threshold_u8),
+        convolutions: u32::try_from(m.convs.len()).unwrap_or(u32::MAX),
+        weight_bytes: trav_core::weights::WEIGHT_BYTES as u64,
+        weights_fnv1a64: weights_fnv1a64(),
+        reserved: [0; 4],
+    }
 }

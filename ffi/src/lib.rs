@@ -17,11 +17,11 @@
 //!   `TRAV_STATUS_OK`;
 //! - input points are read in place in the ROS `PointCloud2` layout (`trav_points`).
 //!
-//! ## What exists and what is reserved
+//! ## The calls
 //!
 //! `trav_engine_features` runs the preprocessing (crop, 3 cm down-sample, normals, features)
-//! and the level-0 voxelisation. The network call is reserved, not implemented: when the int8
-//! engine lands it will be
+//! and the level-0 voxelisation. `trav_engine_run` (ABI 1.1, additive: no existing code,
+//! field or function changed) runs the whole chain with the compiled-in int8 network:
 //!
 //! ```c
 //! trav_status trav_engine_run(trav_engine *engine, const trav_points *points,
@@ -30,9 +30,13 @@
 //!                             trav_run_stats *stats_out);
 //! ```
 //!
-//! with `TRAV_STATUS_ERR_MODEL_UNAVAILABLE` reserved for builds without a model, and
-//! `trav_run_stats.voxels[1..5]`, `points_traversable` and `threshold` reserved for its
-//! results. It is additive: no existing code, field or function changes.
+//! It fills every `trav_run_stats` field (all five voxel levels, `points_traversable`,
+//! `threshold`) and returns `TRAV_STATUS_ERR_MODEL_UNAVAILABLE` when the compiled-in model
+//! fails validation (no build of this crate has no model). Its network workspace is part of
+//! the same caller arena (`trav_workspace_size` includes
+//! `trav_core::workspace::workspace_bytes` at `max_points` points and `max_voxels` voxels at
+//! every level). `trav_model_info_get` reports the model: name, architecture, voxel size,
+//! threshold, an FNV-1a 64 hash of the packed weights.
 //!
 //! ## Building the C libraries
 //!
@@ -67,10 +71,11 @@ pub use status::trav_status;
 pub use types::*;
 
 /// `trav_abi_version()`'s value and the header's `TRAV_ABI_VERSION`: `(major << 16) | minor`.
-/// The minor part grows with additive changes (a new function such as `trav_engine_run`); the
+/// The minor part grows with additive changes (1.1 added `trav_engine_run` and
+/// `trav_model_info_get`; an engine initialised by one version is used by that version only); the
 /// major part with any change that breaks a program built against an older header.
 /// `ffi/cbindgen.toml` writes the same number into the header (a unit test compares them).
-pub(crate) const ABI_VERSION: u32 = 0x0001_0000;
+pub(crate) const ABI_VERSION: u32 = 0x0001_0001;
 
 #[cfg(test)]
 mod tests;

@@ -41,7 +41,8 @@ pub enum trav_status {
     ErrInternal = -10,
     /// An output buffer is shorter than the scan needs (e.g. `features_len < 2 * count`).
     ErrBufferTooSmall = -11,
-    /// Reserved for `trav_engine_run` (not in this build): the network is not compiled in.
+    /// `trav_engine_run`: the compiled-in network failed its validation (no usable model in
+    /// this build).
     ErrModelUnavailable = -12,
 }
 
@@ -62,7 +63,7 @@ pub(crate) const ALL: [trav_status; 13] = [
     trav_status::ErrModelUnavailable,
 ];
 
-/// Codes reserved for `trav_engine_run`, which no call of this build returns.
+/// Codes no test scenario can reach: the compiled-in model always validates.
 #[cfg(test)]
 pub(crate) const RESERVED: [trav_status; 1] = [trav_status::ErrModelUnavailable];
 

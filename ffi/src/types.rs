@@ -6,7 +6,7 @@
 //! `TRAV_*` constants.
 #![forbid(unsafe_code)]
 
-use core::ffi::c_void;
+use core::ffi::{c_char, c_void};
 
 use trav_core::preprocess::config::{
     DEFAULT_CELL_SIZE, DEFAULT_CROP_RADIUS, DEFAULT_MAX_NN, DEFAULT_NORMAL_RADIUS, NonFinitePolicy,
@@ -31,10 +31,9 @@ pub const TRAV_NON_FINITE_SKIP: u32 = 0;
 /// `trav_settings.non_finite_policy`: fail the scan with `TRAV_STATUS_ERR_NON_FINITE`.
 pub const TRAV_NON_FINITE_REJECT: u32 = 1;
 
-/// The voxel size of the model this build would run (metres). Until the network lands it is
-/// the paper's finest scale; `trav_engine_run` will check `trav_settings.voxel_size` against
-/// the compiled-in model's.
-pub(crate) const DEFAULT_VOXEL_SIZE: f64 = 0.05;
+/// The voxel size of the compiled-in model (metres, from its model card);
+/// `trav_engine_run` checks `trav_settings.voxel_size` against it.
+pub(crate) const DEFAULT_VOXEL_SIZE: f64 = trav_core::weights::VOXEL_SIZE;
 
 /// Largest capacity accepted for points, cells and voxels, `UINT32_MAX - 4` (indices are
 /// `uint32_t`; the top values are markers).
@@ -81,8 +80,9 @@ pub struct trav_settings {
     /// Hybrid search radius of the normals, metres (finite, > 0; unused by the k-nearest
     /// search). Default 0.15.
     pub normal_radius: f64,
-    /// Voxel edge, metres (finite, > 0). Default 0.05. A placeholder until the network lands:
-    /// `trav_engine_run` will require it to equal the compiled-in model's.
+    /// Voxel edge, metres (finite, > 0). Default: the compiled-in model's
+    /// (`trav_model_info_get`); `trav_engine_run` requires it to equal the model's
+    /// (`trav_engine_features` accepts any).
     pub voxel_size: f64,
     /// Neighbour cap of the hybrid search, or `k` of the k-nearest search (1..=256).
     /// Default 40.
@@ -92,8 +92,9 @@ pub struct trav_settings {
     /// `TRAV_NON_FINITE_SKIP` (default) or `TRAV_NON_FINITE_REJECT`.
     pub non_finite_policy: u32,
     /// Probability above which `trav_engine_run` labels a point traversable, in `[0, 1]`; a
-    /// negative value (default -1) uses the compiled-in model's own threshold. Validated now,
-    /// used once the network lands.
+    /// negative value (default -1) uses the compiled-in model's own threshold. Converted to
+    /// the integer domain as `round(255 * p)`: a point is traversable when its u8 probability
+    /// is at least that.
     pub threshold_override: f32,
     /// Must be zero (room for settings added later without changing the struct's size).
     pub reserved: [u32; 4],
@@ -221,15 +222,45 @@ pub struct trav_run_stats {
     /// finite: their normal is (0, 0, 1).
     pub degenerate_cells: u32,
     /// Voxels per tensor-stride level (1, 2, 4, 8, 16). `trav_engine_features` fills level 0
-    /// only and leaves the others 0; `trav_engine_run` will fill all five.
+    /// only and leaves the others 0; `trav_engine_run` fills all five.
     pub voxels: [u32; TRAV_LEVELS],
-    /// Reserved for `trav_engine_run`: points labelled traversable (0 from
-    /// `trav_engine_features`).
+    /// Points `trav_engine_run` labelled traversable (0 from `trav_engine_features`).
     pub points_traversable: u32,
-    /// Reserved for `trav_engine_run`: the threshold it applied (0 from
-    /// `trav_engine_features`).
+    /// The threshold `trav_engine_run` applied, as a probability: its u8 threshold / 255 (0
+    /// from `trav_engine_features`).
     pub threshold: f32,
     /// Zero (room for statistics added later without changing the struct's size).
+    pub reserved: [u32; 4],
+}
+
+/// The compiled-in model, as `trav_model_info_get` reports it. The strings are static; never free
+/// them.
+#[repr(C)]
+#[derive(Clone, Copy, Debug)]
+pub struct trav_model_info {
+    /// The model's name: the file stem of the checkpoint the build generated it from (e.g.
+    /// `"minkunet34c_kitti"`), NUL-terminated.
+    pub name: *const c_char,
+    /// The architecture (`"MinkUNet34C"`, another MinkowskiEngine family name, or
+    /// `"MinkUNet (custom)"`), NUL-terminated.
+    pub architecture: *const c_char,
+    /// The voxel edge the model was trained with, metres (`trav_settings.voxel_size` must
+    /// equal it for `trav_engine_run`).
+    pub voxel_size: f64,
+    /// The model card's decision threshold (probability).
+    pub threshold: f64,
+    /// The same threshold in the integer domain: a point is traversable when its u8
+    /// probability is at least this (unless `trav_settings.threshold_override` is set).
+    pub threshold_u8: u32,
+    /// Number of convolutions.
+    pub convolutions: u32,
+    /// Bytes of packed int8 weights.
+    pub weight_bytes: u64,
+    /// FNV-1a 64 (offset basis 0xcbf29ce484222325, prime 0x100000001b3) of the packed int8
+    /// weights of every convolution, concatenated in state-dict order: identifies the
+    /// weights, not a cryptographic hash.
+    pub weights_fnv1a64: u64,
+    /// Zero (room for fields added later without changing the struct's size).
     pub reserved: [u32; 4],
 }
 

@@ -18,6 +18,8 @@ use trav_core::Point;
 use trav_core::preprocess::config::MAX_NEIGHBOURS;
 use trav_core::preprocess::{Neighbour, PreprocessBuffers};
 use trav_core::voxel::{Slot, VoxelBuffers, VoxelCoord};
+use trav_core::weights::CONFIG;
+use trav_core::workspace::{Capacity, Lengths, lengths};
 
 use crate::abi::{Plain, cast_plain};
 use crate::status::trav_status;
@@ -46,6 +48,9 @@ pub struct Lens {
     pub voxels: usize,
     /// Voxel hash slots (a power of two, at least twice the voxels).
     pub voxel_slots: usize,
+    /// The network's workspace (`trav_core::workspace::lengths` of the compiled-in model at
+    /// `max_points` points and `max_voxels` voxels at every level).
+    pub net: Lengths,
 }
 
 impl Lens {
@@ -59,6 +64,7 @@ impl Lens {
             neighbours: MAX_NEIGHBOURS as usize,
             voxels: caps.max_voxels as usize,
             voxel_slots: VoxelBuffers::slots_len(caps.max_voxels),
+            net: lengths(&CONFIG, &Capacity::new(caps.max_points, caps.max_voxels)),
         }
     }
 }
@@ -106,7 +112,7 @@ impl<'a> Carver<'a> {
 
 /// Defines the buffer list once: the [`Buffers`] struct, [`bytes`] and [`carve`].
 macro_rules! arena_layout {
-    ($( $(#[$doc:meta])* $name:ident : $kind:ident [$ty:ty] = $len:ident ),* $(,)?) => {
+    ($( $(#[$doc:meta])* $name:ident : $kind:ident [$ty:ty] = $($len:ident).+ ),* $(,)?) => {
         /// The typed buffers carved from the arena (after the header).
         pub struct Buffers<'a> {
             $( $(#[$doc])* pub $name: &'a mut [$ty], )*
@@ -121,7 +127,7 @@ macro_rules! arena_layout {
                     Some(o) => o,
                     None => return None,
                 };
-                off = match size_of::<$ty>().checked_mul(lens.$len) {
+                off = match size_of::<$ty>().checked_mul(lens.$($len).+) {
                     Some(b) => match off.checked_add(b) {
                         Some(o) => o,
                         None => return None,
@@ -146,7 +152,7 @@ macro_rules! arena_layout {
                 return Err(trav_status::ErrInternal);
             }
             let mut c = Carver { rest: body };
-            Ok(Buffers { $( $name: c.$kind::<$ty>(lens.$len)?, )* })
+            Ok(Buffers { $( $name: c.$kind::<$ty>(lens.$($len).+)?, )* })
         }
     };
 }
@@ -188,6 +194,24 @@ arena_layout! {
     voxel_counts: pod[u32] = voxels,
     /// Voxelisation: voxel of every point.
     point_to_voxel: pod[u32] = points,
+    /// Network: hash slots of the five levels.
+    net_slots: plain[Slot] = net.slots,
+    /// Network: coordinates of the five levels.
+    net_coords: plain[VoxelCoord] = net.coords,
+    /// Network: kernel maps, voxel counts, point -> voxel.
+    net_index: pod[u32] = net.index,
+    /// Network: int8 activations.
+    net_act: pod[i8] = net.act,
+    /// Network: int32 logits.
+    net_wide: pod[i32] = net.wide,
+    /// Network: point and voxel features.
+    net_feats: pod[[f32; 2]] = net.feats,
+    /// Network: u8 voxel probabilities.
+    net_probs: pod[u8] = net.probs,
+    /// Per-point u8 probabilities, copied to the caller only on success.
+    run_probs: pod[u8] = points,
+    /// Per-point labels, copied to the caller only on success.
+    run_labels: pod[u8] = points,
 }
 
 impl<'a> Buffers<'a> {
@@ -217,6 +241,17 @@ impl<'a> Buffers<'a> {
                     counts: self.voxel_counts,
                     point_to_voxel: self.point_to_voxel,
                 },
+                net: Net {
+                    slots: self.net_slots,
+                    coords: self.net_coords,
+                    index: self.net_index,
+                    act: self.net_act,
+                    wide: self.net_wide,
+                    feats: self.net_feats,
+                    probs: self.net_probs,
+                    run_probs: self.run_probs,
+                    run_labels: self.run_labels,
+                },
             },
         )
     }
@@ -230,6 +265,33 @@ pub struct Rest<'a> {
     pub points: &'a mut [Point],
     /// Voxelisation buffers.
     pub voxels: VoxelBuffers<'a>,
+    /// The network's buffers.
+    pub net: Net<'a>,
+}
+
+/// The buffers of `trav_engine_run` beyond the preprocessing: the core [`Workspace`]'s
+/// slices (in its argument order) and the per-point results.
+///
+/// [`Workspace`]: trav_core::workspace::Workspace
+pub struct Net<'a> {
+    /// Hash slots.
+    pub slots: &'a mut [Slot],
+    /// Coordinates.
+    pub coords: &'a mut [VoxelCoord],
+    /// Index tables.
+    pub index: &'a mut [u32],
+    /// Activations.
+    pub act: &'a mut [i8],
+    /// Logits.
+    pub wide: &'a mut [i32],
+    /// Features.
+    pub feats: &'a mut [[f32; 2]],
+    /// Voxel probabilities.
+    pub probs: &'a mut [u8],
+    /// Per-point probabilities.
+    pub run_probs: &'a mut [u8],
+    /// Per-point labels.
+    pub run_labels: &'a mut [u8],
 }
 
 /// Bytes of the arena for `caps`, or `None` when a capacity is out of range or the size
@@ -298,10 +360,12 @@ mod tests {
         // At least the core's own estimates.
         let core = trav_core::preprocess::Capacity::new(100, 100).bytes()
             + VoxelBuffers::bytes(100, 100)
-            + 100 * (8 + 12);
+            + 100 * (8 + 12)
+            + trav_core::workspace::workspace_bytes(&CONFIG, &Capacity::new(100, 100))
+            + 2 * 100;
         assert!(base >= core, "{base} < {core}");
         assert!(
-            base <= core + HEADER_BYTES + 20 * 16,
+            base <= core + HEADER_BYTES + 30 * 16,
             "{base} padded too much over {core}"
         );
     }

@@ -19,8 +19,9 @@
 #include "trav.h"
 
 #define MAX_POINTS 200000u
-/* Checked against trav_workspace_size() at start-up (about 36 MiB for 200,000 points). */
-#define WORKSPACE_BYTES (48u * 1024u * 1024u)
+/* Checked against trav_workspace_size() at start-up (about 670 MiB for 200,000 points: since
+ * ABI 1.1 the workspace includes the network's, which trav_engine_features does not use). */
+#define WORKSPACE_BYTES (704u * 1024u * 1024u)
 
 static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES];
 static float scan[MAX_POINTS * 4u];

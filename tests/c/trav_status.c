@@ -4,7 +4,8 @@
  * NaN points (skipped and counted; rejected with the reject policy), short and misaligned
  * output buffers, capacity overflows, a scan beyond the crop, a flat scan. After every error
  * the outputs must still hold their sentinels. TRAV_STATUS_ERR_INTERNAL (a bug) and
- * TRAV_STATUS_ERR_MODEL_UNAVAILABLE (reserved for trav_engine_run) cannot be reached: only
+ * TRAV_STATUS_ERR_MODEL_UNAVAILABLE (trav_engine_run, when the compiled-in model fails
+ * validation, which the shipped one never does) cannot be reached: only
  * their strings are checked. Prints "N passed, M failed"; exit status 0 when all pass. */
 #include <math.h>
 #include <stdalign.h>
@@ -16,7 +17,7 @@
 
 #define N_SCENE 183u
 #define MAX_POINTS 256u
-#define WORKSPACE_BYTES (256u * 1024u)
+#define WORKSPACE_BYTES (1024u * 1024u)
 #define SENTINEL (-12345.5f)
 
 static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES + 64u];

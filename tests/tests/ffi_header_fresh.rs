@@ -66,10 +66,11 @@ fn header_declares_the_abi() {
     ] {
         assert!(h.contains(name), "trav.h lacks `{name}`");
     }
-    // Reserved for the network, not declared until it exists.
+    // The network call and the model description (ABI 1.1).
     assert!(
-        !h.contains("trav_status trav_engine_run("),
-        "trav_engine_run is not declared yet"
+        h.contains("trav_status trav_engine_run(")
+            && h.contains("trav_status trav_model_info_get("),
+        "trav_engine_run / trav_model_info_get are not declared"
     );
     assert!(!h.contains("usize"), "a Rust type leaked into the header");
 }

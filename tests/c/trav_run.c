@@ -1,0 +1,148 @@
+/* trav_run: the whole trav engine (preprocessing + the compiled-in int8 network) from C, as
+ * firmware would use it.
+ *
+ * No malloc: the workspace, the scan and the outputs are static arrays sized at compile time
+ * for a KITTI scan; trav_workspace_size() checks at start-up that the workspace is big enough
+ * for the capacities chosen (max_points = max_cells = max_voxels = the scan's point count,
+ * so a small scan touches only the start of the workspace).
+ *
+ *   trav_run SCAN.bin [LABELS.u8]
+ *
+ * reads a KITTI / SemanticKITTI / RELLIS-3D .bin scan (N x 4 little-endian float32
+ * x, y, z, intensity), prints the model, the run statistics and the traversable share of the
+ * used points, and, given a second argument, writes the N labels (1 traversable, 0 not, 255
+ * dropped) there as raw bytes. Exit status 0 on success. */
+#include <stdalign.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "trav.h"
+
+#define MAX_POINTS 130000u
+/* Checked against trav_workspace_size() at start-up: 451,258,592 bytes at MAX_POINTS points,
+ * cells and voxels (433,524,368 for the 124,668 points of SemanticKITTI 00/000000). */
+#define WORKSPACE_BYTES (464u * 1024u * 1024u)
+
+static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES];
+static float scan[MAX_POINTS * 4u];
+static uint8_t probs[MAX_POINTS];
+static uint8_t labels[MAX_POINTS];
+
+static int fail(const char *what, trav_status st) {
+    fprintf(stderr, "trav_run: %s: %s (%d)\n", what, trav_status_str(st), (int)st);
+    return 1;
+}
+
+int main(int argc, char **argv) {
+    if (argc < 2 || argc > 3) {
+        fprintf(stderr, "usage: %s SCAN.bin [LABELS.u8]\n", argv[0]);
+        return 2;
+    }
+    if ((trav_abi_version() >> 16) != (TRAV_ABI_VERSION >> 16) ||
+        trav_abi_version() < TRAV_ABI_VERSION) {
+        fprintf(stderr, "trav_run: library ABI 0x%08x, header 0x%08x\n",
+                (unsigned)trav_abi_version(), (unsigned)TRAV_ABI_VERSION);
+        return 1;
+    }
+
+    trav_model_info info;
+    trav_status st = trav_model_info_get(&info);
+    if (st != TRAV_STATUS_OK) {
+        return fail("trav_model_info_get", st);
+    }
+
+    FILE *f = fopen(argv[1], "rb");
+    if (f == NULL) {
+        perror(argv[1]);
+        return 1;
+    }
+    size_t floats = fread(scan, sizeof scan[0], MAX_POINTS * 4u, f);
+    int more = fgetc(f) != EOF;
+    fclose(f);
+    if (more || floats % 4u != 0 || floats == 0) {
+        fprintf(stderr, "trav_run: %s: not a .bin scan of 1 to %u points\n", argv[1],
+                (unsigned)MAX_POINTS);
+        return 1;
+    }
+    size_t n = floats / 4u;
+
+    const trav_capacities caps = {
+        .max_points = (uint32_t)n, .max_cells = (uint32_t)n, .max_voxels = (uint32_t)n};
+    size_t need = trav_workspace_size(&caps);
+    if (need == 0 || need > sizeof workspace) {
+        fprintf(stderr, "trav_run: workspace of %zu bytes, %zu needed\n", sizeof workspace,
+                need);
+        return 1;
+    }
+    trav_settings settings = trav_settings_default();
+    trav_engine *engine = NULL;
+    st = trav_engine_init(workspace, need, &caps, &settings, &engine);
+    if (st != TRAV_STATUS_OK) {
+        return fail("trav_engine_init", st);
+    }
+
+    const trav_points points = {.data = scan,
+                                .count = n,
+                                .point_step = 4u * sizeof(float),
+                                .x_offset = 0,
+                                .y_offset = sizeof(float),
+                                .z_offset = 2u * sizeof(float)};
+    trav_run_stats stats;
+    memset(&stats, 0, sizeof stats);
+    st = trav_engine_run(engine, &points, probs, n, labels, n, &stats);
+    if (st != TRAV_STATUS_OK) {
+        return fail("trav_engine_run", st);
+    }
+
+    size_t used = 0, trav = 0;
+    for (size_t i = 0; i < n; i++) {
+        if (labels[i] != 255u) {
+            used++;
+            trav += labels[i] == 1u;
+            if (labels[i] != (probs[i] >= (uint8_t)info.threshold_u8)) {
+                fprintf(stderr, "trav_run: point %zu: label %u, probability %u\n", i,
+                        (unsigned)labels[i], (unsigned)probs[i]);
+                return 1;
+            }
+        }
+    }
+    if (used != stats.points_used || trav != stats.points_traversable) {
+        fprintf(stderr, "trav_run: %zu labelled / %zu traversable, stats say %u / %u\n", used,
+                trav, (unsigned)stats.points_used, (unsigned)stats.points_traversable);
+        return 1;
+    }
+    printf("model                %s (%s), voxel %.3f m, threshold %.4f (u8 %u)\n", info.name,
+           info.architecture, info.voxel_size, info.threshold, (unsigned)info.threshold_u8);
+    printf("weights              %llu bytes, fnv1a64 %016llx\n",
+           (unsigned long long)info.weight_bytes, (unsigned long long)info.weights_fnv1a64);
+    printf("scan                 %s\n", argv[1]);
+    printf("workspace            %zu of %zu bytes\n", need, sizeof workspace);
+    printf("points_in            %u\n", (unsigned)stats.points_in);
+    printf("points_used          %u\n", (unsigned)stats.points_used);
+    printf("dropped_non_finite   %u\n", (unsigned)stats.dropped_non_finite);
+    printf("dropped_no_return    %u\n", (unsigned)stats.dropped_no_return);
+    printf("dropped_outside_crop %u\n", (unsigned)stats.dropped_outside_crop);
+    printf("cells                %u\n", (unsigned)stats.cells);
+    printf("degenerate_cells     %u\n", (unsigned)stats.degenerate_cells);
+    printf("voxels               %u %u %u %u %u\n", (unsigned)stats.voxels[0],
+           (unsigned)stats.voxels[1], (unsigned)stats.voxels[2], (unsigned)stats.voxels[3],
+           (unsigned)stats.voxels[4]);
+    printf("threshold_applied    %.4f\n", (double)stats.threshold);
+    printf("points_traversable   %u\n", (unsigned)stats.points_traversable);
+    printf("traversable_share    %.4f\n", used ? (double)trav / (double)used : 0.0);
+
+    if (argc == 3) {
+        FILE *o = fopen(argv[2], "wb");
+        if (o == NULL) {
+            perror(argv[2]);
+            return 1;
+        }
+        size_t w = fwrite(labels, 1, n, o);
+        if (fclose(o) != 0 || w != n) {
+            fprintf(stderr, "trav_run: writing %s failed\n", argv[2]);
+            return 1;
+        }
+    }
+    return 0;
+}

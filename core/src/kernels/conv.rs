@@ -153,7 +153,12 @@ where
     let off16 = i16::try_from(off).unwrap_or(0);
     let blen = packed_block_len(d.c_in);
     let glen = blen - WSUM;
-    let per_cb = d.k * blen;
+    // Validated callers have k, c_in >= 1; testing it again here, where `chunks_exact`
+    // needs it, lets the optimiser drop that call's zero-size panic (the C ABI's no-panic
+    // link check found it reachable otherwise).
+    let Some(per_cb) = d.k.checked_mul(blen).filter(|&p| p != 0) else {
+        return;
+    };
     let n_cb = d.c_out.div_ceil(CONV_NR);
     #[cfg(feature = "simd")]
     let use_simd = trav_kernels_simd::VNNI;

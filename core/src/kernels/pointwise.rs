@@ -191,14 +191,27 @@ pub fn concat_channels_s8(
     output: &mut [i8],
 ) -> Result<(), Error> {
     p.validate(n, a.len(), ca, b.len(), cb, output.len())?;
-    let rows = output
-        .chunks_exact_mut(ca + cb)
-        .zip(a.chunks_exact(ca))
-        .zip(b.chunks_exact(cb));
-    for ((out, ra), rb) in rows.take(n) {
-        let (oa, ob) = out.split_at_mut(ca);
+    let Some(width) = ca.checked_add(cb) else {
+        return Err(Error::ShapeMismatch);
+    };
+    // Rows are split off with `split_at*_checked` rather than zipped `chunks_exact`: the
+    // out-of-line `Zip::new` divides by the chunk width, which keeps a divide-by-zero panic
+    // reachable from the C ABI (its no-panic link check found it), whatever was validated.
+    let (mut out, mut a, mut b) = (output, a, b);
+    for _ in 0..n {
+        let (Some((row, out_rest)), Some((ra, a_rest)), Some((rb, b_rest))) = (
+            out.split_at_mut_checked(width),
+            a.split_at_checked(ca),
+            b.split_at_checked(cb),
+        ) else {
+            return Err(Error::ShapeMismatch);
+        };
+        let Some((oa, ob)) = row.split_at_mut_checked(ca) else {
+            return Err(Error::ShapeMismatch);
+        };
         rescale_into(oa, ra, p.a_offset, p.a_requant, p.output_offset);
         rescale_into(ob, rb, p.b_offset, p.b_requant, p.output_offset);
+        (out, a, b) = (out_rest, a_rest, b_rest);
     }
     Ok(())
 }

@@ -176,10 +176,13 @@ fn check_stride(s: i32) -> Result<(), Error> {
     }
 }
 
-/// `floor(c / s) * s` per axis (floor towards minus infinity), `s > 0`. Saturates, so an
-/// unpackable result is caught by the map.
+/// `floor(c / s) * s` per axis (floor towards minus infinity) for a power-of-two stride `s`
+/// (every [`Level`] stride is checked to be one): clearing the low bits of a two's-complement
+/// integer is exactly that floor, and it cannot overflow or divide, so no panic path exists
+/// (a `div_euclid` here kept a divide-by-zero panic reachable from the C ABI).
 fn parent(c: VoxelCoord, s: i32) -> VoxelCoord {
-    let f = |a: i32| a.div_euclid(s).saturating_mul(s);
+    let mask = !s.wrapping_sub(1);
+    let f = |a: i32| a & mask;
     VoxelCoord {
         x: f(c.x),
         y: f(c.y),
@@ -294,12 +297,11 @@ pub fn up<'b>(
     }
     let n_out = fine.len();
     let dst = take_nbr(nbr, n_out, 8)?;
-    let s = fine.stride;
     for (row, &f) in dst.chunks_exact_mut(8).zip(fine.coords) {
         row.fill(NONE);
         let p = parent(f, coarse.stride);
-        // (f - p) / s is 0 or 1 per axis by construction.
-        let bit = |a: i32, b: i32| ((a.wrapping_sub(b)) / s) as usize & 1;
+        // f - p is 0 or s per axis by construction (no division: see `parent`).
+        let bit = |a: i32, b: i32| usize::from(a != b);
         let j = bit(f.x, p.x) + 2 * (bit(f.y, p.y) + 2 * bit(f.z, p.z));
         if let (Some(e), Some(pi)) = (row.get_mut(j), coarse.index_of(p)) {
             *e = pi;
@@ -323,6 +325,29 @@ mod tests {
 
     fn c(x: i32, y: i32, z: i32) -> VoxelCoord {
         VoxelCoord::new(x, y, z)
+    }
+
+    proptest::proptest! {
+        /// The bit-mask parent equals MinkowskiEngine's `floor(c / s) * s` for every
+        /// power-of-two stride, including the extremes of `i32`.
+        #[test]
+        fn parent_is_floor_division_times_stride(
+            x in proptest::prelude::any::<i32>(),
+            y in -70_000i32..70_000,
+            z in proptest::prelude::prop_oneof![
+                proptest::prelude::Just(i32::MIN),
+                proptest::prelude::Just(i32::MAX),
+                -5i32..5,
+            ],
+            log2 in 0u32..=15,
+        ) {
+            let s = 1i32 << log2;
+            let p = parent(c(x, y, z), s);
+            let want = |a: i32| i32::try_from(i64::from(a).div_euclid(i64::from(s)) * i64::from(s));
+            proptest::prop_assert_eq!(Ok(p.x), want(x));
+            proptest::prop_assert_eq!(Ok(p.y), want(y));
+            proptest::prop_assert_eq!(Ok(p.z), want(z));
+        }
     }
 
     #[test]

@@ -44,7 +44,9 @@ cp "$FFI_RELEASE/libtrav_ffi.a" "$OUT/check/libtrav_ffi.a"
 step "1/6 no-panic link check (-Wl,--gc-sections)"
 PANIC_FREE=1
 for prog in trav_features trav_status trav_run; do
-    if ! "$CC" "${CFLAGS[@]}" "tests/c/$prog.c" "$OUT/check/libtrav_ffi.a" -Wl,--gc-sections \
+    # Compile first (a C error fails here, not as a "reachable panic"), then link.
+    "$CC" "${CFLAGS[@]}" -c "tests/c/$prog.c" -o "$OUT/check/$prog.o"
+    if ! "$CC" "$OUT/check/$prog.o" "$OUT/check/libtrav_ffi.a" -Wl,--gc-sections \
         -lm -o "$OUT/check/$prog" 2>"$OUT/check/$prog.link.log"; then
         cat "$OUT/check/$prog.link.log"
         PANIC_FREE=0

@@ -109,6 +109,19 @@ pub struct Lengths {
     pub probs: usize,
 }
 
+impl Lengths {
+    /// No buffers at all (a caller that never runs the network).
+    pub const EMPTY: Self = Self {
+        slots: 0,
+        coords: 0,
+        index: 0,
+        act: 0,
+        wide: 0,
+        feats: 0,
+        probs: 0,
+    };
+}
+
 /// Size of one scratch activation buffer: `max_l max_voxels[l] * level_channels(l)`.
 pub const fn scratch_len(c: &MinkUNetConfig, cap: &Capacity) -> usize {
     let mut m = 0;

@@ -5,8 +5,9 @@
  * trav_status (0 = TRAV_STATUS_OK, errors negative, never renumbered); outputs are written
  * only on TRAV_STATUS_OK. Not thread-safe per engine.
  *
- * ABI 1.1 added trav_engine_run() (preprocessing + the compiled-in int8 network: per-point
- * u8 probability and label) and trav_model_info_get(). */
+ * ABI 2.0: trav_capacities gained flags (TRAV_CAPACITY_FEATURES_ONLY sizes a workspace for
+ * trav_engine_features alone); trav_engine_run() (preprocessing + the compiled-in int8
+ * network: per-point u8 probability and label) and trav_model_info_get() were added. */
 
 #ifndef TRAV_H
 #define TRAV_H
@@ -17,7 +18,7 @@
 #include <stddef.h>
 #include <stdint.h>
 /* (major << 16) | minor of the ABI this header describes; compare with trav_abi_version(). */
-#define TRAV_ABI_VERSION 0x00010001u
+#define TRAV_ABI_VERSION 0x00020000u
 
 // Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
 #define TRAV_WORKSPACE_ALIGN 16
@@ -40,6 +41,11 @@
 // Largest capacity accepted for points, cells and voxels, `UINT32_MAX - 4` (indices are
 // `uint32_t`; the top values are markers).
 #define TRAV_MAX_CAPACITY 4294967291
+
+// `trav_capacities.flags`: size the workspace for `trav_engine_features` only (no network
+// buffers: a full KITTI scan needs about 25 MB instead of 430 MB). `trav_engine_run` on such
+// an engine returns `TRAV_STATUS_ERR_NO_NETWORK`.
+#define TRAV_CAPACITY_FEATURES_ONLY 1
 
 // Result of every fallible `trav_` call. `TRAV_STATUS_OK` (0) is success; every error is
 // negative. Outputs are written only when a call returns `TRAV_STATUS_OK`.
@@ -77,6 +83,9 @@ enum trav_status
   // `trav_engine_run`: the compiled-in network failed its validation (no usable model in
   // this build).
   TRAV_STATUS_ERR_MODEL_UNAVAILABLE = -12,
+  // `trav_engine_run` on an engine initialised with `TRAV_CAPACITY_FEATURES_ONLY` (its
+  // workspace has no network buffers).
+  TRAV_STATUS_ERR_NO_NETWORK = -13,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L
@@ -124,7 +133,8 @@ typedef struct trav_settings {
 } trav_settings;
 
 // The sizes an engine is built for. A scan with more points, more 3 cm cells after the crop
-// or more voxels fails with `TRAV_STATUS_ERR_CAPACITY`, never truncates.
+// or more voxels fails with `TRAV_STATUS_ERR_CAPACITY`, never truncates. A zero-initialised
+// `flags` gives an engine that runs the network.
 typedef struct trav_capacities {
   // Most points in one scan (KITTI: about 130,000; an OS1-64: 131,072).
   uint32_t max_points;
@@ -132,6 +142,8 @@ typedef struct trav_capacities {
   uint32_t max_cells;
   // Most voxels at level 0 (at most `max_points` are ever needed).
   uint32_t max_voxels;
+  // 0, or `TRAV_CAPACITY_FEATURES_ONLY`; any other bit is `TRAV_STATUS_ERR_INVALID_ARGUMENT`.
+  uint32_t flags;
 } trav_capacities;
 
 // A read-only point buffer in the ROS `sensor_msgs/PointCloud2` layout: `count` records of

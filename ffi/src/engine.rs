@@ -49,6 +49,7 @@ pub fn write_header(
     words[word::MAX_POINTS] = u64::from(caps.max_points);
     words[word::MAX_CELLS] = u64::from(caps.max_cells);
     words[word::MAX_VOXELS] = u64::from(caps.max_voxels);
+    words[word::FLAGS] = u64::from(caps.flags);
     words[word::CROP_RADIUS] = settings.crop_radius.to_bits();
     words[word::CELL_SIZE] = settings.cell_size.to_bits();
     words[word::NORMAL_RADIUS] = settings.normal_radius.to_bits();
@@ -100,6 +101,7 @@ pub fn read_header(arena: &[u8]) -> Result<(trav_capacities, trav_settings), tra
         max_points: u32_word(w, word::MAX_POINTS)?,
         max_cells: u32_word(w, word::MAX_CELLS)?,
         max_voxels: u32_word(w, word::MAX_VOXELS)?,
+        flags: u32_word(w, word::FLAGS)?,
     };
     let settings = trav_settings {
         crop_radius: f64_word(w, word::CROP_RADIUS)?,
@@ -244,7 +246,8 @@ fn level_counts(
 /// by the caller). Writes `count` u8 probabilities to `probs_out` and `count` labels to
 /// `labels_out` (each when given), only on success.
 ///
-/// Order of checks: the engine header, `voxel_size` against the model's
+/// Order of checks: the engine header, a features-only engine (`ERR_NO_NETWORK`),
+/// `voxel_size` against the model's
 /// (`ERR_INVALID_ARGUMENT`), the point capacity (`ERR_CAPACITY`), the output lengths
 /// (`ERR_BUFFER_TOO_SMALL`), the model (`ERR_MODEL_UNAVAILABLE`), then the core's own errors.
 pub fn run(
@@ -256,6 +259,9 @@ pub fn run(
 ) -> Result<trav_run_stats, trav_status> {
     let (caps, settings) = read_header(arena)?;
     let config = settings.to_config()?;
+    if !caps.has_network() {
+        return Err(trav_status::ErrNoNetwork);
+    }
     if settings.voxel_size != MODEL_VOXEL_SIZE {
         return Err(trav_status::ErrInvalidArgument);
     }

@@ -20,8 +20,8 @@
 //! ## The calls
 //!
 //! `trav_engine_features` runs the preprocessing (crop, 3 cm down-sample, normals, features)
-//! and the level-0 voxelisation. `trav_engine_run` (ABI 1.1, additive: no existing code,
-//! field or function changed) runs the whole chain with the compiled-in int8 network:
+//! and the level-0 voxelisation. `trav_engine_run` (ABI 2.0) runs the whole chain with the
+//! compiled-in int8 network:
 //!
 //! ```c
 //! trav_status trav_engine_run(trav_engine *engine, const trav_points *points,
@@ -35,7 +35,9 @@
 //! fails validation (no build of this crate has no model). Its network workspace is part of
 //! the same caller arena (`trav_workspace_size` includes
 //! `trav_core::workspace::workspace_bytes` at `max_points` points and `max_voxels` voxels at
-//! every level). `trav_model_info_get` reports the model: name, architecture, voxel size,
+//! every level) unless the capacities carry `TRAV_CAPACITY_FEATURES_ONLY`: such an engine runs
+//! `trav_engine_features` in a fraction of the memory and refuses `trav_engine_run` with
+//! `TRAV_STATUS_ERR_NO_NETWORK`. `trav_model_info_get` reports the model: name, architecture, voxel size,
 //! threshold, an FNV-1a 64 hash of the packed weights.
 //!
 //! ## Building the C libraries
@@ -71,11 +73,12 @@ pub use status::trav_status;
 pub use types::*;
 
 /// `trav_abi_version()`'s value and the header's `TRAV_ABI_VERSION`: `(major << 16) | minor`.
-/// The minor part grows with additive changes (1.1 added `trav_engine_run` and
-/// `trav_model_info_get`; an engine initialised by one version is used by that version only); the
-/// major part with any change that breaks a program built against an older header.
+/// The minor part grows with additive changes; the major part with any change that breaks a
+/// program built against an older header (2.0: `trav_capacities` gained `flags`, so its size
+/// changed; `trav_engine_run` and `trav_model_info_get` were added). An engine initialised by
+/// one version is used by that version only.
 /// `ffi/cbindgen.toml` writes the same number into the header (a unit test compares them).
-pub(crate) const ABI_VERSION: u32 = 0x0001_0001;
+pub(crate) const ABI_VERSION: u32 = 0x0002_0000;
 
 #[cfg(test)]
 mod tests;

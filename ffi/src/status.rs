@@ -44,10 +44,13 @@ pub enum trav_status {
     /// `trav_engine_run`: the compiled-in network failed its validation (no usable model in
     /// this build).
     ErrModelUnavailable = -12,
+    /// `trav_engine_run` on an engine initialised with `TRAV_CAPACITY_FEATURES_ONLY` (its
+    /// workspace has no network buffers).
+    ErrNoNetwork = -13,
 }
 
 /// Every code this build defines, in numeric order (0 first, then decreasing).
-pub(crate) const ALL: [trav_status; 13] = [
+pub(crate) const ALL: [trav_status; 14] = [
     trav_status::Ok,
     trav_status::ErrNull,
     trav_status::ErrInvalidArgument,
@@ -61,6 +64,7 @@ pub(crate) const ALL: [trav_status; 13] = [
     trav_status::ErrInternal,
     trav_status::ErrBufferTooSmall,
     trav_status::ErrModelUnavailable,
+    trav_status::ErrNoNetwork,
 ];
 
 /// Codes no test scenario can reach: the compiled-in model always validates.
@@ -89,6 +93,7 @@ impl trav_status {
             Self::ErrInternal => c"internal error (a bug in trav): please report it",
             Self::ErrBufferTooSmall => c"an output buffer is too small for the scan",
             Self::ErrModelUnavailable => c"the network is not compiled into this build",
+            Self::ErrNoNetwork => c"the engine was initialised features-only (no network buffers)",
         }
     }
 }
@@ -131,7 +136,7 @@ mod tests {
             assert_eq!(trav_status::from_i32(*s as i32), Some(*s));
         }
         assert_eq!(trav_status::from_i32(1), None);
-        assert_eq!(trav_status::from_i32(-13), None);
+        assert_eq!(trav_status::from_i32(-14), None);
         assert_eq!(trav_status::from_i32(i32::MIN), None);
     }
 

@@ -70,6 +70,7 @@ fn caps(p: u32) -> trav_capacities {
         max_points: p,
         max_cells: p,
         max_voxels: p,
+        flags: 0,
     }
 }
 
@@ -178,7 +179,7 @@ fn abi_version_matches_the_header_define() {
     let toml = include_str!("../cbindgen.toml");
     let define = std::format!("#define TRAV_ABI_VERSION 0x{:08x}u", trav_abi_version());
     assert!(toml.contains(&define), "cbindgen.toml lacks `{define}`");
-    assert_eq!(trav_abi_version() >> 16, 1);
+    assert_eq!(trav_abi_version() >> 16, 2);
 }
 
 #[test]
@@ -188,7 +189,7 @@ fn status_strings() {
         let c = unsafe { CStr::from_ptr(trav_status_str(s as i32)) };
         assert_eq!(c, s.as_cstr());
     }
-    for v in [1, -13, 100, i32::MIN, i32::MAX] {
+    for v in [1, -14, 100, i32::MIN, i32::MAX] {
         // SAFETY: as above.
         let c = unsafe { CStr::from_ptr(trav_status_str(v)) };
         assert_eq!(c.to_str().unwrap(), "unknown trav_status code");
@@ -568,7 +569,66 @@ fn error_scenarios() -> BTreeSet<i32> {
         trav_status::ErrInternal,
         "internal",
     );
+
+    // A features-only engine has no network to run; an unknown flag bit is refused.
+    let fo = trav_capacities {
+        flags: TRAV_CAPACITY_FEATURES_ONLY,
+        ..caps(300)
+    };
+    let (_m_fo, e_fo) = engine(&fo, &trav_settings_default());
+    expect(
+        net_run(e_fo, &view(&bytes, n), Some(n), Some(n)).0,
+        trav_status::ErrNoNetwork,
+        "run on a features-only engine",
+    );
+    let unknown = trav_capacities {
+        flags: 2,
+        ..caps(300)
+    };
+    assert_eq!(size(&unknown), 0);
+    let mut m_u = Mem::new(size(&caps(300)));
+    expect(
+        init_at(
+            &mut m_u,
+            0,
+            size(&caps(300)),
+            &unknown,
+            &trav_settings_default(),
+        )
+        .0,
+        trav_status::ErrInvalidArgument,
+        "unknown capacity flag",
+    );
     seen
+}
+
+#[test]
+fn a_features_only_engine_is_smaller_and_gives_the_same_features() {
+    let pts = scene();
+    let bytes = kitti(&pts);
+    let n = pts.len();
+    let full = caps(300);
+    let fo = trav_capacities {
+        flags: TRAV_CAPACITY_FEATURES_ONLY,
+        ..full
+    };
+    let (full_bytes, fo_bytes) = (size(&full), size(&fo));
+    let net = trav_core::workspace::workspace_bytes(
+        &trav_core::weights::CONFIG,
+        &trav_core::workspace::Capacity::new(300, 300),
+    );
+    assert!(fo_bytes > 0 && fo_bytes % TRAV_WORKSPACE_ALIGN == 0);
+    assert!(
+        fo_bytes + net <= full_bytes,
+        "features-only {fo_bytes} + network {net} > full {full_bytes}"
+    );
+    let (_m1, e1) = engine(&full, &trav_settings_default());
+    let (_m2, e2) = engine(&fo, &trav_settings_default());
+    let (s1, f1, st1) = run(e1, &view(&bytes, n), 2 * n);
+    let (s2, f2, st2) = run(e2, &view(&bytes, n), 2 * n);
+    assert_eq!((s1, s2), (trav_status::Ok, trav_status::Ok));
+    assert!(same_bits(&f1, &f2));
+    assert_eq!(st1, st2);
 }
 
 #[test]
@@ -910,6 +970,7 @@ fn engine_run_errors_leave_outputs_untouched() {
         max_points: 300,
         max_cells: 300,
         max_voxels: 3,
+        flags: 0,
     };
     let (_m2, tiny) = engine(&few_voxels, &trav_settings_default());
     assert_eq!(

@@ -41,8 +41,17 @@ pub const TRAV_MAX_CAPACITY: u32 = 0xFFFF_FFFB;
 
 const _: () = assert!(TRAV_MAX_CAPACITY == trav_core::preprocess::status::MAX_CELLS_LIMIT - 1);
 
+/// `trav_capacities.flags`: size the workspace for `trav_engine_features` only (no network
+/// buffers: a full KITTI scan needs about 25 MB instead of 430 MB). `trav_engine_run` on such
+/// an engine returns `TRAV_STATUS_ERR_NO_NETWORK`.
+pub const TRAV_CAPACITY_FEATURES_ONLY: u32 = 1;
+
+/// Every flag this build knows; other bits of `trav_capacities.flags` must be zero.
+const KNOWN_CAPACITY_FLAGS: u32 = TRAV_CAPACITY_FEATURES_ONLY;
+
 /// The sizes an engine is built for. A scan with more points, more 3 cm cells after the crop
-/// or more voxels fails with `TRAV_STATUS_ERR_CAPACITY`, never truncates.
+/// or more voxels fails with `TRAV_STATUS_ERR_CAPACITY`, never truncates. A zero-initialised
+/// `flags` gives an engine that runs the network.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct trav_capacities {
@@ -52,17 +61,28 @@ pub struct trav_capacities {
     pub max_cells: u32,
     /// Most voxels at level 0 (at most `max_points` are ever needed).
     pub max_voxels: u32,
+    /// 0, or `TRAV_CAPACITY_FEATURES_ONLY`; any other bit is `TRAV_STATUS_ERR_INVALID_ARGUMENT`.
+    pub flags: u32,
 }
 
 impl trav_capacities {
-    /// Checks every capacity is in `1..=TRAV_MAX_CAPACITY`.
+    /// Checks every capacity is in `1..=TRAV_MAX_CAPACITY` and no unknown flag is set.
     pub fn validate(&self) -> Result<(), trav_status> {
         let ok = |c: u32| (1..=TRAV_MAX_CAPACITY).contains(&c);
-        if ok(self.max_points) && ok(self.max_cells) && ok(self.max_voxels) {
+        if ok(self.max_points)
+            && ok(self.max_cells)
+            && ok(self.max_voxels)
+            && self.flags & !KNOWN_CAPACITY_FLAGS == 0
+        {
             Ok(())
         } else {
             Err(trav_status::ErrInvalidArgument)
         }
+    }
+
+    /// Whether the workspace holds the network's buffers (`trav_engine_run` can run).
+    pub const fn has_network(&self) -> bool {
+        self.flags & TRAV_CAPACITY_FEATURES_ONLY == 0
     }
 }
 
@@ -408,9 +428,20 @@ mod tests {
             max_points: 10,
             max_cells: 10,
             max_voxels: 10,
+            flags: 0,
         };
-        assert!(c.validate().is_ok());
+        assert!(c.validate().is_ok() && c.has_network());
+        let fo = trav_capacities {
+            flags: TRAV_CAPACITY_FEATURES_ONLY,
+            ..c
+        };
+        assert!(fo.validate().is_ok() && !fo.has_network());
         for bad in [
+            trav_capacities { flags: 2, ..c },
+            trav_capacities {
+                flags: u32::MAX,
+                ..c
+            },
             trav_capacities { max_points: 0, ..c },
             trav_capacities { max_cells: 0, ..c },
             trav_capacities {

@@ -49,8 +49,11 @@ pub struct Lens {
     /// Voxel hash slots (a power of two, at least twice the voxels).
     pub voxel_slots: usize,
     /// The network's workspace (`trav_core::workspace::lengths` of the compiled-in model at
-    /// `max_points` points and `max_voxels` voxels at every level).
+    /// `max_points` points and `max_voxels` voxels at every level); all zero for a
+    /// features-only engine.
     pub net: Lengths,
+    /// Per-point results of `trav_engine_run` (`max_points`, or 0 for features only).
+    pub run: usize,
 }
 
 impl Lens {
@@ -64,7 +67,16 @@ impl Lens {
             neighbours: MAX_NEIGHBOURS as usize,
             voxels: caps.max_voxels as usize,
             voxel_slots: VoxelBuffers::slots_len(caps.max_voxels),
-            net: lengths(&CONFIG, &Capacity::new(caps.max_points, caps.max_voxels)),
+            net: if caps.has_network() {
+                lengths(&CONFIG, &Capacity::new(caps.max_points, caps.max_voxels))
+            } else {
+                Lengths::EMPTY
+            },
+            run: if caps.has_network() {
+                caps.max_points as usize
+            } else {
+                0
+            },
         }
     }
 }
@@ -209,9 +221,9 @@ arena_layout! {
     /// Network: u8 voxel probabilities.
     net_probs: pod[u8] = net.probs,
     /// Per-point u8 probabilities, copied to the caller only on success.
-    run_probs: pod[u8] = points,
+    run_probs: pod[u8] = run,
     /// Per-point labels, copied to the caller only on success.
-    run_labels: pod[u8] = points,
+    run_labels: pod[u8] = run,
 }
 
 impl<'a> Buffers<'a> {
@@ -334,6 +346,8 @@ pub(crate) mod word {
     pub(crate) const NON_FINITE: usize = 12;
     /// `threshold_override` (`f32` bits).
     pub(crate) const THRESHOLD: usize = 13;
+    /// `trav_capacities.flags`.
+    pub(crate) const FLAGS: usize = 14;
 }
 
 #[cfg(test)]
@@ -347,6 +361,7 @@ mod tests {
             max_points: p,
             max_cells: c,
             max_voxels: v,
+            flags: 0,
         }
     }
 

@@ -19,9 +19,9 @@
 #include "trav.h"
 
 #define MAX_POINTS 200000u
-/* Checked against trav_workspace_size() at start-up (about 670 MiB for 200,000 points: since
- * ABI 1.1 the workspace includes the network's, which trav_engine_features does not use). */
-#define WORKSPACE_BYTES (704u * 1024u * 1024u)
+/* Checked against trav_workspace_size() at start-up. TRAV_CAPACITY_FEATURES_ONLY leaves the
+ * network's buffers out: 35,095,680 bytes for 200,000 points instead of 702,952,960. */
+#define WORKSPACE_BYTES (40u * 1024u * 1024u)
 
 static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES];
 static float scan[MAX_POINTS * 4u];
@@ -59,8 +59,10 @@ int main(int argc, char **argv) {
     }
     size_t n = floats / 4u;
 
-    const trav_capacities caps = {
-        .max_points = MAX_POINTS, .max_cells = MAX_POINTS, .max_voxels = MAX_POINTS};
+    const trav_capacities caps = {.max_points = MAX_POINTS,
+                                  .max_cells = MAX_POINTS,
+                                  .max_voxels = MAX_POINTS,
+                                  .flags = TRAV_CAPACITY_FEATURES_ONLY};
     size_t need = trav_workspace_size(&caps);
     if (need == 0 || need > sizeof workspace) {
         fprintf(stderr, "trav_features: workspace of %zu bytes, %zu needed\n", sizeof workspace,

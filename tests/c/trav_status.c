@@ -2,8 +2,9 @@
  *
  * NULL pointers, a misaligned or small workspace, bad capacities and settings, zero points,
  * NaN points (skipped and counted; rejected with the reject policy), short and misaligned
- * output buffers, capacity overflows, a scan beyond the crop, a flat scan. After every error
- * the outputs must still hold their sentinels. TRAV_STATUS_ERR_INTERNAL (a bug) and
+ * output buffers, capacity overflows, a scan beyond the crop, a flat scan, an unknown
+ * capacity flag; trav_engine_run's NULL and short outputs, wrong voxel size and
+ * features-only engine. After every error the outputs must still hold their sentinels. TRAV_STATUS_ERR_INTERNAL (a bug) and
  * TRAV_STATUS_ERR_MODEL_UNAVAILABLE (trav_engine_run, when the compiled-in model fails
  * validation, which the shipped one never does) cannot be reached: only
  * their strings are checked. Prints "N passed, M failed"; exit status 0 when all pass. */
@@ -25,6 +26,9 @@ static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace2[WORKSPACE_BYTES];
 static float scene[N_SCENE * 4u];
 static float other[8];
 static float features[MAX_POINTS * 2u + 1u];
+static uint8_t probs[MAX_POINTS + 1u];
+static uint8_t labels[MAX_POINTS + 1u];
+#define BYTE_SENTINEL 0xA5u
 
 static unsigned passed, failed;
 static int seen[16]; /* seen[-code] */
@@ -107,6 +111,26 @@ static trav_status run(trav_engine *e, const trav_points *p, size_t len, trav_ru
     return st;
 }
 
+/* trav_engine_run with sentinel outputs (a length of 0 passes NULL); checks they are
+ * untouched on error. */
+static trav_status net(trav_engine *e, const trav_points *p, size_t prob_len, size_t label_len,
+                       trav_run_stats *s, const char *what) {
+    memset(probs, BYTE_SENTINEL, sizeof probs);
+    memset(labels, BYTE_SENTINEL, sizeof labels);
+    memset(s, 0, sizeof *s);
+    s->points_in = 777u;
+    trav_status st = trav_engine_run(e, p, prob_len ? probs : NULL, prob_len,
+                                     label_len ? labels : NULL, label_len, s);
+    if (st != TRAV_STATUS_OK) {
+        int clean = s->points_in == 777u;
+        for (size_t i = 0; i < sizeof probs; i++) {
+            clean &= probs[i] == BYTE_SENTINEL && labels[i] == BYTE_SENTINEL;
+        }
+        check(clean, what);
+    }
+    return st;
+}
+
 static trav_engine *init(unsigned char *mem, size_t len, trav_capacities caps,
                          trav_settings settings) {
     trav_engine *e = NULL;
@@ -116,13 +140,13 @@ static trav_engine *init(unsigned char *mem, size_t len, trav_capacities caps,
 
 int main(void) {
     make_scene();
-    const trav_capacities caps = {MAX_POINTS, MAX_POINTS, MAX_POINTS};
+    const trav_capacities caps = {MAX_POINTS, MAX_POINTS, MAX_POINTS, 0};
     const trav_settings def = trav_settings_default();
     trav_run_stats stats;
 
     /* Version, strings. */
     check(trav_abi_version() == TRAV_ABI_VERSION, "abi version");
-    for (int code = 0; code >= TRAV_STATUS_ERR_MODEL_UNAVAILABLE; code--) {
+    for (int code = 0; code >= TRAV_STATUS_ERR_NO_NETWORK; code--) {
         const char *s = trav_status_str(code);
         check(s != NULL && strlen(s) > 0 && strcmp(s, "unknown trav_status code") != 0,
               "status string");
@@ -135,9 +159,9 @@ int main(void) {
     size_t need = trav_workspace_size(&caps);
     check(need > 0 && need <= WORKSPACE_BYTES && need % TRAV_WORKSPACE_ALIGN == 0, "size");
     check(trav_workspace_size(NULL) == 0, "size of NULL");
-    const trav_capacities zero = {0, MAX_POINTS, MAX_POINTS};
+    const trav_capacities zero = {0, MAX_POINTS, MAX_POINTS, 0};
     check(trav_workspace_size(&zero) == 0, "size of zero capacity");
-    const trav_capacities huge = {UINT32_MAX, 1, 1};
+    const trav_capacities huge = {UINT32_MAX, 1, 1, 0};
     check(trav_workspace_size(&huge) == 0, "size above TRAV_MAX_CAPACITY");
 
     /* Init errors: nothing written. */
@@ -241,18 +265,66 @@ int main(void) {
     scene[4u * 9u + 2u] = -1.7f;
 
     /* Capacities. */
-    const trav_capacities few_points = {100, MAX_POINTS, MAX_POINTS};
+    const trav_capacities few_points = {100, MAX_POINTS, MAX_POINTS, 0};
     trav_engine *small = init(workspace2, trav_workspace_size(&few_points), few_points, def);
     expect(run(small, &p, 2u * N_SCENE, &stats, "points"), TRAV_STATUS_ERR_CAPACITY,
            "too many points");
-    const trav_capacities few_cells = {MAX_POINTS, 50, MAX_POINTS};
+    const trav_capacities few_cells = {MAX_POINTS, 50, MAX_POINTS, 0};
     small = init(workspace2, trav_workspace_size(&few_cells), few_cells, def);
     expect(run(small, &p, 2u * N_SCENE, &stats, "cells"), TRAV_STATUS_ERR_CAPACITY,
            "too many cells");
-    const trav_capacities few_voxels = {MAX_POINTS, MAX_POINTS, 3};
+    const trav_capacities few_voxels = {MAX_POINTS, MAX_POINTS, 3, 0};
     small = init(workspace2, trav_workspace_size(&few_voxels), few_voxels, def);
     expect(run(small, &p, 2u * N_SCENE, &stats, "voxels"), TRAV_STATUS_ERR_CAPACITY,
            "too many voxels");
+
+    /* An unknown capacity flag. */
+    trav_capacities flagged = caps;
+    flagged.flags = 2u;
+    check(trav_workspace_size(&flagged) == 0, "size with an unknown flag");
+    expect(trav_engine_init(workspace2, need, &flagged, &def, &e),
+           TRAV_STATUS_ERR_INVALID_ARGUMENT, "init unknown flag");
+
+    /* The network: a good run, then its errors. */
+    expect(net(e, &p, N_SCENE, N_SCENE, &stats, "run ok"), TRAV_STATUS_OK, "run");
+    int labels_ok = 1;
+    for (unsigned i = 0; i < N_SCENE; i++) {
+        int dropped = i >= 180u;
+        labels_ok &= dropped ? labels[i] == 255u : labels[i] <= 1u;
+        labels_ok &= dropped || labels[i] == (probs[i] >= (uint8_t)(stats.threshold * 255.0f + 0.5f));
+    }
+    check(labels_ok, "labels: 0 / 1 from the probability, 255 for dropped points");
+    check(labels[N_SCENE] == BYTE_SENTINEL && probs[N_SCENE] == BYTE_SENTINEL,
+          "nothing written past count");
+    check(stats.points_used == 180u && stats.voxels[0] > 0u && stats.voxels[4] > 0u,
+          "run stats: every level");
+    expect(net(e, &p, N_SCENE, 0, &stats, "probs only"), TRAV_STATUS_OK, "probs only");
+    expect(net(NULL, &p, N_SCENE, N_SCENE, &stats, "run NULL engine"), TRAV_STATUS_ERR_NULL,
+           "run NULL engine");
+    expect(net(e, NULL, N_SCENE, N_SCENE, &stats, "run NULL points"), TRAV_STATUS_ERR_NULL,
+           "run NULL points");
+    expect(net(e, &p, 0, 0, &stats, "run no outputs"), TRAV_STATUS_ERR_NULL, "run no outputs");
+    expect(net(e, &p, N_SCENE - 1u, N_SCENE, &stats, "run short probs"),
+           TRAV_STATUS_ERR_BUFFER_TOO_SMALL, "run short probs");
+    expect(net(e, &p, N_SCENE, N_SCENE - 1u, &stats, "run short labels"),
+           TRAV_STATUS_ERR_BUFFER_TOO_SMALL, "run short labels");
+    q = kitti(scene, 0);
+    expect(net(e, &q, N_SCENE, N_SCENE, &stats, "run empty"), TRAV_STATUS_ERR_EMPTY_SCAN,
+           "run zero points");
+    trav_settings coarse = def;
+    coarse.voxel_size = 0.5;
+    trav_engine *other_voxel = init(workspace2, need, caps, coarse);
+    expect(net(other_voxel, &p, N_SCENE, N_SCENE, &stats, "run voxel size"),
+           TRAV_STATUS_ERR_INVALID_ARGUMENT, "run with another voxel size");
+    trav_capacities features_only = caps;
+    features_only.flags = TRAV_CAPACITY_FEATURES_ONLY;
+    size_t small_need = trav_workspace_size(&features_only);
+    check(small_need > 0 && small_need < need, "features-only workspace is smaller");
+    trav_engine *fo = init(workspace2, small_need, features_only, def);
+    expect(run(fo, &p, 2u * N_SCENE, &stats, "features-only features"), TRAV_STATUS_OK,
+           "features on a features-only engine");
+    expect(net(fo, &p, N_SCENE, N_SCENE, &stats, "run features-only"),
+           TRAV_STATUS_ERR_NO_NETWORK, "run on a features-only engine");
 
     /* What the scan yields. */
     put(&other[0], 50.0f, 0.0f, 1.0f);
@@ -271,7 +343,7 @@ int main(void) {
           "model unavailable has a string");
     seen[-TRAV_STATUS_ERR_INTERNAL] = 1;
     seen[-TRAV_STATUS_ERR_MODEL_UNAVAILABLE] = 1;
-    for (int code = 0; code >= TRAV_STATUS_ERR_MODEL_UNAVAILABLE; code--) {
+    for (int code = 0; code >= TRAV_STATUS_ERR_NO_NETWORK; code--) {
         if (!seen[-code]) {
             printf("FAIL status %d (%s) never reached\n", code, trav_status_str(code));
             failed++;

@@ -9,7 +9,8 @@
 #   3. the C programs of tests/c, `cc -std=c11 -Wall -Wextra -Werror`, against both;
 #   4. run them under `valgrind --error-exitcode=1 --leak-check=full` (trav_run, the network,
 #      only on a 3,000-point crop of the scan: valgrind cannot execute AVX-512, so the
-#      libraries are built for x86-64-v2 and their portable kernels are slow under it);
+#      libraries are built for x86-64-v2 and their portable kernels are slow under it), and
+#      compare that run's labels with `trav infer`'s on the same crop;
 #   5. compare the C program's features on a KITTI scan with `trav features` (byte for byte
 #      against the .npy payload), when that command exists;
 #   6. run trav_run natively on the whole scan and compare its labels with `trav infer`'s
@@ -106,6 +107,12 @@ head -c 48000 "$SCAN" >"$CROP"
 "$OUT/shared/trav_run" "$CROP" "$OUT/labels_crop_c_shared.u8" >/dev/null
 cmp "$OUT/labels_crop_c.u8" "$OUT/labels_crop_c_shared.u8"
 echo "trav_run: valgrind clean on $(($(stat -c %s "$CROP") / 16)) points; static and shared agree"
+# The same crop through `trav infer`: the valgrind-checked run's labels must equal its own.
+"$OUT/static/trav_run" "$CROP" /dev/null >"$OUT/trav_run_crop.log"
+THR_CROP=$(sed -n 's/.*(u8 \([0-9]*\)).*/\1/p' "$OUT/trav_run_crop.log" | head -n 1)
+cargo run -q -p trav-host --release --bin trav -- infer "$CROP" --out "$OUT/infer_crop.npy" \
+    >"$OUT/trav_infer_crop.log" 2>&1 || { cat "$OUT/trav_infer_crop.log"; echo "ffi-check: \`trav infer\` failed" >&2; exit 1; }
+python3 scripts/ffi_compare_labels.py "$OUT/infer_crop.npy" "$OUT/labels_crop_c.u8" "$THR_CROP"
 
 step "5/6 C features vs trav features"
 rm -f "$OUT/features_rust.npy"
@@ -157,35 +164,7 @@ THR_U8=$(sed -n 's/.*(u8 \([0-9]*\)).*/\1/p' "$OUT/trav_run.log" | head -n 1)
 rm -f "$OUT/infer_rust.npy"
 cargo run -q -p trav-host --release --bin trav -- infer "$SCAN" --out "$OUT/infer_rust.npy" \
     >"$OUT/trav_infer.log" 2>&1 || { cat "$OUT/trav_infer.log"; echo "ffi-check: \`trav infer\` failed" >&2; exit 1; }
-python3 - "$OUT/infer_rust.npy" "$OUT/labels_c.u8" "$THR_U8" <<'PY'
-import ast, math, struct, sys
-npy, raw, thr = sys.argv[1], sys.argv[2], int(sys.argv[3])
-b = open(npy, "rb").read()
-if b[:6] != b"\x93NUMPY":
-    sys.exit(f"{npy}: not a .npy file")
-if b[6] == 1:
-    (hlen,), start = struct.unpack("<H", b[8:10]), 10
-else:
-    (hlen,), start = struct.unpack("<I", b[8:12]), 12
-header = ast.literal_eval(b[start:start + hlen].decode("latin1"))
-if header["descr"] != "<f4" or len(header["shape"]) != 1:
-    sys.exit(f"{npy}: expected an N <f4 array, got {header}")
-n = header["shape"][0]
-probs = struct.unpack(f"<{n}f", b[start + hlen:start + hlen + 4 * n])
-c = open(raw, "rb").read()
-if len(c) != n:
-    sys.exit(f"sizes differ: C {len(c)} labels, trav infer {n} probabilities")
-# trav infer writes the u8 probability / 255 as f32 (NaN for a dropped point).
-want = [255 if math.isnan(p) else int(round(p * 255.0) >= thr) for p in probs]
-same = sum(1 for a, w in zip(c, want) if a == w)
-kept = sum(1 for w in want if w != 255)
-trav = sum(1 for w in want if w == 1)
-print(f"labels: {same} of {n} identical ({100.0 * same / n:.4f}%); {kept} kept, "
-      f"{trav} traversable, u8 threshold {thr}")
-if same != n:
-    bad = [i for i in range(n) if c[i] != want[i]][:5]
-    sys.exit(f"labels differ in {n - same} points (first {bad})")
-PY
+python3 scripts/ffi_compare_labels.py "$OUT/infer_rust.npy" "$OUT/labels_c.u8" "$THR_U8"
 
 if [ "$PANIC_FREE" != 1 ]; then
     printf '\nffi-check: FAILED (reachable panic, see step 1)\n' >&2

@@ -130,7 +130,7 @@ fn mac_row(acc: &mut [i32; CONV_NR], row: &[i8], off: i16, groups: &[i8]) {
 /// The weight sums stored at the end of a block.
 #[cfg(feature = "simd")]
 #[inline(always)]
-fn block_sums(block: &[i8]) -> [i32; CONV_NR] {
+pub(super) fn block_sums(block: &[i8]) -> [i32; CONV_NR] {
     let mut out = [0i32; CONV_NR];
     let sums = block.get(block.len().saturating_sub(WSUM)..).unwrap_or(&[]);
     for (o, b) in out.iter_mut().zip(sums.chunks_exact(4)) {
@@ -296,6 +296,17 @@ pub fn sparse_conv_s8(
         Some(packed_conv_len(d.k, d.c_in, d.c_out)),
     )?;
     let (k, c_in, c_out) = (d.k, d.c_in, d.c_out);
+    #[cfg(feature = "simd")]
+    {
+        let index = |o: usize, j: usize| {
+            let idx = *nbr.get(o * k + j)?;
+            (idx != NONE).then_some(idx as usize)
+        };
+        let epi = |o, cb, acc: &[i32; CONV_NR]| store_s8(p, q, c_out, bias, output, o, cb, acc);
+        if super::tiled::run(d, packed, p.input_offset, input, index, epi) {
+            return Ok(());
+        }
+    }
     let rows = |o: usize, j: usize| {
         let idx = *nbr.get(o * k + j)?;
         if idx == NONE {
@@ -342,6 +353,13 @@ pub fn conv1x1_s8(
         Some(packed_conv_len(1, d.c_in, d.c_out)),
     )?;
     let (c_in, c_out) = (d.c_in, d.c_out);
+    #[cfg(feature = "simd")]
+    {
+        let epi = |o, cb, acc: &[i32; CONV_NR]| store_s8(p, q, c_out, bias, output, o, cb, acc);
+        if super::tiled::run(d, packed, p.input_offset, input, |o, _| Some(o), epi) {
+            return Ok(());
+        }
+    }
     let rows = |o: usize, _j: usize| input.get(o * c_in..o * c_in + c_in);
     run_tiles(d, packed, p.input_offset, rows, |o, cb, acc| {
         store_s8(p, q, c_out, bias, output, o, cb, acc);

@@ -22,6 +22,8 @@
 pub mod conv;
 pub mod pointwise;
 pub mod reference;
+#[cfg(feature = "simd")]
+pub mod tiled;
 
 #[cfg(test)]
 mod tests;
@@ -37,6 +39,15 @@ pub use pointwise::{
 
 use crate::Error;
 use crate::quant::Requant;
+
+/// Whether the convolutions run the AVX-512 VNNI microkernels (feature `simd` on a build
+/// whose target has avx512f, avx512bw and avx512vnni); otherwise the portable loops.
+#[cfg(feature = "simd")]
+pub const SIMD_VNNI: bool = trav_kernels_simd::VNNI;
+/// Whether the convolutions run the AVX-512 VNNI microkernels (feature `simd` on a build
+/// whose target has avx512f, avx512bw and avx512vnni); otherwise the portable loops.
+#[cfg(not(feature = "simd"))]
+pub const SIMD_VNNI: bool = false;
 
 /// "No input voxel" marker in a neighbour table.
 pub const NONE: u32 = u32::MAX;

@@ -188,8 +188,10 @@ fn conv_strategy(ks: &'static [usize], dense: bool) -> BoxedStrategy<ConvCase> {
         any::<u64>(),
         0..ks.len(),
         0usize..=40,
-        0usize..=40,
-        1usize..=70,
+        // past one 64-row tile of the VNNI driver, now and then
+        prop_oneof![3 => 0usize..=40, 1 => 60usize..=150],
+        // multiples of 4 take the register-blocked VNNI path on simd builds
+        prop_oneof![1usize..=70, (1usize..=40).prop_map(|x| 4 * x)],
         1usize..=70,
     )
         .prop_map(move |(seed, ki, n_in, n_out, c_in, c_out)| {

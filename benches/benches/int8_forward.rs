@@ -1,0 +1,56 @@
+//! The int8 MinkUNet34C forward pass (the compiled-in model, `trav_core::weights::MODEL`) on
+//! the bundled SemanticKITTI 00/000000 scan at the model's voxel size: kernel maps, every
+//! convolution, adds, concats, the sigmoid. Preprocessing and voxelisation run once outside
+//! the timed loop. Prints the voxel count and the network's MACs (present neighbour pairs
+//! only) so GMAC/s can be read off the median.
+#![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
+#![allow(clippy::unwrap_used)] // a bench aborts on bad bundled data
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use std::time::Duration;
+use trav_core::engine::Engine;
+use trav_core::preprocess::config::PreprocessConfig;
+use trav_core::workspace::Capacity;
+use trav_host::cli::compare::HostWorkspace;
+use trav_host::reference::{Geometry, macs, voxelize_owned};
+
+fn bench(c: &mut Criterion) {
+    let pts = trav_benches::kitti_points_in_crop().unwrap();
+    let (features, _, _) =
+        trav_host::cli::features::preprocess(&pts, &PreprocessConfig::new()).unwrap();
+    let voxel = trav_core::weights::VOXEL_SIZE;
+    let vox = voxelize_owned(&pts, &features, voxel).unwrap();
+    let model = &trav_core::weights::MODEL;
+    let geom = Geometry::build(&vox.coords).unwrap();
+    let gmacs = macs(&model.config, &geom) as f64 / 1e9;
+    let n0 = vox.coords.len();
+    println!(
+        "int8 forward at {voxel} m: {n0} voxels, {gmacs:.3} GMACs, simd VNNI path: {}",
+        trav_core::kernels::SIMD_VNNI
+    );
+    let engine = Engine::new(model).unwrap();
+    let cap = Capacity::new(
+        u32::try_from(pts.len()).unwrap(),
+        u32::try_from(n0).unwrap(),
+    );
+    let mut hw = HostWorkspace::new(model.config, cap);
+    let mut group = c.benchmark_group("int8_forward_34c");
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(5));
+    group.bench_function(format!("kitti_{voxel}m"), |b| {
+        b.iter(|| {
+            let mut ws = hw.workspace().unwrap();
+            let p = engine
+                .forward_voxels(black_box(&vox.coords), black_box(&vox.features), &mut ws)
+                .unwrap();
+            black_box(p.first().copied())
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,160 @@
+//! The register-blocked int8 convolution driver of AVX-512 VNNI builds (feature `simd`).
+//!
+//! For a tile of [`TILE_ROWS`] consecutive output voxels and a block of up to [`NB_MAX`]
+//! weight panels (64 output channels) it walks the offsets `j`, lists the outputs of the
+//! tile whose neighbour through `j` exists, and accumulates them [`MR`] at a time with
+//! [`trav_kernels_simd::mac_tile`] into an `i32` tile buffer that stays in L1; finished rows
+//! go to the epilogue. Only present neighbours are multiplied; the last microtile of an
+//! offset is padded with rows aimed at a scratch row.
+//!
+//! The zero-point correction of the `u8` trick, `(input_offset - 128) * Σ_ci w[j][ci][co]`,
+//! is added once per present pair (`mac_tile`'s `corr`), from the weight sums stored in the
+//! packed blocks. Inputs whose channel count is not a multiple of 4 (the stem: 2 features)
+//! are copied, zero-padded to the next multiple of 4, into a small stack buffer per
+//! microtile; the packed weights of the padding channels are zero.
+//!
+//! Must not: allocate, panic, or run on shapes it does not cover: [`run`] returns `false`
+//! (and does nothing) for `C_in > MAX_CIN`, an unaligned `C_in` above [`MAX_PADDED_CIN`] or
+//! `C_out == 1`, and the caller falls back to the portable loops. Stack: about 18 KB (the
+//! tile buffer and `mac_tile`'s row buffer).
+
+use trav_kernels_simd::{MAX_CIN, MR, NB_MAX, NR, Tile, mac_tile};
+
+use super::ConvDims;
+use super::conv::{CONV_NR, block_sums, packed_block_len};
+
+/// Output voxels per tile.
+pub const TILE_ROWS: usize = 64;
+
+/// Largest channel count that is not a multiple of 4 the driver pads (per microtile copy).
+pub const MAX_PADDED_CIN: usize = 64;
+
+const _: () = assert!(NR == CONV_NR);
+
+/// Runs the convolution `d` over `input` with the packed weights, `index(o, j)` giving the
+/// input row of output `o` through offset `j` (`None`: absent), `epi(o, cb, acc)` storing
+/// one panel of finished accumulators. Returns `false`, having done nothing, when the shape
+/// is not covered or `packed` is too short (checked before any work; the later `false`
+/// returns guard bounds those checks already imply).
+pub fn run<I, E>(d: &ConvDims, packed: &[i8], off: i32, input: &[i8], index: I, mut epi: E) -> bool
+where
+    I: Fn(usize, usize) -> Option<usize>,
+    E: FnMut(usize, usize, &[i32; CONV_NR]),
+{
+    let (k, c_in) = (d.k, d.c_in);
+    let c_pad = c_in.next_multiple_of(4);
+    let padded = c_pad != c_in;
+    if !trav_kernels_simd::VNNI
+        || c_in == 0
+        || c_pad > MAX_CIN
+        || (padded && c_in > MAX_PADDED_CIN)
+        || k == 0
+        || d.c_out < 2
+    {
+        return false;
+    }
+    let blen = packed_block_len(c_in);
+    let Some(per_cb) = k.checked_mul(blen) else {
+        return false;
+    };
+    let n_cb = d.c_out.div_ceil(CONV_NR);
+    if n_cb.checked_mul(per_cb).is_none_or(|n| n > packed.len()) {
+        return false;
+    }
+    let scale = off.wrapping_sub(128);
+    let zero_row = [0i8; MAX_CIN];
+    let mut acc = [0i32; (TILE_ROWS + 1) * NB_MAX * NR];
+    let mut corr = [0i32; NB_MAX * NR];
+    let mut pad = [[0i8; MAX_PADDED_CIN]; MR];
+    let row_of = |i: usize| {
+        let s = i.saturating_mul(c_in);
+        input.get(s..s.saturating_add(c_in))
+    };
+
+    let mut o0 = 0;
+    while o0 < d.n_out {
+        let o1 = d.n_out.min(o0 + TILE_ROWS);
+        let rows_here = o1 - o0;
+        let mut pb = 0;
+        while pb < n_cb {
+            let nb = (n_cb - pb).min(NB_MAX);
+            let width = nb * NR;
+            let Some(wblock) = packed.get(pb * per_cb..) else {
+                return false;
+            };
+            acc.iter_mut()
+                .take((rows_here + 1) * width)
+                .for_each(|a| *a = 0);
+            let scratch = rows_here * width;
+            for j in 0..k {
+                for (p, dst) in corr.chunks_exact_mut(NR).take(nb).enumerate() {
+                    let sums = wblock
+                        .get(p * per_cb + j * blen..p * per_cb + (j + 1) * blen)
+                        .map_or([0; CONV_NR], block_sums);
+                    for (c, s) in dst.iter_mut().zip(sums) {
+                        *c = scale.wrapping_mul(s);
+                    }
+                }
+                let Some(weights) = wblock.get(j * blen..) else {
+                    return false;
+                };
+                let mut found = [0usize; MR];
+                let mut at = [scratch; MR];
+                let mut m = 0;
+                let mut o = o0;
+                while o <= o1 {
+                    let hit = if o < o1 { index(o, j) } else { None };
+                    if let (Some(i), Some(f), Some(a)) = (hit, found.get_mut(m), at.get_mut(m)) {
+                        *f = i;
+                        *a = (o - o0) * width;
+                        m += 1;
+                    }
+                    // Flush a full microtile, or the partial last one.
+                    if m == MR || (o == o1 && m > 0) {
+                        let mut rows: [&[i8]; MR] = [&zero_row; MR];
+                        if padded {
+                            for ((dr, pr), &i) in
+                                rows.iter_mut().zip(pad.iter_mut()).zip(&found).take(m)
+                            {
+                                if let (Some(src), Some(dst)) = (row_of(i), pr.get_mut(..c_in)) {
+                                    dst.copy_from_slice(src);
+                                }
+                                *dr = pr;
+                            }
+                        } else {
+                            for (dr, &i) in rows.iter_mut().zip(&found).take(m) {
+                                *dr = row_of(i).unwrap_or(&zero_row);
+                            }
+                        }
+                        let t = Tile {
+                            rows,
+                            c_in: c_pad,
+                            weights,
+                            panel_stride: per_cb,
+                            nb,
+                            corr: corr.get(..width).unwrap_or(&[]),
+                        };
+                        if !mac_tile(&mut acc, &at, &t) {
+                            return false;
+                        }
+                        m = 0;
+                        at = [scratch; MR];
+                    }
+                    o += 1;
+                }
+            }
+            for (r, o) in (o0..o1).enumerate() {
+                for p in 0..nb {
+                    let mut a = [0i32; CONV_NR];
+                    if let Some(src) = acc.get(r * width + p * NR..r * width + (p + 1) * NR) {
+                        a.copy_from_slice(src);
+                    }
+                    epi(o, pb + p, &a);
+                }
+            }
+            pb += nb;
+        }
+        o0 = o1;
+    }
+    true
+}

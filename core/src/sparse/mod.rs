@@ -235,11 +235,37 @@ pub fn submanifold<'b>(
     let n_out = level.len();
     let dst = take_nbr(nbr, n_out, k)?;
     let s = level.stride;
-    for (row, &c) in dst.chunks_exact_mut(k as usize).zip(level.coords) {
-        for (j, e) in (0..k).zip(row.iter_mut()) {
-            *e = level
-                .index_of(offset(c, kernel_offset(j, n, s)))
-                .unwrap_or(NONE);
+    // The map is symmetric: if `c + d` is voxel `i`, then `c_i - d` is `c`, and offset `-d`
+    // has index `k - 1 - j` (x fastest, centred). So only the first half of the offsets is
+    // looked up, each hit filling both entries; the centre is the voxel itself. Offsets are
+    // stepped in nested loops (no division per entry).
+    dst.fill(NONE);
+    let (ku, half) = (k as usize, (k / 2) as usize);
+    let centre = (size / 2) as i32;
+    for (o, &c) in level.coords.iter().enumerate() {
+        let o32 = o as u32;
+        if let Some(e) = dst.get_mut(o * ku + half) {
+            *e = o32;
+        }
+        let mut j = 0usize;
+        'half: for iz in 0..i32::from(size) {
+            for iy in 0..i32::from(size) {
+                for ix in 0..i32::from(size) {
+                    if j >= half {
+                        break 'half;
+                    }
+                    let d = [(ix - centre) * s, (iy - centre) * s, (iz - centre) * s];
+                    if let Some(i) = level.index_of(offset(c, d)) {
+                        if let Some(e) = dst.get_mut(o * ku + j) {
+                            *e = i;
+                        }
+                        if let Some(e) = dst.get_mut(i as usize * ku + (ku - 1 - j)) {
+                            *e = o32;
+                        }
+                    }
+                    j += 1;
+                }
+            }
         }
     }
     let dst: &'b [u32] = dst;
@@ -391,6 +417,40 @@ mod tests {
             submanifold(&l, 5, &mut nbr),
             Err(Error::BufferTooSmall { .. })
         ));
+    }
+
+    proptest::proptest! {
+        /// The half-lookup symmetric fill equals the definition: entry j of output o is the
+        /// voxel at c_o + offset(j), for every odd size and several strides.
+        #[test]
+        fn submanifold_equals_direct_lookup(
+            pts in proptest::collection::vec((-6i32..6, -6i32..6, -3i32..3), 1..80),
+            size in proptest::prelude::prop_oneof![
+                proptest::prelude::Just(1u8),
+                proptest::prelude::Just(3u8),
+                proptest::prelude::Just(5u8),
+            ],
+            log2 in 0u32..3,
+        ) {
+            let s = 1i32 << log2;
+            let mut coords: Vec<VoxelCoord> =
+                pts.iter().map(|&(x, y, z)| c(x * s, y * s, z * s)).collect();
+            coords.sort_by_key(|v| (v.x, v.y, v.z));
+            coords.dedup();
+            let mut slots = vec![Slot::EMPTY; slots_for(coords.len() as u32)];
+            let l = Level::new(&coords, s, &mut slots).unwrap();
+            let k = usize::from(size).pow(3);
+            let mut nbr = vec![7u32; coords.len() * k];
+            let m = submanifold(&l, size, &mut nbr).unwrap();
+            for (o, &co) in coords.iter().enumerate() {
+                for j in 0..k {
+                    let want = l
+                        .index_of(offset(co, kernel_offset(j as u32, u32::from(size), s)))
+                        .unwrap_or(NONE);
+                    proptest::prop_assert_eq!(m.nbr[o * k + j], want, "o {} j {}", o, j);
+                }
+            }
+        }
     }
 
     #[test]

@@ -21,6 +21,8 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 #![deny(clippy::indexing_slicing)]
 
+pub mod requant;
+
 /// Output channels per panel (one 512-bit vector of `i32`).
 pub const NR: usize = 16;
 

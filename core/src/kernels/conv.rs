@@ -302,9 +302,11 @@ pub fn sparse_conv_s8(
             let idx = *nbr.get(o * k + j)?;
             (idx != NONE).then_some(idx as usize)
         };
-        let epi = |o, cb, acc: &[i32; CONV_NR]| store_s8(p, q, c_out, bias, output, o, cb, acc);
-        if super::tiled::run(d, packed, p.input_offset, input, index, epi) {
-            return Ok(());
+        if let Some(e) = super::tiled::S8Epilogue::new(p, q, bias, c_out) {
+            let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
+            if super::tiled::run(d, packed, p.input_offset, input, index, epi) {
+                return Ok(());
+            }
         }
     }
     let rows = |o: usize, j: usize| {
@@ -355,9 +357,11 @@ pub fn conv1x1_s8(
     let (c_in, c_out) = (d.c_in, d.c_out);
     #[cfg(feature = "simd")]
     {
-        let epi = |o, cb, acc: &[i32; CONV_NR]| store_s8(p, q, c_out, bias, output, o, cb, acc);
-        if super::tiled::run(d, packed, p.input_offset, input, |o, _| Some(o), epi) {
-            return Ok(());
+        if let Some(e) = super::tiled::S8Epilogue::new(p, q, bias, c_out) {
+            let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
+            if super::tiled::run(d, packed, p.input_offset, input, |o, _| Some(o), epi) {
+                return Ok(());
+            }
         }
     }
     let rows = |o: usize, _j: usize| input.get(o * c_in..o * c_in + c_in);

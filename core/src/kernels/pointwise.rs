@@ -100,6 +100,40 @@ impl AddParams {
 /// ```
 pub fn add_s8(p: &AddParams, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<(), Error> {
     p.validate(a.len(), b.len(), output.len())?;
+    // AVX-512 builds: 16 elements per step, bit-exact with the scalar loop below (which
+    // then only sees the tail).
+    #[cfg(feature = "simd")]
+    let (output, a, b) = {
+        let q = trav_kernels_simd::requant::AddQuant {
+            a_offset: p.a_offset,
+            b_offset: p.b_offset,
+            left_shift: u32::from(p.left_shift),
+            a_requant: (p.a_requant.multiplier, p.a_requant.shift),
+            b_requant: (p.b_requant.multiplier, p.b_requant.shift),
+            out_requant: (p.out_requant.multiplier, p.out_requant.shift),
+            output_offset: p.output_offset,
+            act_min: p.act_min,
+            act_max: p.act_max,
+        };
+        // Equal lengths first, so the three remainders are the same tail.
+        let n = a.len().min(b.len()).min(output.len());
+        let (Some(output), Some(a), Some(b)) = (output.get_mut(..n), a.get(..n), b.get(..n)) else {
+            return Err(Error::ShapeMismatch);
+        };
+        let mut ys = output.chunks_exact_mut(16);
+        let mut x1s = a.chunks_exact(16);
+        let mut x2s = b.chunks_exact(16);
+        for ((y, x1), x2) in ys.by_ref().zip(x1s.by_ref()).zip(x2s.by_ref()) {
+            if let (Ok(y), Ok(x1), Ok(x2)) = (
+                <&mut [i8; 16]>::try_from(y),
+                <&[i8; 16]>::try_from(x1),
+                <&[i8; 16]>::try_from(x2),
+            ) {
+                *y = trav_kernels_simd::requant::add16(x1, x2, &q);
+            }
+        }
+        (ys.into_remainder(), x1s.remainder(), x2s.remainder())
+    };
     for ((y, &x1), &x2) in output.iter_mut().zip(a).zip(b) {
         let u = (i32::from(x1) + p.a_offset) << p.left_shift;
         let v = (i32::from(x2) + p.b_offset) << p.left_shift;

@@ -906,3 +906,28 @@ fn random_conv_cases_are_mostly_unsaturated() {
     }
     assert!(inside * 2 > total, "{inside} of {total} unsaturated");
 }
+
+#[cfg(feature = "simd")]
+proptest! {
+    /// The 16-lane requantisation of `trav-kernels-simd` (vector on AVX-512 builds) equals
+    /// `quant::requant_clamp` lane by lane, extremes included.
+    #[test]
+    fn simd_requant_clamp16_equals_quant(
+        acc in proptest::array::uniform16(prop_oneof![Just(i32::MIN), Just(i32::MAX), any::<i32>()]),
+        bias in proptest::array::uniform16(any::<i32>()),
+        mult in proptest::array::uniform16(prop_oneof![Just(i32::MIN), Just(i32::MAX), Just(0), any::<i32>()]),
+        shift in proptest::array::uniform16(-40i8..40),
+        offset in -300i32..300,
+        lo in any::<i8>(),
+        hi in any::<i8>(),
+    ) {
+        use trav_kernels_simd::requant::{Requant16, requant_clamp16};
+        let q = Requant16 { multiplier: mult, shift };
+        let got = requant_clamp16(&acc, &bias, &q, offset, lo, hi);
+        for c in 0..16 {
+            let r = Requant { multiplier: mult[c], shift: shift[c] };
+            let want = crate::quant::requant_clamp(acc[c].wrapping_add(bias[c]), r, offset, lo, hi);
+            prop_assert_eq!(got[c], want, "lane {}", c);
+        }
+    }
+}

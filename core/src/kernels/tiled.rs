@@ -18,10 +18,11 @@
 //! `C_out == 1`, and the caller falls back to the portable loops. Stack: about 18 KB (the
 //! tile buffer and `mac_tile`'s row buffer).
 
+use trav_kernels_simd::requant::{Requant16, requant_clamp16};
 use trav_kernels_simd::{MAX_CIN, MR, NB_MAX, NR, Tile, mac_tile};
 
-use super::ConvDims;
 use super::conv::{CONV_NR, block_sums, packed_block_len};
+use super::{ConvDims, ConvParams, PerChannelQuant};
 
 /// Output voxels per tile.
 pub const TILE_ROWS: usize = 64;
@@ -157,4 +158,78 @@ where
         o0 = o1;
     }
     true
+}
+
+/// Most output channels the vector epilogue holds per-panel parameters for.
+pub const MAX_EPILOGUE_COUT: usize = 512;
+
+const EPI_PANELS: usize = MAX_EPILOGUE_COUT / CONV_NR;
+
+/// The requantising `i8` epilogue with its per-channel parameters regrouped per panel
+/// (`Requant16` and a zero-padded bias per 16 channels), for
+/// [`trav_kernels_simd::requant::requant_clamp16`].
+pub struct S8Epilogue {
+    quant: [Requant16; EPI_PANELS],
+    bias: [[i32; CONV_NR]; EPI_PANELS],
+    c_out: usize,
+    offset: i32,
+    lo: i8,
+    hi: i8,
+}
+
+impl S8Epilogue {
+    /// The parameters of a validated convolution, or `None` above
+    /// [`MAX_EPILOGUE_COUT`] channels or for short `bias` / `q` (then the scalar epilogue
+    /// runs).
+    pub fn new(
+        p: &ConvParams,
+        q: &PerChannelQuant<'_>,
+        bias: &[i32],
+        c_out: usize,
+    ) -> Option<Self> {
+        if c_out > MAX_EPILOGUE_COUT || bias.len() < c_out || q.requant.len() < c_out {
+            return None;
+        }
+        let mut e = Self {
+            quant: [Requant16::default(); EPI_PANELS],
+            bias: [[0; CONV_NR]; EPI_PANELS],
+            c_out,
+            offset: p.output_offset,
+            lo: p.act_min,
+            hi: p.act_max,
+        };
+        for (co, (&b, r)) in bias.iter().zip(q.requant).take(c_out).enumerate() {
+            let (pi, lane) = (co / CONV_NR, co % CONV_NR);
+            if let (Some(qp), Some(bp)) = (e.quant.get_mut(pi), e.bias.get_mut(pi)) {
+                if let (Some(m), Some(s), Some(bl)) = (
+                    qp.multiplier.get_mut(lane),
+                    qp.shift.get_mut(lane),
+                    bp.get_mut(lane),
+                ) {
+                    *m = r.multiplier;
+                    *s = r.shift;
+                    *bl = b;
+                }
+            }
+        }
+        Some(e)
+    }
+
+    /// Stores panel `cb` of output row `o` (the channels that exist).
+    #[inline(always)]
+    pub fn store(&self, output: &mut [i8], o: usize, cb: usize, acc: &[i32; CONV_NR]) {
+        let (Some(q), Some(b)) = (self.quant.get(cb), self.bias.get(cb)) else {
+            return;
+        };
+        let v = requant_clamp16(acc, b, q, self.offset, self.lo, self.hi);
+        let co0 = cb * CONV_NR;
+        let co1 = self.c_out.min(co0 + CONV_NR);
+        let base = o * self.c_out;
+        if let (Some(dst), Some(src)) = (
+            output.get_mut(base + co0..base + co1),
+            v.get(..co1.saturating_sub(co0)),
+        ) {
+            dst.copy_from_slice(src);
+        }
+    }
 }

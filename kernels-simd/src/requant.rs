@@ -1,0 +1,397 @@
+//! Sixteen-lane requantisation: the `arm_nn_requantize` rounding of `trav_core::quant`
+//! (saturating left shift, saturating rounding doubling high multiply with ties towards
+//! +inf, rounding right shift with ties away from zero), then an offset, a clamp and `i8`.
+//!
+//! [`requant_clamp16`] is the convolution epilogue for one panel of [`NR`] channels,
+//! [`add16`] the residual add. On AVX-512 builds each is a straight-line vector sequence
+//! (no per-lane branch); otherwise, and as the oracle of the vector path's tests, a scalar
+//! loop computes the same bits. `trav-core`'s tests check both against `trav_core::quant`.
+//!
+//! Must not: allocate, panic, or read/write outside its arguments.
+
+use crate::NR;
+
+/// Per-channel scales of one panel: `multiplier` (Q31) and `shift` (positive: left), shifts
+/// clamped into `-31..=30` as `trav_core::quant::requantize` does.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Requant16 {
+    /// Q31 multipliers.
+    pub multiplier: [i32; NR],
+    /// Power-of-two exponents.
+    pub shift: [i8; NR],
+}
+
+/// Per-tensor parameters of the residual add (`trav_core::kernels::AddParams`, flattened).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct AddQuant {
+    /// Added to `a`.
+    pub a_offset: i32,
+    /// Added to `b`.
+    pub b_offset: i32,
+    /// Left shift of both inputs (0..=20).
+    pub left_shift: u32,
+    /// `a`'s scale: (multiplier, shift).
+    pub a_requant: (i32, i8),
+    /// `b`'s scale.
+    pub b_requant: (i32, i8),
+    /// The sum's scale.
+    pub out_requant: (i32, i8),
+    /// Output zero point.
+    pub output_offset: i32,
+    /// Lower clamp.
+    pub act_min: i8,
+    /// Upper clamp.
+    pub act_max: i8,
+}
+
+/// `clamp(requantize(acc[c] + bias[c], q_c) + offset, lo, hi)` per lane (wrapping add of
+/// the bias, saturating add of the offset), as `trav_core::quant::requant_clamp`.
+#[inline(always)]
+pub fn requant_clamp16(
+    acc: &[i32; NR],
+    bias: &[i32; NR],
+    q: &Requant16,
+    offset: i32,
+    lo: i8,
+    hi: i8,
+) -> [i8; NR] {
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx512f",
+        target_feature = "avx512bw",
+        target_feature = "avx512vnni"
+    ))]
+    {
+        x86::requant_clamp16(acc, bias, q, offset, lo, hi)
+    }
+    #[cfg(not(all(
+        target_arch = "x86_64",
+        target_feature = "avx512f",
+        target_feature = "avx512bw",
+        target_feature = "avx512vnni"
+    )))]
+    {
+        requant_clamp16_portable(acc, bias, q, offset, lo, hi)
+    }
+}
+
+/// The portable definition of [`requant_clamp16`].
+pub fn requant_clamp16_portable(
+    acc: &[i32; NR],
+    bias: &[i32; NR],
+    q: &Requant16,
+    offset: i32,
+    lo: i8,
+    hi: i8,
+) -> [i8; NR] {
+    let mut out = [0i8; NR];
+    let lanes = acc.iter().zip(bias).zip(q.multiplier.iter().zip(&q.shift));
+    for (o, ((&a, &b), (&m, &s))) in out.iter_mut().zip(lanes) {
+        let y = scalar::requantize(a.wrapping_add(b), m, s);
+        *o = scalar::clamp(y.saturating_add(offset), lo, hi);
+    }
+    out
+}
+
+/// The residual add of 16 elements: `clamp(requantize(requantize((a + a_off) << ls, qa) +
+/// requantize((b + b_off) << ls, qb), q_out) + output_offset, act_min, act_max)`, saturating
+/// adds, as `trav_core::kernels::add_s8` (whose validation keeps the offsets in -256..=256
+/// and the shift at most 20, so the shifted inputs fit `i32`).
+#[inline(always)]
+pub fn add16(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
+    #[cfg(all(
+        target_arch = "x86_64",
+        target_feature = "avx512f",
+        target_feature = "avx512bw",
+        target_feature = "avx512vnni"
+    ))]
+    {
+        x86::add16(a, b, p)
+    }
+    #[cfg(not(all(
+        target_arch = "x86_64",
+        target_feature = "avx512f",
+        target_feature = "avx512bw",
+        target_feature = "avx512vnni"
+    )))]
+    {
+        add16_portable(a, b, p)
+    }
+}
+
+/// The portable definition of [`add16`].
+pub fn add16_portable(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
+    let ls = p.left_shift.min(20);
+    let mut out = [0i8; NR];
+    for (o, (&x1, &x2)) in out.iter_mut().zip(a.iter().zip(b)) {
+        let u = (i32::from(x1) + p.a_offset) << ls;
+        let v = (i32::from(x2) + p.b_offset) << ls;
+        let s = scalar::requantize(u, p.a_requant.0, p.a_requant.1)
+            .saturating_add(scalar::requantize(v, p.b_requant.0, p.b_requant.1));
+        let y = scalar::requantize(s, p.out_requant.0, p.out_requant.1);
+        *o = scalar::clamp(y.saturating_add(p.output_offset), p.act_min, p.act_max);
+    }
+    out
+}
+
+/// Scalar primitives (the definitions the vector code reproduces).
+mod scalar {
+    pub(super) fn srdhm(a: i32, b: i32) -> i32 {
+        if a == i32::MIN && b == i32::MIN {
+            return i32::MAX;
+        }
+        let ab = i64::from(a) * i64::from(b);
+        let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
+        ((ab + nudge) / (1i64 << 31)) as i32
+    }
+
+    pub(super) fn rounding_divide_by_pot(x: i32, e: u32) -> i32 {
+        let e = e.min(31);
+        let x = i64::from(x);
+        let mask: i64 = (1i64 << e) - 1;
+        let remainder = x & mask;
+        let threshold = (mask >> 1) + i64::from(x < 0);
+        ((x >> e) + i64::from(remainder > threshold)) as i32
+    }
+
+    pub(super) fn requantize(x: i32, multiplier: i32, shift: i8) -> i32 {
+        let shift = shift.clamp(-31, 30);
+        let left = shift.max(0) as u32;
+        let right = (-i32::from(shift)).max(0) as u32;
+        let y = (i64::from(x) << left).clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+        rounding_divide_by_pot(srdhm(y, multiplier), right)
+    }
+
+    pub(super) fn clamp(x: i32, lo: i8, hi: i8) -> i8 {
+        let v = x.max(i32::from(lo)).min(i32::from(hi));
+        v.clamp(i32::from(i8::MIN), i32::from(i8::MAX)) as i8
+    }
+}
+
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx512f",
+    target_feature = "avx512bw",
+    target_feature = "avx512vnni"
+))]
+#[allow(unsafe_code)]
+mod x86 {
+    use super::{AddQuant, NR, Requant16};
+    use core::arch::x86_64::*;
+
+    /// `a + b` per lane, saturating (AVX-512 has no 32-bit saturating add).
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn adds_epi32(a: __m512i, b: __m512i) -> __m512i {
+        let s = _mm512_add_epi32(a, b);
+        // Overflow iff a and b share a sign that s does not have.
+        let ovf = _mm512_movepi32_mask_f(_mm512_and_si512(
+            _mm512_xor_si512(a, s),
+            _mm512_xor_si512(b, s),
+        ));
+        let neg = _mm512_cmplt_epi32_mask(a, _mm512_setzero_si512());
+        let sat = _mm512_mask_blend_epi32(
+            neg,
+            _mm512_set1_epi32(i32::MAX),
+            _mm512_set1_epi32(i32::MIN),
+        );
+        _mm512_mask_blend_epi32(ovf, s, sat)
+    }
+
+    /// Sign bits of 16 `i32` lanes as a mask (`vpmovd2m` needs avx512dq; this is f-only).
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn _mm512_movepi32_mask_f(x: __m512i) -> __mmask16 {
+        _mm512_cmplt_epi32_mask(x, _mm512_setzero_si512())
+    }
+
+    /// `round(p / 2^31)` of 64-bit products with the gemmlowp nudge, truncating division.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn high_half(p: __m512i) -> __m512i {
+        let nonneg = _mm512_cmpge_epi64_mask(p, _mm512_setzero_si512());
+        let nudge = _mm512_mask_blend_epi64(
+            nonneg,
+            _mm512_set1_epi64(1 - (1i64 << 30)),
+            _mm512_set1_epi64(1i64 << 30),
+        );
+        let n = _mm512_add_epi64(p, nudge);
+        // Truncation towards zero: add 2^31 - 1 to negative numerators before the shift.
+        let adj = _mm512_and_si512(_mm512_srai_epi64::<63>(n), _mm512_set1_epi64(0x7fff_ffff));
+        _mm512_srai_epi64::<31>(_mm512_add_epi64(n, adj))
+    }
+
+    /// `requantize` of 16 lanes with per-lane multiplier and (unclamped) shift.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn requantize(x: __m512i, mult: __m512i, shift: __m512i) -> __m512i {
+        let zero = _mm512_setzero_si512();
+        let shift = _mm512_min_epi32(
+            _mm512_max_epi32(shift, _mm512_set1_epi32(-31)),
+            _mm512_set1_epi32(30),
+        );
+        let left = _mm512_max_epi32(shift, zero);
+        let right = _mm512_max_epi32(_mm512_sub_epi32(zero, shift), zero);
+        // Saturating x << left: overflow iff shifting back does not give x.
+        let y = _mm512_sllv_epi32(x, left);
+        let ovf = _mm512_cmpneq_epi32_mask(_mm512_srav_epi32(y, left), x);
+        let neg = _mm512_cmplt_epi32_mask(x, zero);
+        let sat = _mm512_mask_blend_epi32(
+            neg,
+            _mm512_set1_epi32(i32::MAX),
+            _mm512_set1_epi32(i32::MIN),
+        );
+        let y = _mm512_mask_blend_epi32(ovf, y, sat);
+        // Doubling high multiply: even lanes, then odd lanes moved down.
+        let q_even = high_half(_mm512_mul_epi32(y, mult));
+        let q_odd = high_half(_mm512_mul_epi32(
+            _mm512_srli_epi64::<32>(y),
+            _mm512_srli_epi64::<32>(mult),
+        ));
+        let s = _mm512_mask_blend_epi32(0xAAAA, q_even, _mm512_slli_epi64::<32>(q_odd));
+        let both_min = _mm512_cmpeq_epi32_mask(y, _mm512_set1_epi32(i32::MIN))
+            & _mm512_cmpeq_epi32_mask(mult, _mm512_set1_epi32(i32::MIN));
+        let s = _mm512_mask_blend_epi32(both_min, s, _mm512_set1_epi32(i32::MAX));
+        // Rounding divide by 2^right, ties away from zero.
+        let one = _mm512_set1_epi32(1);
+        let mask = _mm512_sub_epi32(_mm512_sllv_epi32(one, right), one);
+        let rem = _mm512_and_si512(s, mask);
+        let half = _mm512_srli_epi32::<1>(mask);
+        let thr = _mm512_mask_add_epi32(half, _mm512_cmplt_epi32_mask(s, zero), half, one);
+        let res = _mm512_srav_epi32(s, right);
+        _mm512_mask_add_epi32(res, _mm512_cmpgt_epi32_mask(rem, thr), res, one)
+    }
+
+    /// `clamp(v, lo, hi)` then `i8` (saturating pack).
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn clamp_pack(v: __m512i, lo: i8, hi: i8) -> [i8; NR] {
+        let v = _mm512_min_epi32(
+            _mm512_max_epi32(v, _mm512_set1_epi32(i32::from(lo))),
+            _mm512_set1_epi32(i32::from(hi)),
+        );
+        let packed = _mm512_cvtsepi32_epi8(v);
+        let mut out = [0i8; NR];
+        // SAFETY: `out` is 16 writable bytes; `packed` is one 128-bit vector; unaligned store.
+        unsafe { _mm_storeu_si128(out.as_mut_ptr().cast(), packed) };
+        out
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn load_i32(x: &[i32; NR]) -> __m512i {
+        // SAFETY: 16 i32 = 64 readable bytes; unaligned load.
+        unsafe { _mm512_loadu_si512(x.as_ptr().cast()) }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    fn load_i8_widened(x: &[i8; NR]) -> __m512i {
+        // SAFETY: 16 i8 = 16 readable bytes; unaligned load.
+        let v = unsafe { _mm_loadu_si128(x.as_ptr().cast()) };
+        _mm512_cvtepi8_epi32(v)
+    }
+
+    #[inline(always)]
+    pub(super) fn requant_clamp16(
+        acc: &[i32; NR],
+        bias: &[i32; NR],
+        q: &Requant16,
+        offset: i32,
+        lo: i8,
+        hi: i8,
+    ) -> [i8; NR] {
+        // SAFETY: the module is compiled only when avx512f (with bw and vnni) is enabled
+        // for the whole build.
+        unsafe {
+            let x = _mm512_add_epi32(load_i32(acc), load_i32(bias));
+            let y = requantize(x, load_i32(&q.multiplier), load_i8_widened(&q.shift));
+            clamp_pack(adds_epi32(y, _mm512_set1_epi32(offset)), lo, hi)
+        }
+    }
+
+    #[inline(always)]
+    pub(super) fn add16(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
+        // SAFETY: as in `requant_clamp16`.
+        unsafe {
+            let ls = _mm512_set1_epi32(p.left_shift.min(20) as i32);
+            let u = _mm512_sllv_epi32(
+                _mm512_add_epi32(load_i8_widened(a), _mm512_set1_epi32(p.a_offset)),
+                ls,
+            );
+            let v = _mm512_sllv_epi32(
+                _mm512_add_epi32(load_i8_widened(b), _mm512_set1_epi32(p.b_offset)),
+                ls,
+            );
+            let q = |(m, s): (i32, i8)| (_mm512_set1_epi32(m), _mm512_set1_epi32(i32::from(s)));
+            let (am, ash) = q(p.a_requant);
+            let (bm, bsh) = q(p.b_requant);
+            let (om, osh) = q(p.out_requant);
+            let s = adds_epi32(requantize(u, am, ash), requantize(v, bm, bsh));
+            let y = requantize(s, om, osh);
+            clamp_pack(
+                adds_epi32(y, _mm512_set1_epi32(p.output_offset)),
+                p.act_min,
+                p.act_max,
+            )
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+        fn i32(&mut self) -> i32 {
+            // extremes often
+            match self.next() % 8 {
+                0 => i32::MIN,
+                1 => i32::MAX,
+                2 => (self.next() as i32) >> (self.next() % 31),
+                _ => self.next() as i32,
+            }
+        }
+    }
+
+    #[test]
+    fn vector_requant_matches_portable() {
+        let mut r = Rng(0x9e37_79b9_7f4a_7c15);
+        for _ in 0..20_000 {
+            let acc: [i32; NR] = core::array::from_fn(|_| r.i32());
+            let bias: [i32; NR] = core::array::from_fn(|_| r.i32() >> (r.next() % 32));
+            let q = Requant16 {
+                multiplier: core::array::from_fn(|_| r.i32()),
+                shift: core::array::from_fn(|_| (r.next() % 70) as i8 - 35),
+            };
+            let off = (r.next() % 600) as i32 - 300;
+            let (lo, hi) = ((r.next() % 256) as i8, (r.next() % 256) as i8);
+            assert_eq!(
+                requant_clamp16(&acc, &bias, &q, off, lo, hi),
+                requant_clamp16_portable(&acc, &bias, &q, off, lo, hi)
+            );
+            let a: [i8; NR] = core::array::from_fn(|_| r.next() as i8);
+            let b: [i8; NR] = core::array::from_fn(|_| r.next() as i8);
+            let sh = |r: &mut Rng| (r.next() % 70) as i8 - 35;
+            let p = AddQuant {
+                a_offset: (r.next() % 513) as i32 - 256,
+                b_offset: (r.next() % 513) as i32 - 256,
+                left_shift: (r.next() % 21) as u32,
+                a_requant: (r.i32(), sh(&mut r)),
+                b_requant: (r.i32(), sh(&mut r)),
+                out_requant: (r.i32(), sh(&mut r)),
+                output_offset: off,
+                act_min: lo,
+                act_max: hi,
+            };
+            assert_eq!(add16(&a, &b, &p), add16_portable(&a, &b, &p));
+        }
+    }
+}

@@ -71,7 +71,38 @@ where
         let s = i.saturating_mul(c_in);
         input.get(s..s.saturating_add(c_in))
     };
-
+    // One `mac_tile` over the first `m` found rows (unaligned inputs copied into `pad`); the
+    // other rows are the zero row (their targets are the scratch row).
+    let mut flush = |acc: &mut [i32],
+                     found: &[usize; MR],
+                     at: &[usize; MR],
+                     m: usize,
+                     weights: &[i8],
+                     nb: usize,
+                     corr: &[i32]| {
+        let mut rows: [&[i8]; MR] = [&zero_row; MR];
+        if padded {
+            for ((dr, pr), &i) in rows.iter_mut().zip(pad.iter_mut()).zip(found).take(m) {
+                if let (Some(src), Some(dst)) = (row_of(i), pr.get_mut(..c_in)) {
+                    dst.copy_from_slice(src);
+                }
+                *dr = pr;
+            }
+        } else {
+            for (dr, &i) in rows.iter_mut().zip(found).take(m) {
+                *dr = row_of(i).unwrap_or(&zero_row);
+            }
+        }
+        let t = Tile {
+            rows,
+            c_in: c_pad,
+            weights,
+            panel_stride: per_cb,
+            nb,
+            corr: corr.get(..nb * NR).unwrap_or(&[]),
+        };
+        mac_tile(acc, at, &t)
+    };
     let mut o0 = 0;
     while o0 < d.n_out {
         let o1 = d.n_out.min(o0 + TILE_ROWS);
@@ -83,9 +114,9 @@ where
             let Some(wblock) = packed.get(pb * per_cb..) else {
                 return false;
             };
-            acc.iter_mut()
-                .take((rows_here + 1) * width)
-                .for_each(|a| *a = 0);
+            if let Some(used) = acc.get_mut(..(rows_here + 1) * width) {
+                used.fill(0);
+            }
             let scratch = rows_here * width;
             for j in 0..k {
                 for (p, dst) in corr.chunks_exact_mut(NR).take(nb).enumerate() {
@@ -99,49 +130,33 @@ where
                 let Some(weights) = wblock.get(j * blen..) else {
                     return false;
                 };
+                // Branch-free gather: every output writes its candidate into slot m and m
+                // advances only when the neighbour exists (presence is data-dependent, so
+                // a branch per entry mispredicts about half the time).
                 let mut found = [0usize; MR];
                 let mut at = [scratch; MR];
                 let mut m = 0;
-                let mut o = o0;
-                while o <= o1 {
-                    let hit = if o < o1 { index(o, j) } else { None };
-                    if let (Some(i), Some(f), Some(a)) = (hit, found.get_mut(m), at.get_mut(m)) {
-                        *f = i;
+                for o in o0..o1 {
+                    let hit = index(o, j);
+                    if let (Some(f), Some(a)) = (found.get_mut(m), at.get_mut(m)) {
+                        *f = hit.unwrap_or(0);
                         *a = (o - o0) * width;
-                        m += 1;
                     }
-                    // Flush a full microtile, or the partial last one.
-                    if m == MR || (o == o1 && m > 0) {
-                        let mut rows: [&[i8]; MR] = [&zero_row; MR];
-                        if padded {
-                            for ((dr, pr), &i) in
-                                rows.iter_mut().zip(pad.iter_mut()).zip(&found).take(m)
-                            {
-                                if let (Some(src), Some(dst)) = (row_of(i), pr.get_mut(..c_in)) {
-                                    dst.copy_from_slice(src);
-                                }
-                                *dr = pr;
-                            }
-                        } else {
-                            for (dr, &i) in rows.iter_mut().zip(&found).take(m) {
-                                *dr = row_of(i).unwrap_or(&zero_row);
-                            }
-                        }
-                        let t = Tile {
-                            rows,
-                            c_in: c_pad,
-                            weights,
-                            panel_stride: per_cb,
-                            nb,
-                            corr: corr.get(..width).unwrap_or(&[]),
-                        };
-                        if !mac_tile(&mut acc, &at, &t) {
+                    m += usize::from(hit.is_some());
+                    if m == MR {
+                        if !flush(&mut acc, &found, &at, m, weights, nb, &corr) {
                             return false;
                         }
                         m = 0;
-                        at = [scratch; MR];
                     }
-                    o += 1;
+                }
+                if m > 0 {
+                    for a in at.iter_mut().skip(m) {
+                        *a = scratch;
+                    }
+                    if !flush(&mut acc, &found, &at, m, weights, nb, &corr) {
+                        return false;
+                    }
                 }
             }
             for (r, o) in (o0..o1).enumerate() {

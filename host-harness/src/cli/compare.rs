@@ -91,12 +91,10 @@ pub fn run_int8(
     voxel: f64,
 ) -> Result<Int8Result> {
     let engine = Engine::new(model).map_err(|e| anyhow!("model: {e}"))?;
-    // Voxel count of this scan (the host can afford to size exactly).
-    let (features, _, _) = crate::cli::features::preprocess(points, pre)?;
-    let n0 = voxelize_owned(points, &features, voxel)?
-        .coords
-        .len()
-        .max(1);
+    // Voxel capacity: the distinct voxels of the finite points, an upper bound of what the
+    // engine keeps after the crop (the host can afford to size per scan; counting this way
+    // avoids running the preprocessing twice).
+    let n0 = distinct_voxels(points, voxel).max(1);
     let np = u32::try_from(points.len())?;
     let mut ws = HostWorkspace::new(model.config, Capacity::new(np, u32::try_from(n0)?));
     let mut hp = HostPreprocess::new(PreCapacity::for_points(points.len()));
@@ -119,6 +117,19 @@ pub fn run_int8(
         labels,
         voxels: st.voxels.voxels,
     })
+}
+
+/// Distinct `floor(p / voxel)` cells of the finite points (an upper bound of the level-0
+/// voxels of any crop of them).
+fn distinct_voxels(points: &[Point], voxel: f64) -> usize {
+    let mut cells: Vec<[i64; 3]> = points
+        .iter()
+        .filter(|p| p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
+        .map(|p| [p.x, p.y, p.z].map(|v| (f64::from(v) / voxel).floor() as i64))
+        .collect();
+    cells.sort_unstable();
+    cells.dedup();
+    cells.len()
 }
 
 /// One scan, both engines.

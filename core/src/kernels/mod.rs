@@ -185,11 +185,13 @@ pub(crate) fn validate_conv(
         let n = d.n_out.checked_mul(d.k);
         need("nbr", nbr.len(), n)?;
         let n_in = len_u32(d.n_in);
-        if nbr
+        // `i + 1` wraps NONE to 0 and maps a valid index to 1..=n_in, so one (vectorised)
+        // max finds any index >= n_in; a short-circuiting `any` was 7 % of a forward pass.
+        let worst = nbr
             .iter()
             .take(n.unwrap_or(0))
-            .any(|&i| i != NONE && i >= n_in)
-        {
+            .fold(0u32, |m, &i| m.max(i.wrapping_add(1)));
+        if worst > n_in {
             return Err(Error::InvalidConfig {
                 what: "kernel map: neighbour index >= n_in",
             });

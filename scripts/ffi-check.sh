@@ -64,7 +64,17 @@ if [ "$PANIC_FREE" = 1 ]; then
 else
     # Name the functions that keep a panic reachable: those of the gc'ed binary (linked with
     # the trapping handler) with a relocation to a panic entry point in the library objects.
-    echo "FAIL: a panic is reachable from the C ABI. Functions that call a panic entry point:"
+    echo "FAIL: a panic is reachable from the C ABI."
+    # The precise chain, from the toolchain's lld: which live function references each
+    # panic entry point, up to the C entry point.
+    GCC_LD="$(rustc --print sysroot)/lib/rustlib/$(rustc -vV | sed -n 's/^host: //p')/bin/gcc-ld"
+    if [ -x "$GCC_LD/ld.lld" ]; then
+        echo "Why each panic symbol is live (lld --why-live):"
+        "$CC" -B"$GCC_LD" -fuse-ld=lld "$OUT/check/trav_run.o" "$OUT/check/libtrav_ffi.a" \
+            -Wl,--gc-sections -Wl,--why-live='*panic*' -Wl,--unresolved-symbols=ignore-all \
+            -lm -o "$OUT/check/why_live" 2>&1 | (c++filt 2>/dev/null || cat) | head -n 60 || true
+    fi
+    echo "Functions that call a panic entry point:"
     rm -rf "$OUT/check/objs" && mkdir -p "$OUT/check/objs"
     (cd "$OUT/check/objs" && ar x "$OUT/static/libtrav_ffi.a")
     "$CC" "${CFLAGS[@]}" -no-pie tests/c/trav_features.c "$OUT/static/libtrav_ffi.a" \

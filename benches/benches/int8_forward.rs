@@ -14,6 +14,7 @@ use trav_core::preprocess::config::PreprocessConfig;
 use trav_core::workspace::Capacity;
 use trav_host::cli::compare::HostWorkspace;
 use trav_host::reference::{Geometry, macs, voxelize_owned};
+use trav_host::threads::Threads;
 
 fn bench(c: &mut Criterion) {
     let pts = trav_benches::kitti_points_in_crop().unwrap();
@@ -29,7 +30,6 @@ fn bench(c: &mut Criterion) {
         "int8 forward at {voxel} m: {n0} voxels, {gmacs:.3} GMACs, simd VNNI path: {}",
         trav_core::kernels::SIMD_VNNI
     );
-    let engine = Engine::new(model).unwrap();
     let cap = Capacity::new(
         u32::try_from(pts.len()).unwrap(),
         u32::try_from(n0).unwrap(),
@@ -40,15 +40,24 @@ fn bench(c: &mut Criterion) {
         .sample_size(10)
         .warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_secs(5));
-    group.bench_function(format!("kitti_{voxel}m"), |b| {
-        b.iter(|| {
-            let mut ws = hw.workspace().unwrap();
-            let p = engine
-                .forward_voxels(black_box(&vox.coords), black_box(&vox.features), &mut ws)
-                .unwrap();
-            black_box(p.first().copied())
-        })
-    });
+    // Thread counts side by side in one run (the machine's cores; 1 is the per-core figure).
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for threads in [1, cores]
+        .into_iter()
+        .collect::<std::collections::BTreeSet<_>>()
+    {
+        let exec = Threads::new(threads);
+        let engine = Engine::new(model).unwrap().with_executor(&exec);
+        group.bench_function(format!("kitti_{voxel}m/threads={threads}"), |b| {
+            b.iter(|| {
+                let mut ws = hw.workspace().unwrap();
+                let p = engine
+                    .forward_voxels(black_box(&vox.coords), black_box(&vox.features), &mut ws)
+                    .unwrap();
+                black_box(p.first().copied())
+            })
+        });
+    }
     group.finish();
 }
 

@@ -15,6 +15,7 @@
 
 use crate::Error;
 use crate::Point;
+use crate::exec::{Executor, Serial};
 use crate::model::minkunet::{Parts, forward};
 use crate::model::quantized::QuantizedModel;
 use crate::preprocess::{PreprocessBuffers, PreprocessConfig, PreprocessStats};
@@ -36,10 +37,21 @@ pub struct RunStats {
     pub traversable: u32,
 }
 
-/// The integer engine over one quantised model.
-#[derive(Clone, Copy, Debug)]
+/// The integer engine over one quantised model, running its layers through an
+/// [`Executor`] ([`Serial`] unless [`Engine::with_executor`] says otherwise).
+#[derive(Clone, Copy)]
 pub struct Engine<'m> {
     model: &'m QuantizedModel<'m>,
+    exec: &'m dyn Executor,
+}
+
+impl core::fmt::Debug for Engine<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Engine")
+            .field("model", &self.model)
+            .field("workers", &self.exec.workers())
+            .finish()
+    }
 }
 
 fn split<'x, T>(
@@ -60,7 +72,16 @@ impl<'m> Engine<'m> {
     /// The model's validation error.
     pub fn new(model: &'m QuantizedModel<'m>) -> Result<Self, Error> {
         model.validate()?;
-        Ok(Self { model })
+        Ok(Self {
+            model,
+            exec: &Serial,
+        })
+    }
+
+    /// The same engine running each convolution's output rows in chunks on `exec` (the
+    /// results are bit-identical for every executor and worker count).
+    pub fn with_executor(self, exec: &'m dyn Executor) -> Self {
+        Self { exec, ..self }
     }
 
     /// The model.
@@ -115,6 +136,7 @@ impl<'m> Engine<'m> {
                 probs: ws.probs,
             },
             n0,
+            self.exec,
         )?;
         ws.probs.get(..n0).ok_or(Error::ShapeMismatch)
     }
@@ -193,6 +215,7 @@ impl<'m> Engine<'m> {
                 probs: ws.probs,
             },
             n0,
+            self.exec,
         )?;
         let thr = self.model.threshold_u8;
         let mut traversable = 0u32;

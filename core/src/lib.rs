@@ -44,6 +44,7 @@
 
 pub mod engine;
 pub mod error;
+pub mod exec;
 pub mod kernels;
 pub mod model;
 pub mod point;

@@ -10,6 +10,7 @@ pub mod eval;
 pub mod io;
 pub mod model_card;
 pub mod reference;
+pub mod threads;
 
 /// Deterministic synthetic weights (the spec of `tools/reference/SYNTHETIC_WEIGHTS.md`).
 pub use trav_weights_gen::synthetic;

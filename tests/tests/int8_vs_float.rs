@@ -10,7 +10,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
 use std::path::{Path, PathBuf};
-use trav_host::cli::compare::{ScanComparison, compare_scan, run_int8};
+use trav_host::cli::compare::{ScanComparison, compare_scan, run_int8, run_int8_with};
 use trav_host::cli::features::{PreprocessArgs, read_points};
 use trav_host::reference::FloatModel;
 use trav_weights_gen::quantize::{HostModel, load_plan_with};
@@ -119,6 +119,50 @@ fn int8_output_bits_repeat() {
     let b = run_int8(&model, &pts, &cfg, 0.2).unwrap();
     assert_eq!(a, b);
     assert!(a.probs.iter().any(|&p| p != a.probs[0]), "constant output");
+}
+
+/// The same bits for every worker count: each layer's output rows split 1, 2, 3 or 8 ways
+/// (the compiled-in model on a full KITTI scan, so layers are large enough to be split).
+#[test]
+fn int8_output_bits_do_not_depend_on_threads() {
+    let model = &trav_core::weights::MODEL;
+    let pts = read_points(&scans()[0]).unwrap();
+    let cfg = pre().config();
+    let voxel = trav_core::weights::VOXEL_SIZE;
+    let serial = run_int8(model, &pts, &cfg, voxel).unwrap();
+    for workers in [2, 3, 8] {
+        let exec = trav_host::threads::Threads::new(workers);
+        let par = run_int8_with(model, &pts, &cfg, voxel, &exec).unwrap();
+        assert!(par == serial, "{workers} workers changed the output");
+    }
+    assert!(serial.voxels > 10_000, "layers too small to be split");
+}
+
+/// An executor that skips its tasks makes the run fail instead of leaving rows unwritten.
+#[test]
+fn a_skipped_task_is_an_error() {
+    struct Lazy;
+    impl trav_core::exec::Executor for Lazy {
+        fn workers(&self) -> usize {
+            2
+        }
+        fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
+            if let Some(t) = tasks.first_mut() {
+                t();
+            }
+        }
+    }
+    let pts = read_points(&scans()[0]).unwrap();
+    let voxel = trav_core::weights::VOXEL_SIZE;
+    let r = run_int8_with(
+        &trav_core::weights::MODEL,
+        &pts,
+        &pre().config(),
+        voxel,
+        &Lazy,
+    );
+    let e = r.expect_err("a skipped chunk must fail the run");
+    assert!(e.to_string().contains("not run"), "{e}");
 }
 
 /// The build script compiles the same plan from source; when it built the fixture (no

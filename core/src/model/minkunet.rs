@@ -11,6 +11,7 @@
 //! input, same output bits).
 
 use crate::Error;
+use crate::exec::{Executor, MAX_WORKERS};
 use crate::kernels::{
     ConvDims, PerChannelQuant, add_s8, concat_channels_s8, conv1x1_s8, conv1x1_s8_s32,
     sigmoid_lut_u8, sparse_conv_s8,
@@ -73,7 +74,61 @@ impl<'m, 'a> Cursor<'m, 'a> {
     }
 }
 
+/// Output rows below which a layer is not split across workers.
+const MIN_ROWS_PER_TASK: usize = 256;
+
+/// Output rows `o0..o0 + n` of a convolution (`n = output.len() / c_out`): the sparse map's
+/// rows `o0..` against the whole input, or, for a 1x1 (no map), input rows `o0..` as well.
+fn conv_rows(
+    q: &QConv<'_>,
+    map: Option<&KernelMap<'_>>,
+    n_in: usize,
+    o0: usize,
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    let packed: &[i8] = bytemuck::cast_slice(q.packed);
+    let (k, c_in, c_out) = (q.k as usize, usize::from(q.c_in), usize::from(q.c_out));
+    let n = output
+        .len()
+        .checked_div(c_out)
+        .ok_or(Error::ShapeMismatch)?;
+    let pq = PerChannelQuant { requant: q.requant };
+    match map {
+        Some(m) => {
+            let nbr = m
+                .nbr
+                .get(mul(o0, k)?..mul(o0 + n, k)?)
+                .ok_or(Error::ShapeMismatch)?;
+            let d = ConvDims {
+                n_in,
+                n_out: n,
+                k,
+                c_in,
+                c_out,
+            };
+            sparse_conv_s8(&q.params, &pq, &d, packed, q.bias, nbr, input, output)
+        }
+        None => {
+            let rows = input
+                .get(mul(o0, c_in)?..mul(o0 + n, c_in)?)
+                .ok_or(Error::ShapeMismatch)?;
+            let d = ConvDims {
+                n_in: n,
+                n_out: n,
+                k,
+                c_in,
+                c_out,
+            };
+            conv1x1_s8(&q.params, &pq, &d, packed, q.bias, rows, output)
+        }
+    }
+}
+
+/// One convolution over `n_out` output rows, split into chunks of rows for `exec` (each
+/// row's bits do not depend on the split).
 fn conv(
+    exec: &dyn Executor,
     q: &QConv<'_>,
     map: Option<&KernelMap<'_>>,
     n_in: usize,
@@ -81,19 +136,57 @@ fn conv(
     input: &[i8],
     output: &mut [i8],
 ) -> Result<(), Error> {
-    let packed: &[i8] = bytemuck::cast_slice(q.packed);
-    let d = ConvDims {
-        n_in,
-        n_out,
-        k: q.k as usize,
-        c_in: usize::from(q.c_in),
-        c_out: usize::from(q.c_out),
-    };
-    let pq = PerChannelQuant { requant: q.requant };
-    match map {
-        Some(m) => sparse_conv_s8(&q.params, &pq, &d, packed, q.bias, m.nbr, input, output),
-        None => conv1x1_s8(&q.params, &pq, &d, packed, q.bias, input, output),
+    let c_out = usize::from(q.c_out);
+    let output = output
+        .get_mut(..mul(n_out, c_out)?)
+        .ok_or(Error::BufferTooSmall {
+            what: "conv output",
+            needed: u32::try_from(n_out.saturating_mul(c_out)).unwrap_or(u32::MAX),
+        })?;
+    if map.is_none() && n_in != n_out {
+        return Err(Error::ShapeMismatch);
     }
+    let w = exec
+        .workers()
+        .clamp(1, MAX_WORKERS)
+        .min(n_out / MIN_ROWS_PER_TASK)
+        .max(1);
+    if w == 1 || c_out == 0 {
+        return conv_rows(q, map, n_in, 0, input, output);
+    }
+    // `ceil(a / b)` without a reachable divide-by-zero panic (the C ABI's link check).
+    let div_ceil = |a: usize, b: usize| a.checked_add(b.wrapping_sub(1))?.checked_div(b);
+    let (Some(rows), Some(chunks)) = (
+        div_ceil(n_out, w),
+        div_ceil(n_out, w).and_then(|r| div_ceil(n_out, r)),
+    ) else {
+        return Err(Error::ShapeMismatch);
+    };
+    // Non-zero by construction; tested here so `chunks_mut` has no reachable panic.
+    let Some(chunk_len) = rows.checked_mul(c_out).filter(|&l| l != 0) else {
+        return Err(Error::ShapeMismatch);
+    };
+    const NOT_RUN: Result<(), Error> = Err(Error::InvalidConfig {
+        what: "executor: a task was not run",
+    });
+    let mut results = [NOT_RUN; MAX_WORKERS];
+    {
+        let mut outs = output.chunks_mut(chunk_len);
+        let mut res = results.iter_mut();
+        let mut tasks: [_; MAX_WORKERS] = core::array::from_fn(|i| {
+            let mut out = outs.next();
+            let mut r = res.next();
+            // FnMut through `take`: a second call (a misbehaving executor) does nothing.
+            move || {
+                if let (Some(out), Some(r)) = (out.take(), r.take()) {
+                    *r = conv_rows(q, map, n_in, i * rows, input, out);
+                }
+            }
+        });
+        let mut refs = tasks.each_mut().map(|t| t as &mut (dyn FnMut() + Send));
+        exec.run(refs.get_mut(..chunks).ok_or(Error::ShapeMismatch)?);
+    }
+    results.into_iter().take(chunks).try_for_each(|r| r)
 }
 
 /// Shared source `a` and destination `d` among the scratch buffers (`a != d`).
@@ -162,6 +255,7 @@ fn part_mut(s: &mut [i8], n: usize) -> Result<&mut [i8], Error> {
 }
 
 struct Stage<'g, 'm, 'a> {
+    exec: &'g dyn Executor,
     model: &'g QuantizedModel<'a>,
     cur: Cursor<'m, 'a>,
     add: usize,
@@ -199,6 +293,7 @@ impl Stage<'_, '_, '_> {
             {
                 let (src, dst) = pair(s, x, a)?;
                 conv(
+                    self.exec,
                     q1,
                     Some(k3),
                     n,
@@ -215,6 +310,7 @@ impl Stage<'_, '_, '_> {
             {
                 let (src, dst) = pair(s, a, b)?;
                 conv(
+                    self.exec,
                     q2,
                     Some(k3),
                     n,
@@ -227,6 +323,7 @@ impl Stage<'_, '_, '_> {
                 let (_, qd) = self.cur.next(LayerId::BlockDownsample { stage, block })?;
                 let (src, dst) = pair(s, x, c)?;
                 conv(
+                    self.exec,
                     qd,
                     None,
                     n,
@@ -252,7 +349,12 @@ impl Stage<'_, '_, '_> {
 /// Runs the network on the `n0` level-0 voxels whose coordinates are the first `n0` entries
 /// of `p.coords` and whose features are `p.feats`; writes the u8 probability of every voxel
 /// into `p.probs[..n0]`.
-pub(crate) fn forward(model: &QuantizedModel<'_>, p: Parts<'_>, n0: usize) -> Result<(), Error> {
+pub(crate) fn forward(
+    model: &QuantizedModel<'_>,
+    p: Parts<'_>,
+    n0: usize,
+    exec: &dyn Executor,
+) -> Result<(), Error> {
     let cfg = &model.config;
     let cap = p.cap;
     let capv = |l: usize| cap.max_voxels.get(l).copied().unwrap_or(0) as usize;
@@ -353,6 +455,7 @@ pub(crate) fn forward(model: &QuantizedModel<'_>, p: Parts<'_>, n0: usize) -> Re
         }
     }
     let mut st = Stage {
+        exec,
         model,
         cur: Cursor {
             layers: cfg.conv_layers(),
@@ -365,6 +468,7 @@ pub(crate) fn forward(model: &QuantizedModel<'_>, p: Parts<'_>, n0: usize) -> Re
     {
         let [s0, ..] = &mut skips;
         conv(
+            st.exec,
             qs,
             Some(&k5),
             n0,
@@ -384,6 +488,7 @@ pub(crate) fn forward(model: &QuantizedModel<'_>, p: Parts<'_>, n0: usize) -> Re
             let src = skips.get(l - 1).ok_or(Error::ShapeMismatch)?;
             let dst = scratch.get_mut(0).ok_or(Error::ShapeMismatch)?;
             conv(
+                st.exec,
                 qd,
                 Some(&get(&dn, l - 1)?),
                 nf,
@@ -411,6 +516,7 @@ pub(crate) fn forward(model: &QuantizedModel<'_>, p: Parts<'_>, n0: usize) -> Re
             let (src, dst) = pair(&mut scratch, x, u)?;
             let cu = usize::from(lu.c_out);
             conv(
+                st.exec,
                 qu,
                 Some(&get(&up, lf)?),
                 nc,

@@ -90,7 +90,23 @@ pub fn run_int8(
     pre: &PreprocessConfig,
     voxel: f64,
 ) -> Result<Int8Result> {
-    let engine = Engine::new(model).map_err(|e| anyhow!("model: {e}"))?;
+    run_int8_with(model, points, pre, voxel, &trav_core::exec::Serial)
+}
+
+/// [`run_int8`] with each layer's rows split over `exec` (same bits, less time).
+///
+/// # Errors
+/// Any engine error.
+pub fn run_int8_with(
+    model: &QuantizedModel<'_>,
+    points: &[Point],
+    pre: &PreprocessConfig,
+    voxel: f64,
+    exec: &dyn trav_core::exec::Executor,
+) -> Result<Int8Result> {
+    let engine = Engine::new(model)
+        .map_err(|e| anyhow!("model: {e}"))?
+        .with_executor(exec);
     // Voxel capacity: the distinct voxels of the finite points, an upper bound of what the
     // engine keeps after the crop (the host can afford to size per scan; counting this way
     // avoids running the preprocessing twice).

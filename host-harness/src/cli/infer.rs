@@ -51,6 +51,10 @@ pub struct Args {
     /// in `.npy` names the `.npy` and the PLY goes beside it.
     #[arg(long)]
     pub out: PathBuf,
+    /// Worker threads of the int8 engine (each layer's output rows split between them; the
+    /// output bits do not depend on it); default: one per core.
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Preprocessing options.
     #[command(flatten)]
     pub pre: PreprocessArgs,
@@ -212,7 +216,12 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
     let model = hm.model(&convs);
     let points = read_points(&args.scan)?;
     let t0 = Instant::now();
-    let r = crate::cli::compare::run_int8(&model, &points, &args.pre.config(), res.voxel)?;
+    let exec = args.threads.map_or_else(
+        crate::threads::Threads::all_cores,
+        crate::threads::Threads::new,
+    );
+    let r =
+        crate::cli::compare::run_int8_with(&model, &points, &args.pre.config(), res.voxel, &exec)?;
     let dt = t0.elapsed();
     let probs: Vec<f32> = r
         .probs

@@ -10,7 +10,8 @@ What each time covers:
   sigmoid (bench_minkowski.py; synthetic weights, features from Open3D);
 - trav float / int8: `trav infer --engine float|int8` wall time of preprocessing (crop,
   3 cm normals, features, ~0.1 s) + voxelisation + kernel maps + network + slice, with the
-  shipped trained weights; preprocessing alone is reported on its own row.
+  shipped trained weights; preprocessing alone is reported on its own row. int8 runs with
+  `--threads 1` (the comparison) and, in the last column, `--threads 2`.
 Medians of --runs.
 """
 
@@ -56,13 +57,14 @@ def main():
     print("Command: `OMP_NUM_THREADS=1 .venv-ref/bin/python tools/reference/bench_engines.py "
           f"--voxels {a.voxels} --runs {a.runs}`; median of {a.runs}; 1 thread each.\n")
     print(f"trav preprocessing alone (crop, 3 cm normals, features): {pre:.0f} ms\n")
-    print("| voxel m | voxels | GMACs | MinkowskiEngine float ms | trav float ms | trav int8 ms | int8 vs ME | int8 vs trav float |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| voxel m | voxels | GMACs | MinkowskiEngine float ms | trav float ms | trav int8 ms | int8 vs ME | int8 vs trav float | trav int8 ms, 2 threads |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for v in voxels:
         fl = statistics.median(trav_ms(["infer", SCAN, "--engine", "float", "--voxel", str(v), "--out", os.path.join(tmp, "f")])[0] for _ in range(a.runs))
-        i8 = statistics.median(trav_ms(["infer", SCAN, "--engine", "int8", "--voxel", str(v), "--out", os.path.join(tmp, "i")])[0] for _ in range(a.runs))
+        i8 = statistics.median(trav_ms(["infer", SCAN, "--engine", "int8", "--threads", "1", "--voxel", str(v), "--out", os.path.join(tmp, "i")])[0] for _ in range(a.runs))
+        i8t = statistics.median(trav_ms(["infer", SCAN, "--engine", "int8", "--threads", "2", "--voxel", str(v), "--out", os.path.join(tmp, "i")])[0] for _ in range(a.runs))
         print(f"| {v} | {me_vox.get(v, '')} | {me_macs.get(v, float('nan')):.1f} | {me_ms.get(v, float('nan')):.0f} | {fl:.0f} | {i8:.0f} | "
-              f"{me_ms.get(v, float('nan')) / i8:.1f}x | {fl / i8:.1f}x |", flush=True)
+              f"{me_ms.get(v, float('nan')) / i8:.1f}x | {fl / i8:.1f}x | {i8t:.0f} |", flush=True)
     with open("/proc/loadavg") as f:
         print(f"\nLoad average at the end (2 shared CPUs): {f.read().split()[0]}")
 

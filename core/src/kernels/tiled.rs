@@ -107,9 +107,12 @@ where
     while o0 < d.n_out {
         let o1 = d.n_out.min(o0 + TILE_ROWS);
         let rows_here = o1 - o0;
+        // Panel blocks of equal size where possible (96 channels: 3 + 3 panels rather than
+        // 4 + 2, whose second block keeps only 12 accumulators busy).
+        let per_block = n_cb.div_ceil(n_cb.div_ceil(NB_MAX)).clamp(1, NB_MAX);
         let mut pb = 0;
         while pb < n_cb {
-            let nb = (n_cb - pb).min(NB_MAX);
+            let nb = (n_cb - pb).min(per_block);
             let width = nb * NR;
             let Some(wblock) = packed.get(pb * per_cb..) else {
                 return false;

@@ -146,24 +146,44 @@ fn conv(
     if map.is_none() && n_in != n_out {
         return Err(Error::ShapeMismatch);
     }
+    par_rows(exec, output, n_out, c_out, |o0, out| {
+        conv_rows(q, map, n_in, o0, input, out)
+    })
+}
+
+/// Splits the `n` rows of `width` elements in `output` into at most `exec.workers()` chunks
+/// of at least [`MIN_ROWS_PER_TASK`] rows and runs `f(first_row, chunk)` for each through
+/// `exec` (serially when one chunk). Every row is written by `f` from its index alone, so the
+/// result does not depend on the split.
+fn par_rows<F>(
+    exec: &dyn Executor,
+    output: &mut [i8],
+    n: usize,
+    width: usize,
+    f: F,
+) -> Result<(), Error>
+where
+    F: Fn(usize, &mut [i8]) -> Result<(), Error> + Sync,
+{
+    let output = output
+        .get_mut(..mul(n, width)?)
+        .ok_or(Error::ShapeMismatch)?;
     let w = exec
         .workers()
         .clamp(1, MAX_WORKERS)
-        .min(n_out / MIN_ROWS_PER_TASK)
+        .min(n / MIN_ROWS_PER_TASK)
         .max(1);
-    if w == 1 || c_out == 0 {
-        return conv_rows(q, map, n_in, 0, input, output);
+    if w == 1 || width == 0 {
+        return f(0, output);
     }
     // `ceil(a / b)` without a reachable divide-by-zero panic (the C ABI's link check).
     let div_ceil = |a: usize, b: usize| a.checked_add(b.wrapping_sub(1))?.checked_div(b);
-    let (Some(rows), Some(chunks)) = (
-        div_ceil(n_out, w),
-        div_ceil(n_out, w).and_then(|r| div_ceil(n_out, r)),
-    ) else {
+    let (Some(rows), Some(chunks)) = (div_ceil(n, w), div_ceil(n, w).and_then(|r| div_ceil(n, r)))
+    else {
         return Err(Error::ShapeMismatch);
     };
     // Non-zero by construction; tested here so `chunks_mut` has no reachable panic.
-    let Some(chunk_len) = rows.checked_mul(c_out).filter(|&l| l != 0) else {
+    let Some(chunk_len) = rows.checked_mul(width).filter(|&l| l != 0) else {
         return Err(Error::ShapeMismatch);
     };
     const NOT_RUN: Result<(), Error> = Err(Error::InvalidConfig {
@@ -171,6 +191,7 @@ fn conv(
     });
     let mut results = [NOT_RUN; MAX_WORKERS];
     {
+        let f = &f;
         let mut outs = output.chunks_mut(chunk_len);
         let mut res = results.iter_mut();
         let mut tasks: [_; MAX_WORKERS] = core::array::from_fn(|i| {
@@ -179,7 +200,7 @@ fn conv(
             // FnMut through `take`: a second call (a misbehaving executor) does nothing.
             move || {
                 if let (Some(out), Some(r)) = (out.take(), r.take()) {
-                    *r = conv_rows(q, map, n_in, i * rows, input, out);
+                    *r = f(i * rows, out);
                 }
             }
         });
@@ -339,7 +360,14 @@ impl Stage<'_, '_, '_> {
             self.add += 1;
             let m = mul(n, c_mid)?;
             let (ya, yb, out) = triple(s, b, res, a)?;
-            add_s8(p, part(ya, m)?, part(yb, m)?, part_mut(out, m)?)?;
+            let (ya, yb) = (part(ya, m)?, part(yb, m)?);
+            par_rows(self.exec, part_mut(out, m)?, n, c_mid, |r0, out| {
+                let span = mul(r0, c_mid)?..mul(r0, c_mid)? + out.len();
+                let (Some(a), Some(b)) = (ya.get(span.clone()), yb.get(span)) else {
+                    return Err(Error::ShapeMismatch);
+                };
+                add_s8(p, a, b, out)
+            })?;
             x = a;
         }
         Ok(x)
@@ -535,14 +563,23 @@ pub(crate) fn forward(
                 .ok_or(Error::ShapeMismatch)?;
             let (a, dst) = pair(&mut scratch, u, cat)?;
             let b = skips.get(lf).ok_or(Error::ShapeMismatch)?;
-            concat_channels_s8(
-                cp,
+            let (a, b) = (part(a, mul(nf, ca)?)?, part(b, mul(nf, cb)?)?);
+            let width = ca + cb;
+            par_rows(
+                st.exec,
+                part_mut(dst, mul(nf, width)?)?,
                 nf,
-                part(a, mul(nf, ca)?)?,
-                ca,
-                part(b, mul(nf, cb)?)?,
-                cb,
-                part_mut(dst, mul(nf, ca + cb)?)?,
+                width,
+                |r0, out| {
+                    let rows = out.len() / width.max(1);
+                    let (Some(ra), Some(rb)) = (
+                        a.get(mul(r0, ca)?..mul(r0 + rows, ca)?),
+                        b.get(mul(r0, cb)?..mul(r0 + rows, cb)?),
+                    ) else {
+                        return Err(Error::ShapeMismatch);
+                    };
+                    concat_channels_s8(cp, rows, ra, ca, rb, cb, out)
+                },
             )?;
         }
         x = st.blocks(s + 1, nf, &get(&k3, lf)?, &mut scratch, cat)?;

@@ -931,3 +931,28 @@ proptest! {
         }
     }
 }
+
+/// Few input channels (the stem's 2 features, zero-padded to 4 by the AVX-512 driver) over
+/// every kernel volume and input offsets across the whole allowed range, against the
+/// reference.
+#[test]
+fn few_input_channels_match_the_reference() {
+    let mut r = Rng(0x5eed_57e3);
+    for c_in in 1..=4 {
+        for &k in &[1usize, 8, 27, 125] {
+            for &off in &[-256, -129, -128, -127, 0, 7, 128, 129, 256] {
+                for &(n_in, n_out, c_out) in &[(40usize, 70usize, 32usize), (9, 13, 17), (1, 5, 2)]
+                {
+                    let mut c = ConvCase::random(&mut r, k, n_in, n_out, c_in, c_out);
+                    c.p.input_offset = off;
+                    let s = SparseConv(c);
+                    assert_eq!(
+                        s.run_opt(),
+                        s.run_ref(),
+                        "c_in {c_in} k {k} off {off} n_out {n_out}"
+                    );
+                }
+            }
+        }
+    }
+}

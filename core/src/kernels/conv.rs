@@ -1,22 +1,23 @@
-//! Optimised sparse and pointwise int8 convolutions (portable, safe Rust).
+//! Optimised sparse and pointwise int8 convolutions (safe Rust).
 //!
-//! Output-stationary: for a tile of output voxels and a block of [`CONV_NR`] output
-//! channels the `i32` accumulators stay in registers while the kernel walks the offsets
-//! `j`, gathers the input row of each present neighbour (NONE rows cost one compare) and
-//! runs a contiguous multiply-add over the packed weight block of that offset.
+//! Two drivers compute the same exact integer sums:
+//! - on AVX-512 VNNI builds (feature `simd`), `kernels::tiled`: for each 64-output tile and
+//!   block of up to 64 output channels, the present (output, input) pairs of each offset go
+//!   six at a time through the register-blocked `trav_kernels_simd::mac_tile`, and a 16-lane
+//!   requantisation stores the results;
+//! - otherwise (and for the shapes the tiled driver leaves out, such as one output channel),
+//!   the portable output-stationary loop below: for a tile of output voxels and a block of
+//!   [`CONV_NR`] output channels the `i32` accumulators stay in registers while the kernel
+//!   walks the offsets `j`, gathers the input row of each present neighbour (NONE rows cost
+//!   one compare) and runs a contiguous multiply-add over the packed weight block of that
+//!   offset, with the input offset added to the broadcast value (auto-vectorised).
 //!
 //! Packed layout, per output-channel panel `cb` and offset `j`, one block of
 //! [`packed_block_len`] bytes: `ceil(C_in / 4)` groups of `[NR][4]` weights (4 consecutive
 //! input channels per output channel, zero-padded: the `vpdpbusd` operand layout), then the
-//! per-(offset, channel) weight sums `Σ_ci w[j][ci][co]` as 16 little-endian `i32`.
-//!
-//! Two inner loops compute the same exact integer sum:
-//! - portable (safe, auto-vectorised): `Σ (x + input_offset) * w` with the offset added to
-//!   the broadcast scalar, so missing neighbours need no correction;
-//! - feature `simd` on an AVX-512 VNNI build: `trav_kernels_simd::dot_u8s8` computes
-//!   `Σ (x + 128) * w` (inputs as `u8`), and the offset enters as
-//!   `(input_offset - 128) * Σ_{present j} wsum[j]`, summed only over the neighbours that
-//!   exist, which is why the sums are kept per offset rather than folded into the bias.
+//! per-(offset, channel) weight sums `Σ_ci w[j][ci][co]` as 16 little-endian `i32`: the VNNI
+//! path computes `Σ (x + 128) * w` (inputs as `u8`) and adds
+//! `(input_offset - 128) * wsum[j]` for each present neighbour.
 //!
 //! Must not: allocate, use float, index unchecked or panic; all shapes are validated once at
 //! entry by `validate_conv`.

@@ -3,6 +3,9 @@
 
 use std::path::PathBuf;
 
+#[path = "fuzz.rs"]
+pub mod fuzz;
+
 /// The repository root.
 pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")

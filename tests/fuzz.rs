@@ -1,0 +1,126 @@
+//! The bodies of the fuzz targets (`fuzz/`, cargo-fuzz on nightly) as plain functions, so
+//! that stable CI replays the committed corpus and proptest's random bytes through the very
+//! same code (`tests/tests/fuzz_replay.rs`). Each body must return normally for every input:
+//! a panic is the bug a fuzzer reports. Inputs that the code under test rejects are fine;
+//! the bodies check the invariants of what it accepts.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // a violated invariant must abort
+
+use trav_core::Point;
+use trav_core::engine::{Engine, LABEL_DROPPED};
+use trav_core::preprocess::config::{NonFinitePolicy, NormalSearch, PreprocessConfig};
+use trav_core::workspace::Capacity;
+use trav_host::cli::compare::HostWorkspace;
+use trav_host::cli::features::HostPreprocess;
+use trav_core::preprocess::Capacity as PreCapacity;
+
+/// Most points a pipeline input is turned into (keeps one execution in milliseconds).
+pub const MAX_FUZZ_POINTS: usize = 1500;
+
+/// Scan readers on untrusted bytes: PLY, PCD, NumPy `.npy`.
+pub fn scan_parsers(data: &[u8]) {
+    let _ = trav_host::io::ply::parse_ply(data);
+    let _ = trav_host::io::pcd::parse_pcd(data);
+    let _ = trav_host::io::npy::parse(data);
+}
+
+/// Checkpoint readers on untrusted bytes: PyTorch `.pth` (zip + pickle), safetensors, the
+/// pickle machine alone, and the format-sniffing loader.
+pub fn checkpoint_parsers(data: &[u8]) {
+    let _ = trav_weights_gen::pth::parse(data);
+    let _ = trav_weights_gen::safetensors::parse(data);
+    let _ = trav_weights_gen::pickle::parse(data);
+    let _ = trav_weights_gen::load::load_bytes(data);
+}
+
+fn f32_at(b: &[u8], i: usize) -> f32 {
+    match b.get(i..i + 4) {
+        Some(&[a, b2, c, d]) => f32::from_le_bytes([a, b2, c, d]),
+        _ => 0.0,
+    }
+}
+
+/// The whole core on arbitrary points: the first 8 bytes choose the settings (crop radius,
+/// voxel size, normal search, NaN policy, a capacity squeeze), every following 12 bytes are
+/// one point's x, y, z as raw `f32` bits (NaN, infinities, subnormals, 1e38 included), and
+/// the compiled-in int8 network runs on them. Checks the run statistics add up and every
+/// label is 0, 1 or dropped.
+pub fn core_pipeline(data: &[u8]) {
+    let (head, body) = data.split_at(data.len().min(8));
+    let h = |i: usize| head.get(i).copied().unwrap_or(0);
+    let crop = match h(0) % 4 {
+        0 => 45.0,
+        1 => f64::INFINITY,
+        2 => 0.5 + f64::from(h(1)),
+        _ => f64::from(h(1)) / 16.0 + 1e-3,
+    };
+    let normals = if h(2) % 2 == 0 {
+        NormalSearch::Hybrid {
+            radius: 0.15,
+            max_nn: 1 + u32::from(h(3) % 64),
+        }
+    } else {
+        NormalSearch::Knn {
+            k: 1 + u32::from(h(3) % 64),
+        }
+    };
+    let non_finite = if h(4) % 4 == 0 {
+        NonFinitePolicy::Reject
+    } else {
+        NonFinitePolicy::Skip
+    };
+    let config = PreprocessConfig {
+        crop_radius: crop,
+        cell_size: 0.03,
+        normals,
+        non_finite,
+    };
+    let mut points: Vec<Point> = body
+        .chunks_exact(12)
+        .take(MAX_FUZZ_POINTS)
+        .map(|c| Point::new(f32_at(c, 0), f32_at(c, 4), f32_at(c, 8)))
+        .collect();
+    // Scale some inputs into a few metres so that neighbourhoods and voxels are non-trivial.
+    if h(5) % 2 == 1 {
+        for p in &mut points {
+            let s = |v: f32| if v.is_finite() { (v % 8.0) * 0.5 } else { v };
+            *p = Point::new(s(p.x), s(p.y), s(p.z));
+        }
+    }
+    let n = points.len();
+    // Sometimes too little room: capacity errors, never truncation.
+    let squeeze = 1 + usize::from(h(6) % 4);
+    let cap_points = if h(7) % 8 == 0 { n / squeeze } else { n };
+    let model = &trav_core::weights::MODEL;
+    let engine = Engine::new(model).unwrap();
+    let voxel = trav_core::weights::VOXEL_SIZE;
+    let cap = Capacity::new(
+        u32::try_from(cap_points.max(1)).unwrap(),
+        u32::try_from((cap_points / squeeze).max(1)).unwrap(),
+    );
+    let mut ws_host = HostWorkspace::new(model.config, cap);
+    let mut pre = HostPreprocess::new(PreCapacity::new(cap_points.max(1), cap_points.max(1)));
+    let mut probs = vec![7u8; n];
+    let mut labels = vec![7u8; n];
+    let mut ws = ws_host.workspace().unwrap();
+    let r = engine.run(
+        &points,
+        &config,
+        &mut pre.buffers(),
+        voxel,
+        &mut ws,
+        &mut probs,
+        &mut labels,
+    );
+    if let Ok(st) = r {
+        let p = st.preprocess;
+        let dropped = p.dropped_non_finite + p.dropped_no_return + p.dropped_outside_crop;
+        assert_eq!(p.kept + dropped, p.input, "{p:?}");
+        assert_eq!(p.input as usize, n);
+        assert_eq!(st.voxels.voxelised, p.kept, "{:?}", st.voxels);
+        let kept = labels.iter().filter(|&&l| l != LABEL_DROPPED).count();
+        assert_eq!(kept, p.kept as usize);
+        assert!(labels.iter().all(|&l| l <= 1 || l == LABEL_DROPPED));
+        let trav = labels.iter().filter(|&&l| l == 1).count();
+        assert_eq!(trav, st.traversable as usize);
+    }
+}

@@ -152,6 +152,9 @@ fn parse_header(bytes: &[u8]) -> Result<Header> {
         .zip(types)
         .zip(counts)
         .map(|(((name, size), ty), count)| {
+            if count == 0 {
+                bail!("PCD field {name} has COUNT 0");
+            }
             Ok(Field {
                 name,
                 ty: scalar_of(&ty, size)?,
@@ -249,19 +252,22 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Scan> {
                         .next()
                         .with_context(|| format!("PCD ascii data ends at point {i} of {n}"))?;
                 }
+                // The first token of field `fi` (fields have COUNT >= 1, checked in the
+                // header, so it exists; `get` keeps a bad header an error, not a panic).
+                let tok = |fi: usize| -> Result<(&Field, &str)> {
+                    let field = h.fields.get(fi).context("PCD field index")?;
+                    let t = starts.get(fi).and_then(|&s| row.get(s)).context("PCD field token")?;
+                    Ok((field, t))
+                };
                 let f = |fi: usize| -> Result<f64> {
-                    h.fields[fi]
-                        .ty
-                        .parse_f64(row[starts[fi]])
-                        .with_context(|| format!("point {i}"))
+                    let (field, t) = tok(fi)?;
+                    field.ty.parse_f64(t).with_context(|| format!("point {i}"))
                 };
                 let [ix, iy, iz] = lay.xyz;
                 points.push(Point::new(f(ix)? as f32, f(iy)? as f32, f(iz)? as f32));
                 if let (Some(fi), Some(v)) = (lay.label, labels.as_mut()) {
-                    let raw = h.fields[fi]
-                        .ty
-                        .parse_int(row[starts[fi]])
-                        .with_context(|| format!("point {i}"))?;
+                    let (field, t) = tok(fi)?;
+                    let raw = field.ty.parse_int(t).with_context(|| format!("point {i}"))?;
                     v.push(semantic_of(raw));
                 }
                 if let (Some(fi), Some(v)) = (lay.intensity, intensity.as_mut()) {

@@ -7,11 +7,11 @@
 
 use trav_core::Point;
 use trav_core::engine::{Engine, LABEL_DROPPED};
+use trav_core::preprocess::Capacity as PreCapacity;
 use trav_core::preprocess::config::{NonFinitePolicy, NormalSearch, PreprocessConfig};
 use trav_core::workspace::Capacity;
 use trav_host::cli::compare::HostWorkspace;
 use trav_host::cli::features::HostPreprocess;
-use trav_core::preprocess::Capacity as PreCapacity;
 
 /// Most points a pipeline input is turned into (keeps one execution in milliseconds).
 pub const MAX_FUZZ_POINTS: usize = 1500;

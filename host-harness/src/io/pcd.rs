@@ -256,7 +256,10 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Scan> {
                 // header, so it exists; `get` keeps a bad header an error, not a panic).
                 let tok = |fi: usize| -> Result<(&Field, &str)> {
                     let field = h.fields.get(fi).context("PCD field index")?;
-                    let t = starts.get(fi).and_then(|&s| row.get(s)).context("PCD field token")?;
+                    let t = starts
+                        .get(fi)
+                        .and_then(|&s| row.get(s))
+                        .context("PCD field token")?;
                     Ok((field, t))
                 };
                 let f = |fi: usize| -> Result<f64> {
@@ -267,7 +270,10 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Scan> {
                 points.push(Point::new(f(ix)? as f32, f(iy)? as f32, f(iz)? as f32));
                 if let (Some(fi), Some(v)) = (lay.label, labels.as_mut()) {
                     let (field, t) = tok(fi)?;
-                    let raw = field.ty.parse_int(t).with_context(|| format!("point {i}"))?;
+                    let raw = field
+                        .ty
+                        .parse_int(t)
+                        .with_context(|| format!("point {i}"))?;
                     v.push(semantic_of(raw));
                 }
                 if let (Some(fi), Some(v)) = (lay.intensity, intensity.as_mut()) {

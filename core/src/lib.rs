@@ -45,6 +45,7 @@
 pub mod engine;
 pub mod error;
 pub mod exec;
+pub mod grid;
 pub mod kernels;
 pub mod model;
 pub mod point;

@@ -7,7 +7,8 @@
  *
  * ABI 2.0: trav_capacities gained flags (TRAV_CAPACITY_FEATURES_ONLY sizes a workspace for
  * trav_engine_features alone); trav_engine_run() (preprocessing + the compiled-in int8
- * network: per-point u8 probability and label) and trav_model_info_get() were added. */
+ * network: per-point u8 probability and label), trav_model_info_get() and
+ * trav_occupancy_grid() (a nav_msgs/OccupancyGrid for the planner) were added. */
 
 #ifndef TRAV_H
 #define TRAV_H
@@ -223,6 +224,43 @@ typedef struct trav_model_info {
   uint32_t reserved[4];
 } trav_model_info;
 
+// Geometry of an occupancy grid (`nav_msgs/OccupancyGrid`): `width` x `height` cells of
+// `resolution` metres, cell (0, 0) at (`origin_x`, `origin_y`), rows along +y, stored
+// row-major. Start from `trav_grid_settings_default()`.
+typedef struct trav_grid_settings {
+  // Cell edge, metres (finite, > 0). Default 0.2.
+  float resolution;
+  // Cells along x, 1..=4096. Default 460 (92 m: the 45 m crop and a margin).
+  uint32_t width;
+  // Cells along y, 1..=4096. Default 460.
+  uint32_t height;
+  // x of the grid's lower-left corner, metres, sensor frame. Default -46 (centred).
+  float origin_x;
+  // y of the grid's lower-left corner, metres. Default -46.
+  float origin_y;
+  // Points with z above this (metres, sensor frame) are left out: overhangs. Default
+  // `INFINITY` (keep all).
+  float max_z;
+  // Must be zero.
+  uint32_t reserved[4];
+} trav_grid_settings;
+
+// What went into a grid. Every input point is in exactly one of the first four counts.
+typedef struct trav_grid_stats {
+  // Points that set a cell.
+  uint32_t used;
+  // Points `trav_engine_run` dropped (label 255).
+  uint32_t dropped;
+  // Points above `max_z`.
+  uint32_t above;
+  // Points outside the grid's area.
+  uint32_t outside;
+  // Cells with a value (not -1).
+  uint32_t known_cells;
+  // Zero.
+  uint32_t reserved[3];
+} trav_grid_stats;
+
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus
@@ -321,6 +359,29 @@ trav_status trav_engine_run(struct trav_engine *engine, const struct trav_points
 // # Safety
 // A non-NULL `out` points to a writable `trav_model_info`.
 trav_status trav_model_info_get(struct trav_model_info *out);
+
+// The default occupancy grid: 0.2 m cells, 460 x 460 centred on the sensor, every height.
+struct trav_grid_settings trav_grid_settings_default(void);
+
+// A planner's occupancy grid (`nav_msgs/OccupancyGrid` values) from one run's outputs: for
+// each cell, `round(100 * (255 - p) / 255)` with `p` the lowest u8 probability of the cell's
+// used points (one obstacle point makes the cell occupied), `-1` where no point fell.
+// `points` is the scan given to `trav_engine_run`, `probs` and `labels` its outputs
+// (`points->count` bytes each); `grid_out` receives `width * height` cells, row-major, rows
+// along +y. When `stats_out` is not NULL it receives the counts. On error nothing is written.
+//
+// Errors, in the order checked: `ERR_NULL` (`points`, `probs`, `labels`, `settings` or
+// `grid_out` NULL), `ERR_INVALID_ARGUMENT` (`grid_len` above `PTRDIFF_MAX`),
+// `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT` (the point
+// layout, a setting out of range, non-zero `reserved`), `ERR_BUFFER_TOO_SMALL` (`grid_len <
+// width * height`).
+//
+// # Safety
+// `points` points to a readable `trav_points` whose `data` holds `count * point_step`
+// readable bytes; `probs` and `labels` point to `points->count` readable bytes each;
+// `settings` to a readable `trav_grid_settings`; `grid_out` to `grid_len` writable bytes; a
+// non-NULL `stats_out` to a writable `trav_grid_stats`; the outputs overlap no input.
+trav_status trav_occupancy_grid(const struct trav_points *points, const uint8_t *probs, const uint8_t *labels, const struct trav_grid_settings *settings, int8_t *grid_out, size_t grid_len, struct trav_grid_stats *stats_out);
 
 #ifdef __cplusplus
 }  // extern "C"

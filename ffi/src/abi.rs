@@ -14,6 +14,7 @@
 use core::ffi::{c_char, c_void};
 
 use crate::engine;
+use crate::grid::{trav_grid_settings, trav_grid_stats};
 use crate::status::{self, trav_status};
 use crate::types::{
     TRAV_WORKSPACE_ALIGN, trav_capacities, trav_engine, trav_model_info, trav_points,
@@ -411,4 +412,83 @@ fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     }
     // SAFETY: never actually runs: the C link fails while this call is reachable.
     unsafe { trav_panic_is_reachable() }
+}
+
+/// The default occupancy grid: 0.2 m cells, 460 x 460 centred on the sensor, every height.
+#[unsafe(no_mangle)]
+pub extern "C" fn trav_grid_settings_default() -> trav_grid_settings {
+    trav_grid_settings::DEFAULT
+}
+
+/// A planner's occupancy grid (`nav_msgs/OccupancyGrid` values) from one run's outputs: for
+/// each cell, `round(100 * (255 - p) / 255)` with `p` the lowest u8 probability of the cell's
+/// used points (one obstacle point makes the cell occupied), `-1` where no point fell.
+/// `points` is the scan given to `trav_engine_run`, `probs` and `labels` its outputs
+/// (`points->count` bytes each); `grid_out` receives `width * height` cells, row-major, rows
+/// along +y. When `stats_out` is not NULL it receives the counts. On error nothing is written.
+///
+/// Errors, in the order checked: `ERR_NULL` (`points`, `probs`, `labels`, `settings` or
+/// `grid_out` NULL), `ERR_INVALID_ARGUMENT` (`grid_len` above `PTRDIFF_MAX`),
+/// `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT` (the point
+/// layout, a setting out of range, non-zero `reserved`), `ERR_BUFFER_TOO_SMALL` (`grid_len <
+/// width * height`).
+///
+/// # Safety
+/// `points` points to a readable `trav_points` whose `data` holds `count * point_step`
+/// readable bytes; `probs` and `labels` point to `points->count` readable bytes each;
+/// `settings` to a readable `trav_grid_settings`; `grid_out` to `grid_len` writable bytes; a
+/// non-NULL `stats_out` to a writable `trav_grid_stats`; the outputs overlap no input.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_occupancy_grid(
+    points: *const trav_points,
+    probs: *const u8,
+    labels: *const u8,
+    settings: *const trav_grid_settings,
+    grid_out: *mut i8,
+    grid_len: usize,
+    stats_out: *mut trav_grid_stats,
+) -> trav_status {
+    if points.is_null() || probs.is_null() || labels.is_null() || grid_out.is_null() {
+        return trav_status::ErrNull;
+    }
+    // SAFETY: forwarded contract of this function.
+    let settings = match unsafe { read_in(settings) } {
+        Ok(s) => s,
+        Err(e) => return e,
+    };
+    if grid_len > isize::MAX as usize {
+        return trav_status::ErrInvalidArgument;
+    }
+    // SAFETY: forwarded contract of this function.
+    let layout = match unsafe { read_in(points) } {
+        Ok(p) => p,
+        Err(e) => return e,
+    };
+    let byte_len = match layout.byte_len() {
+        Ok(n) => n,
+        Err(e) => return e,
+    };
+    // SAFETY: `data` is non-NULL (checked by `byte_len`) and holds `count * point_step =
+    // byte_len <= isize::MAX` readable bytes (contract), not written during the call.
+    let bytes = unsafe { core::slice::from_raw_parts(layout.data.cast::<u8>(), byte_len) };
+    // SAFETY: non-NULL, `count` readable bytes each (contract; `count <= byte_len <=
+    // isize::MAX` since `point_step >= 1`), not written during the call.
+    let (probs, labels) = unsafe {
+        (
+            core::slice::from_raw_parts(probs, layout.count),
+            core::slice::from_raw_parts(labels, layout.count),
+        )
+    };
+    // SAFETY: non-NULL, `grid_len <= isize::MAX` writable bytes (contract), unaliased.
+    let out = unsafe { core::slice::from_raw_parts_mut(grid_out, grid_len) };
+    match crate::grid::occupancy(bytes, &layout, probs, labels, &settings, out) {
+        Ok(stats) => {
+            if !stats_out.is_null() {
+                // SAFETY: non-NULL and writable (contract); unaligned writes are fine.
+                unsafe { stats_out.write_unaligned(stats) };
+            }
+            trav_status::Ok
+        }
+        Err(e) => e,
+    }
 }

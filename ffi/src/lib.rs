@@ -37,7 +37,8 @@
 //! `trav_core::workspace::workspace_bytes` at `max_points` points and `max_voxels` voxels at
 //! every level) unless the capacities carry `TRAV_CAPACITY_FEATURES_ONLY`: such an engine runs
 //! `trav_engine_features` in a fraction of the memory and refuses `trav_engine_run` with
-//! `TRAV_STATUS_ERR_NO_NETWORK`. `trav_model_info_get` reports the model: name, architecture, voxel size,
+//! `TRAV_STATUS_ERR_NO_NETWORK`. `trav_occupancy_grid` (stateless) turns a run's outputs into a `nav_msgs/OccupancyGrid`
+//! for a planner ([`grid`]). `trav_model_info_get` reports the model: name, architecture, voxel size,
 //! threshold, an FNV-1a 64 hash of the packed weights.
 //!
 //! ## Building the C libraries
@@ -64,11 +65,13 @@
 
 pub mod abi;
 pub mod engine;
+pub mod grid;
 pub mod status;
 pub mod types;
 pub mod workspace;
 
 pub use abi::*;
+pub use grid::{trav_grid_settings, trav_grid_stats};
 pub use status::trav_status;
 pub use types::*;
 

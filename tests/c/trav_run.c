@@ -28,6 +28,8 @@ static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES];
 static float scan[MAX_POINTS * 4u];
 static uint8_t probs[MAX_POINTS];
 static uint8_t labels[MAX_POINTS];
+/* The planner's occupancy grid: 460 x 460 cells of 0.2 m around the sensor. */
+static int8_t grid[460u * 460u];
 
 static int fail(const char *what, trav_status st) {
     fprintf(stderr, "trav_run: %s: %s (%d)\n", what, trav_status_str(st), (int)st);
@@ -131,6 +133,26 @@ int main(int argc, char **argv) {
     printf("threshold_applied    %.4f\n", (double)stats.threshold);
     printf("points_traversable   %u\n", (unsigned)stats.points_traversable);
     printf("traversable_share    %.4f\n", used ? (double)trav / (double)used : 0.0);
+
+    /* The occupancy grid a planner reads (nav_msgs/OccupancyGrid values). */
+    const trav_grid_settings gs = trav_grid_settings_default();
+    trav_grid_stats gst;
+    st = trav_occupancy_grid(&points, probs, labels, &gs, grid, sizeof grid, &gst);
+    if (st != TRAV_STATUS_OK) {
+        return fail("trav_occupancy_grid", st);
+    }
+    size_t occupied = 0, free_cells = 0;
+    for (size_t c = 0; c < sizeof grid; c++) {
+        occupied += grid[c] >= 65;
+        free_cells += grid[c] >= 0 && grid[c] <= 25;
+    }
+    if (gst.used + gst.dropped + gst.above + gst.outside != stats.points_in) {
+        fprintf(stderr, "trav_run: grid counts do not add up to the scan\n");
+        return 1;
+    }
+    printf("grid                 %u x %u at %.2f m: %u known, %zu free, %zu occupied cells\n",
+           (unsigned)gs.width, (unsigned)gs.height, (double)gs.resolution,
+           (unsigned)gst.known_cells, free_cells, occupied);
 
     if (argc == 3) {
         FILE *o = fopen(argv[2], "wb");

@@ -326,6 +326,33 @@ int main(void) {
     expect(net(fo, &p, N_SCENE, N_SCENE, &stats, "run features-only"),
            TRAV_STATUS_ERR_NO_NETWORK, "run on a features-only engine");
 
+    /* The occupancy grid: errors leave the grid untouched. */
+    static int8_t cells[64];
+    trav_grid_settings g = trav_grid_settings_default();
+    g.width = 8;
+    g.height = 8;
+    g.origin_x = -2.0f;
+    g.origin_y = -2.0f;
+    g.resolution = 0.5f;
+    memset(cells, 0x5A, sizeof cells);
+    expect(trav_occupancy_grid(&p, probs, labels, &g, cells, 63, NULL),
+           TRAV_STATUS_ERR_BUFFER_TOO_SMALL, "grid short");
+    expect(trav_occupancy_grid(NULL, probs, labels, &g, cells, 64, NULL), TRAV_STATUS_ERR_NULL,
+           "grid NULL points");
+    trav_grid_settings gbad = g;
+    gbad.resolution = -1.0f;
+    expect(trav_occupancy_grid(&p, probs, labels, &gbad, cells, 64, NULL),
+           TRAV_STATUS_ERR_INVALID_ARGUMENT, "grid bad resolution");
+    int grid_clean = 1;
+    for (size_t i = 0; i < sizeof cells; i++) {
+        grid_clean &= cells[i] == 0x5A;
+    }
+    check(grid_clean, "grid untouched on error");
+    expect(net(e, &p, N_SCENE, N_SCENE, &stats, "run for grid"), TRAV_STATUS_OK, "run for grid");
+    trav_grid_stats gst;
+    expect(trav_occupancy_grid(&p, probs, labels, &g, cells, 64, &gst), TRAV_STATUS_OK, "grid");
+    check(gst.used == 180u && gst.dropped == 3u && gst.known_cells > 0u, "grid counts");
+
     /* What the scan yields. */
     put(&other[0], 50.0f, 0.0f, 1.0f);
     put(&other[4], 0.0f, 0.0f, 0.0f);

@@ -51,6 +51,19 @@ pub struct Args {
     /// in `.npy` names the `.npy` and the PLY goes beside it.
     #[arg(long)]
     pub out: PathBuf,
+    /// Also write a planner's occupancy grid (`nav_msgs/OccupancyGrid` values from the int8
+    /// labels, `trav_core::grid`) as the ROS map_server pair `GRID.pgm` + `GRID.yaml`.
+    #[arg(long)]
+    pub grid: Option<PathBuf>,
+    /// Occupancy grid cell edge, metres.
+    #[arg(long, default_value_t = 0.2)]
+    pub grid_resolution: f32,
+    /// Occupancy grid side, cells (centred on the sensor; 460 x 0.2 m covers the 45 m crop).
+    #[arg(long, default_value_t = 460)]
+    pub grid_cells: u32,
+    /// Leave points higher than this (metres, sensor frame) out of the grid: overhangs.
+    #[arg(long, default_value_t = f32::INFINITY)]
+    pub grid_max_z: f32,
     /// Worker threads of the int8 engine (each layer's output rows split between them; the
     /// output bits do not depend on it); default: one per core.
     #[arg(long)]
@@ -260,6 +273,28 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
         &colors,
         &[("label", PlyColumn::U8(&r.labels))],
     )?;
+    if let Some(prefix) = &args.grid {
+        let c = trav_core::grid::GridConfig {
+            max_z: args.grid_max_z,
+            ..trav_core::grid::GridConfig::centred(args.grid_resolution, args.grid_cells)
+        };
+        let mut grid = vec![0i8; c.cells()];
+        let st = trav_core::grid::occupancy(&points[..], &r.probs, &r.labels, &c, &mut grid)
+            .map_err(|e| anyhow!("occupancy grid: {e}"))?;
+        let (pgm, yaml) = crate::io::occupancy::write_map(prefix, &grid, &c)?;
+        println!(
+            "occupancy grid {} x {} at {} m: {} known cells from {} points ({} above max_z, {} outside); wrote {} and {}",
+            c.width,
+            c.height,
+            c.resolution,
+            st.known_cells,
+            st.used,
+            st.above,
+            st.outside,
+            pgm.display(),
+            yaml.display()
+        );
+    }
     let kept = r.labels.iter().filter(|&&l| l != LABEL_DROPPED).count();
     let trav = r.labels.iter().filter(|&&l| l == LABEL_TRAVERSABLE).count();
     println!(

@@ -13,6 +13,7 @@
 pub mod dataset;
 pub mod labels;
 pub mod npy;
+pub mod occupancy;
 pub mod pcd;
 pub mod ply;
 mod scalar;

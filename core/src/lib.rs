@@ -16,6 +16,7 @@
 //!   -> sparse tensor, kernel maps per stride         [crate::sparse]
 //!   -> MinkUNet (14/18/34, A/B/C widths)             [crate::model]
 //!   -> per-voxel probability sliced back to points, thresholded
+//!   -> occupancy grid for the planner (optional)     [crate::grid]
 //! ```
 //!
 //! ## Memory model
@@ -35,7 +36,9 @@
 //! ## Determinism
 //!
 //! The same input gives the same output bits on every run: hashing is a fixed integer
-//! function, iteration orders are defined by input order, and no thread count enters.
+//! function, iteration orders are defined by input order, and the thread count does not
+//! enter: a host may hand the engine an [`exec::Executor`] that runs each layer's output rows
+//! in parallel chunks, and every row is computed the same way whichever chunk holds it.
 //!
 //! MSRV: 1.85 (edition 2024).
 #![no_std]

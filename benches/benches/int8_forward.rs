@@ -59,6 +59,16 @@ fn bench(c: &mut Criterion) {
         });
     }
     group.finish();
+    // The geometry alone: levels and every kernel map (k5 and k3 sub-manifold, k2 down and
+    // up), the serial part of a forward pass.
+    let mut maps = c.benchmark_group("kernel_maps_34c");
+    maps.sample_size(10)
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_secs(3));
+    maps.bench_function(format!("kitti_{voxel}m"), |b| {
+        b.iter(|| Geometry::build(black_box(&vox.coords)).unwrap())
+    });
+    maps.finish();
 }
 
 criterion_group!(benches, bench);

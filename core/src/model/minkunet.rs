@@ -377,6 +377,61 @@ impl Stage<'_, '_, '_> {
 /// Runs the network on the `n0` level-0 voxels whose coordinates are the first `n0` entries
 /// of `p.coords` and whose features are `p.feats`; writes the u8 probability of every voxel
 /// into `p.probs[..n0]`.
+/// The kernel maps other than the stem's: 3x3x3 at every level, 2x2x2 down and up between
+/// consecutive levels.
+type OtherMaps<'t> = (
+    [Option<KernelMap<'t>>; LEVELS],
+    [Option<KernelMap<'t>>; 4],
+    [Option<KernelMap<'t>>; 4],
+);
+
+fn get_level<'l, 'a>(
+    lv: &'l [Option<Level<'a>>; LEVELS],
+    l: usize,
+) -> Result<&'l Level<'a>, Error> {
+    lv.get(l)
+        .and_then(Option::as_ref)
+        .ok_or(Error::ShapeMismatch)
+}
+
+/// Builds [`OtherMaps`] into `maps`, in the order the workspace sizes them.
+fn other_maps<'t>(
+    lv: &[Option<Level<'_>>; LEVELS],
+    mut maps: &'t mut [u32],
+) -> Result<OtherMaps<'t>, Error> {
+    let n = |l: usize| get_level(lv, l).map(|x| x.len() as usize);
+    let mut k3: [Option<KernelMap<'_>>; LEVELS] = [None; LEVELS];
+    let mut dn: [Option<KernelMap<'_>>; 4] = [None; 4];
+    let mut up: [Option<KernelMap<'_>>; 4] = [None; 4];
+    for l in 0..LEVELS {
+        let m = sparse::submanifold(
+            get_level(lv, l)?,
+            3,
+            take(&mut maps, mul(n(l)?, 27)?, "workspace index")?,
+        )?;
+        if let Some(e) = k3.get_mut(l) {
+            *e = Some(m);
+        }
+        if l + 1 < LEVELS {
+            let d = sparse::down(
+                get_level(lv, l)?,
+                get_level(lv, l + 1)?,
+                take(&mut maps, mul(n(l + 1)?, 8)?, "workspace index")?,
+            )?;
+            let u = sparse::up(
+                get_level(lv, l + 1)?,
+                get_level(lv, l)?,
+                take(&mut maps, mul(n(l)?, 8)?, "workspace index")?,
+            )?;
+            if let (Some(a), Some(b)) = (dn.get_mut(l), up.get_mut(l)) {
+                *a = Some(d);
+                *b = Some(u);
+            }
+        }
+    }
+    Ok((k3, dn, up))
+}
+
 pub(crate) fn forward(
     model: &QuantizedModel<'_>,
     p: Parts<'_>,
@@ -421,42 +476,33 @@ pub(crate) fn forward(
             .ok_or(Error::ShapeMismatch)
     };
     let n = |l: usize| level(l).map(|x| x.len() as usize);
-    // Kernel maps.
+    // Kernel maps: the stem's 5x5x5 map and all the others as two tasks of `exec` (each
+    // writes only its own part of the index buffer, so the split does not change them).
     let mut maps = p.maps;
-    let k5 = sparse::submanifold(
-        level(0)?,
-        5,
-        take(&mut maps, mul(n(0)?, 125)?, "workspace index")?,
-    )?;
-    let mut k3: [Option<KernelMap<'_>>; LEVELS] = [None; LEVELS];
-    let mut dn: [Option<KernelMap<'_>>; 4] = [None; 4];
-    let mut up: [Option<KernelMap<'_>>; 4] = [None; 4];
-    for l in 0..LEVELS {
-        let m = sparse::submanifold(
-            level(l)?,
-            3,
-            take(&mut maps, mul(n(l)?, 27)?, "workspace index")?,
-        )?;
-        if let Some(e) = k3.get_mut(l) {
-            *e = Some(m);
-        }
-        if l + 1 < LEVELS {
-            let d = sparse::down(
-                level(l)?,
-                level(l + 1)?,
-                take(&mut maps, mul(n(l + 1)?, 8)?, "workspace index")?,
-            )?;
-            let u = sparse::up(
-                level(l + 1)?,
-                level(l)?,
-                take(&mut maps, mul(n(l)?, 8)?, "workspace index")?,
-            )?;
-            if let (Some(a), Some(b)) = (dn.get_mut(l), up.get_mut(l)) {
-                *a = Some(d);
-                *b = Some(u);
+    let k5_buf = take(&mut maps, mul(n(0)?, 125)?, "workspace index")?;
+    const NOT_BUILT: Error = Error::InvalidConfig {
+        what: "executor: a task was not run",
+    };
+    let mut k5_res: Result<KernelMap<'_>, Error> = Err(NOT_BUILT);
+    let mut rest_res: Result<OtherMaps<'_>, Error> = Err(NOT_BUILT);
+    {
+        let lv = &lv;
+        let (mut k5_buf, mut rest_buf) = (Some(k5_buf), Some(maps));
+        let (r5, rr) = (&mut k5_res, &mut rest_res);
+        let mut t5 = move || {
+            if let Some(b) = k5_buf.take() {
+                *r5 = get_level(lv, 0).and_then(|l0| sparse::submanifold(l0, 5, b));
             }
-        }
+        };
+        let mut tr = move || {
+            if let Some(b) = rest_buf.take() {
+                *rr = other_maps(lv, b);
+            }
+        };
+        exec.run(&mut [&mut t5, &mut tr]);
     }
+    let k5 = k5_res?;
+    let (k3, dn, up) = rest_res?;
     // Activations.
     let mut act = p.act;
     let input = take(&mut act, 2 * capv(0), "workspace act")?;

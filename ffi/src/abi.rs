@@ -2,7 +2,7 @@
 //!
 //! Each function NULL-checks its pointers, turns them into references or slices (the only
 //! unsafe operations: `read_unaligned` / `write_unaligned` of small structs,
-//! `slice::from_raw_parts(_mut)` and one typed cast of arena bytes, [`cast_plain`]), calls the
+//! `slice::from_raw_parts(_mut)` and one typed cast of arena bytes, `cast_plain`), calls the
 //! safe logic in [`crate::engine`], and writes outputs only when that returns `Ok`.
 //!
 //! Common safety contract of the pointer arguments (what C must guarantee): a non-NULL

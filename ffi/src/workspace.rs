@@ -1,13 +1,13 @@
 //! The caller's byte arena and its carving into the core's typed buffers.
 //!
-//! Layout: a 128-byte header of sixteen `u64` words ([`Header`]), then each buffer in the
-//! order of [`arena_layout!`], each starting at its type's alignment. The base is aligned to
+//! Layout: a 128-byte header of sixteen `u64` words (`word` names them), then each buffer in the
+//! order of `arena_layout!`, each starting at its type's alignment. The base is aligned to
 //! `TRAV_WORKSPACE_ALIGN` (16), which is at least every buffer's alignment, so the offsets
 //! depend on the capacities only: [`bytes`] (what `trav_workspace_size` returns) and
 //! [`carve`] walk the same list and cannot disagree.
 //!
 //! Carving is safe code: `bytemuck::try_cast_slice_mut` for plain-old-data buffers, and
-//! [`crate::abi::cast_plain`] (the one `unsafe` cast, in `abi.rs`) for the core's `repr(C)`
+//! `crate::abi::cast_plain` (the one `unsafe` cast, in `abi.rs`) for the core's `repr(C)`
 //! structs that do not implement `bytemuck::Pod` (`Slot`, `VoxelCoord`, `Neighbour`,
 //! `Point`).
 #![forbid(unsafe_code)]

@@ -69,6 +69,42 @@ unsafe fn read_in<T: Copy>(p: *const T) -> Result<T, trav_status> {
     Ok(unsafe { p.read_unaligned() })
 }
 
+/// The point layout and the bytes of its records.
+///
+/// # Safety
+/// A non-NULL `points` points to a readable `trav_points` whose `data` holds
+/// `count * point_step` readable bytes, not written while the slice lives.
+///
+/// # Errors
+/// `ERR_NULL` (`points` NULL), then `trav_points::byte_len`'s.
+unsafe fn scan_in<'a>(points: *const trav_points) -> Result<(trav_points, &'a [u8]), trav_status> {
+    // SAFETY: forwarded contract of this function.
+    let layout = unsafe { read_in(points) }?;
+    let byte_len = layout.byte_len()?;
+    // SAFETY: `data` is non-NULL (checked by `byte_len`) and holds `count * point_step =
+    // byte_len <= isize::MAX` readable bytes (contract), not written during the call.
+    let bytes = unsafe { core::slice::from_raw_parts(layout.data.cast::<u8>(), byte_len) };
+    Ok((layout, bytes))
+}
+
+/// The status of a call's result, writing its statistics to a non-NULL `stats_out` on
+/// success only.
+///
+/// # Safety
+/// A non-NULL `stats_out` points to a writable `T`.
+unsafe fn finish<T>(result: Result<T, trav_status>, stats_out: *mut T) -> trav_status {
+    match result {
+        Ok(stats) => {
+            if !stats_out.is_null() {
+                // SAFETY: non-NULL and writable (contract); unaligned writes are fine.
+                unsafe { stats_out.write_unaligned(stats) };
+            }
+            trav_status::Ok
+        }
+        Err(e) => e,
+    }
+}
+
 /// The whole arena of an initialised engine, after checking its header.
 ///
 /// # Safety
@@ -229,30 +265,15 @@ pub unsafe extern "C" fn trav_engine_features(
         return trav_status::ErrInvalidArgument;
     }
     // SAFETY: forwarded contract of this function.
-    let layout = match unsafe { read_in(points) } {
-        Ok(p) => p,
+    let (layout, bytes) = match unsafe { scan_in(points) } {
+        Ok(x) => x,
         Err(e) => return e,
     };
-    let byte_len = match layout.byte_len() {
-        Ok(n) => n,
-        Err(e) => return e,
-    };
-    // SAFETY: `data` is non-NULL (checked by `byte_len`) and holds `count * point_step =
-    // byte_len <= isize::MAX` readable bytes (contract), not written during the call.
-    let bytes = unsafe { core::slice::from_raw_parts(layout.data.cast::<u8>(), byte_len) };
     // SAFETY: `features_out` is non-NULL, `float`-aligned (checked), holds `features_len`
     // writable floats (contract, and `features_len * 4 <= isize::MAX`), unaliased.
     let out = unsafe { core::slice::from_raw_parts_mut(features_out, features_len) };
-    match engine::features(arena, bytes, &layout, out) {
-        Ok(stats) => {
-            if !stats_out.is_null() {
-                // SAFETY: non-NULL and writable (contract); unaligned writes are fine.
-                unsafe { stats_out.write_unaligned(stats) };
-            }
-            trav_status::Ok
-        }
-        Err(e) => e,
-    }
+    // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
+    unsafe { finish(engine::features(arena, bytes, &layout, out), stats_out) }
 }
 
 /// Runs preprocessing, voxelisation and the compiled-in int8 network on one scan.
@@ -303,17 +324,10 @@ pub unsafe extern "C" fn trav_engine_run(
         return trav_status::ErrInvalidArgument;
     }
     // SAFETY: forwarded contract of this function.
-    let layout = match unsafe { read_in(points) } {
-        Ok(p) => p,
+    let (layout, bytes) = match unsafe { scan_in(points) } {
+        Ok(x) => x,
         Err(e) => return e,
     };
-    let byte_len = match layout.byte_len() {
-        Ok(n) => n,
-        Err(e) => return e,
-    };
-    // SAFETY: `data` is non-NULL (checked by `byte_len`) and holds `count * point_step =
-    // byte_len <= isize::MAX` readable bytes (contract), not written during the call.
-    let bytes = unsafe { core::slice::from_raw_parts(layout.data.cast::<u8>(), byte_len) };
     let probs = if prob_out.is_null() {
         None
     } else {
@@ -326,16 +340,8 @@ pub unsafe extern "C" fn trav_engine_run(
         // SAFETY: non-NULL, `label_len <= isize::MAX` writable bytes (contract), unaliased.
         Some(unsafe { core::slice::from_raw_parts_mut(label_out, label_len) })
     };
-    match engine::run(arena, bytes, &layout, probs, labels) {
-        Ok(stats) => {
-            if !stats_out.is_null() {
-                // SAFETY: non-NULL and writable (contract); unaligned writes are fine.
-                unsafe { stats_out.write_unaligned(stats) };
-            }
-            trav_status::Ok
-        }
-        Err(e) => e,
-    }
+    // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
+    unsafe { finish(engine::run(arena, bytes, &layout, probs, labels), stats_out) }
 }
 
 /// Describes the compiled-in model: name, architecture, voxel size, threshold and a hash of
@@ -460,17 +466,10 @@ pub unsafe extern "C" fn trav_occupancy_grid(
         return trav_status::ErrInvalidArgument;
     }
     // SAFETY: forwarded contract of this function.
-    let layout = match unsafe { read_in(points) } {
-        Ok(p) => p,
+    let (layout, bytes) = match unsafe { scan_in(points) } {
+        Ok(x) => x,
         Err(e) => return e,
     };
-    let byte_len = match layout.byte_len() {
-        Ok(n) => n,
-        Err(e) => return e,
-    };
-    // SAFETY: `data` is non-NULL (checked by `byte_len`) and holds `count * point_step =
-    // byte_len <= isize::MAX` readable bytes (contract), not written during the call.
-    let bytes = unsafe { core::slice::from_raw_parts(layout.data.cast::<u8>(), byte_len) };
     // SAFETY: non-NULL, `count` readable bytes each (contract; `count <= byte_len <=
     // isize::MAX` since `point_step >= 1`), not written during the call.
     let (probs, labels) = unsafe {
@@ -481,14 +480,11 @@ pub unsafe extern "C" fn trav_occupancy_grid(
     };
     // SAFETY: non-NULL, `grid_len <= isize::MAX` writable bytes (contract), unaliased.
     let out = unsafe { core::slice::from_raw_parts_mut(grid_out, grid_len) };
-    match crate::grid::occupancy(bytes, &layout, probs, labels, &settings, out) {
-        Ok(stats) => {
-            if !stats_out.is_null() {
-                // SAFETY: non-NULL and writable (contract); unaligned writes are fine.
-                unsafe { stats_out.write_unaligned(stats) };
-            }
-            trav_status::Ok
-        }
-        Err(e) => e,
+    // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
+    unsafe {
+        finish(
+            crate::grid::occupancy(bytes, &layout, probs, labels, &settings, out),
+            stats_out,
+        )
     }
 }

@@ -10,7 +10,7 @@ use core::ffi::{CStr, c_char};
 use trav_core::Point;
 use trav_core::engine::Engine;
 use trav_core::model::QuantizedModel;
-use trav_core::point::{PointSource, StridedPoints};
+use trav_core::point::PointSource;
 use trav_core::preprocess::preprocess;
 use trav_core::sparse::Level;
 use trav_core::voxel::{Slot, VoxelCoord, voxelize};
@@ -142,17 +142,7 @@ pub fn features(
     if out.len() < needed {
         return Err(trav_status::ErrBufferTooSmall);
     }
-    let source = StridedPoints::new(
-        bytes,
-        layout.point_step,
-        layout.x_offset,
-        layout.y_offset,
-        layout.z_offset,
-    )
-    .map_err(trav_status::from)?;
-    if source.len() != n {
-        return Err(trav_status::ErrInternal);
-    }
+    let source = layout.source(bytes)?;
     let body = arena
         .get_mut(HEADER_BYTES..)
         .ok_or(trav_status::ErrInternal)?;
@@ -279,17 +269,7 @@ pub fn run(
         ..trav_core::weights::MODEL
     };
     let net_engine = Engine::new(&model).map_err(|_| trav_status::ErrModelUnavailable)?;
-    let source = StridedPoints::new(
-        bytes,
-        layout.point_step,
-        layout.x_offset,
-        layout.y_offset,
-        layout.z_offset,
-    )
-    .map_err(trav_status::from)?;
-    if source.len() != n {
-        return Err(trav_status::ErrInternal);
-    }
+    let source = layout.source(bytes)?;
     let body = arena
         .get_mut(HEADER_BYTES..)
         .ok_or(trav_status::ErrInternal)?;

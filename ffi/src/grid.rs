@@ -4,7 +4,6 @@
 #![forbid(unsafe_code)]
 
 use trav_core::grid::{GridConfig, occupancy as core_occupancy};
-use trav_core::point::StridedPoints;
 
 use crate::status::trav_status;
 use crate::types::trav_points;
@@ -96,14 +95,7 @@ pub fn occupancy(
     if out.len() < c.cells() {
         return Err(trav_status::ErrBufferTooSmall);
     }
-    let source = StridedPoints::new(
-        bytes,
-        layout.point_step,
-        layout.x_offset,
-        layout.y_offset,
-        layout.z_offset,
-    )
-    .map_err(trav_status::from)?;
+    let source = layout.source(bytes)?;
     let st = core_occupancy(&source, probs, labels, &c, out).map_err(trav_status::from)?;
     Ok(trav_grid_stats {
         used: st.used,

@@ -13,6 +13,8 @@ use trav_core::preprocess::config::{
     NormalSearch, PreprocessConfig,
 };
 
+use trav_core::point::{PointSource, StridedPoints};
+
 use crate::status::trav_status;
 
 /// Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
@@ -194,6 +196,27 @@ pub struct trav_points {
 }
 
 impl trav_points {
+    /// The records in `bytes` (this layout's `byte_len()` bytes) as the core's strided point
+    /// source.
+    ///
+    /// # Errors
+    /// `ERR_INVALID_ARGUMENT` for a layout the core rejects; `ERR_INTERNAL` when `bytes` does
+    /// not hold exactly `count` records.
+    pub fn source<'b>(&self, bytes: &'b [u8]) -> Result<StridedPoints<'b>, trav_status> {
+        let source = StridedPoints::new(
+            bytes,
+            self.point_step,
+            self.x_offset,
+            self.y_offset,
+            self.z_offset,
+        )
+        .map_err(trav_status::from)?;
+        if source.len() != self.count {
+            return Err(trav_status::ErrInternal);
+        }
+        Ok(source)
+    }
+
     /// Bytes the records span (`count * point_step`), after checking the layout.
     ///
     /// Order of checks: `count == 0` (`ERR_EMPTY_SCAN`, `data` not looked at), NULL `data`

@@ -16,6 +16,7 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "example_io.h"
 #include "trav.h"
 
 #define MAX_POINTS 200000u
@@ -27,37 +28,19 @@ static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES];
 static float scan[MAX_POINTS * 4u];
 static float features[MAX_POINTS * 2u];
 
-static int fail(const char *what, trav_status st) {
-    fprintf(stderr, "trav_features: %s: %s (%d)\n", what, trav_status_str(st), (int)st);
-    return 1;
-}
-
 int main(int argc, char **argv) {
     if (argc < 2 || argc > 3) {
         fprintf(stderr, "usage: %s SCAN.bin [FEATURES.f32]\n", argv[0]);
         return 2;
     }
-    if ((trav_abi_version() >> 16) != (TRAV_ABI_VERSION >> 16) ||
-        trav_abi_version() < TRAV_ABI_VERSION) {
-        fprintf(stderr, "trav_features: library ABI 0x%08x, header 0x%08x\n",
-                (unsigned)trav_abi_version(), (unsigned)TRAV_ABI_VERSION);
+    if (example_abi_ok("trav_features") != 0) {
         return 1;
     }
 
-    FILE *f = fopen(argv[1], "rb");
-    if (f == NULL) {
-        perror(argv[1]);
+    size_t n = 0;
+    if (example_read_bin("trav_features", argv[1], scan, MAX_POINTS, &n) != 0) {
         return 1;
     }
-    size_t floats = fread(scan, sizeof scan[0], MAX_POINTS * 4u, f);
-    int more = fgetc(f) != EOF;
-    fclose(f);
-    if (more || floats % 4u != 0) {
-        fprintf(stderr, "trav_features: %s: not a .bin scan of at most %u points\n", argv[1],
-                (unsigned)MAX_POINTS);
-        return 1;
-    }
-    size_t n = floats / 4u;
 
     const trav_capacities caps = {.max_points = MAX_POINTS,
                                   .max_cells = MAX_POINTS,
@@ -73,7 +56,7 @@ int main(int argc, char **argv) {
     trav_engine *engine = NULL;
     trav_status st = trav_engine_init(workspace, sizeof workspace, &caps, &settings, &engine);
     if (st != TRAV_STATUS_OK) {
-        return fail("trav_engine_init", st);
+        return example_fail("trav_features", "trav_engine_init", st);
     }
 
     const trav_points points = {.data = scan,
@@ -86,7 +69,7 @@ int main(int argc, char **argv) {
     memset(&stats, 0, sizeof stats);
     st = trav_engine_features(engine, &points, features, 2u * n, &stats);
     if (st != TRAV_STATUS_OK) {
-        return fail("trav_engine_features", st);
+        return example_fail("trav_features", "trav_engine_features", st);
     }
 
     size_t up = 0, used = 0;

@@ -17,6 +17,7 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "example_io.h"
 #include "trav.h"
 
 #define MAX_POINTS 130000u
@@ -31,43 +32,29 @@ static uint8_t labels[MAX_POINTS];
 /* The planner's occupancy grid: 460 x 460 cells of 0.2 m around the sensor. */
 static int8_t grid[460u * 460u];
 
-static int fail(const char *what, trav_status st) {
-    fprintf(stderr, "trav_run: %s: %s (%d)\n", what, trav_status_str(st), (int)st);
-    return 1;
-}
-
 int main(int argc, char **argv) {
     if (argc < 2 || argc > 3) {
         fprintf(stderr, "usage: %s SCAN.bin [LABELS.u8]\n", argv[0]);
         return 2;
     }
-    if ((trav_abi_version() >> 16) != (TRAV_ABI_VERSION >> 16) ||
-        trav_abi_version() < TRAV_ABI_VERSION) {
-        fprintf(stderr, "trav_run: library ABI 0x%08x, header 0x%08x\n",
-                (unsigned)trav_abi_version(), (unsigned)TRAV_ABI_VERSION);
+    if (example_abi_ok("trav_run") != 0) {
         return 1;
     }
 
     trav_model_info info;
     trav_status st = trav_model_info_get(&info);
     if (st != TRAV_STATUS_OK) {
-        return fail("trav_model_info_get", st);
+        return example_fail("trav_run", "trav_model_info_get", st);
     }
 
-    FILE *f = fopen(argv[1], "rb");
-    if (f == NULL) {
-        perror(argv[1]);
+    size_t n = 0;
+    if (example_read_bin("trav_run", argv[1], scan, MAX_POINTS, &n) != 0) {
         return 1;
     }
-    size_t floats = fread(scan, sizeof scan[0], MAX_POINTS * 4u, f);
-    int more = fgetc(f) != EOF;
-    fclose(f);
-    if (more || floats % 4u != 0 || floats == 0) {
-        fprintf(stderr, "trav_run: %s: not a .bin scan of 1 to %u points\n", argv[1],
-                (unsigned)MAX_POINTS);
+    if (n == 0) {
+        fprintf(stderr, "trav_run: %s: an empty scan\n", argv[1]);
         return 1;
     }
-    size_t n = floats / 4u;
 
     const trav_capacities caps = {
         .max_points = (uint32_t)n, .max_cells = (uint32_t)n, .max_voxels = (uint32_t)n};
@@ -81,7 +68,7 @@ int main(int argc, char **argv) {
     trav_engine *engine = NULL;
     st = trav_engine_init(workspace, need, &caps, &settings, &engine);
     if (st != TRAV_STATUS_OK) {
-        return fail("trav_engine_init", st);
+        return example_fail("trav_run", "trav_engine_init", st);
     }
 
     const trav_points points = {.data = scan,
@@ -94,7 +81,7 @@ int main(int argc, char **argv) {
     memset(&stats, 0, sizeof stats);
     st = trav_engine_run(engine, &points, probs, n, labels, n, &stats);
     if (st != TRAV_STATUS_OK) {
-        return fail("trav_engine_run", st);
+        return example_fail("trav_run", "trav_engine_run", st);
     }
 
     size_t used = 0, trav = 0;
@@ -139,7 +126,7 @@ int main(int argc, char **argv) {
     trav_grid_stats gst;
     st = trav_occupancy_grid(&points, probs, labels, &gs, grid, sizeof grid, &gst);
     if (st != TRAV_STATUS_OK) {
-        return fail("trav_occupancy_grid", st);
+        return example_fail("trav_run", "trav_occupancy_grid", st);
     }
     size_t occupied = 0, free_cells = 0;
     for (size_t c = 0; c < sizeof grid; c++) {

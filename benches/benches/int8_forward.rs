@@ -26,10 +26,7 @@ fn bench(c: &mut Criterion) {
     let geom = Geometry::build(&vox.coords).unwrap();
     let gmacs = macs(&model.config, &geom) as f64 / 1e9;
     let n0 = vox.coords.len();
-    println!(
-        "int8 forward at {voxel} m: {n0} voxels, {gmacs:.3} GMACs, simd VNNI path: {}",
-        trav_core::kernels::SIMD_VNNI
-    );
+    println!("int8 forward at {voxel} m: {n0} voxels, {gmacs:.3} GMACs");
     let cap = Capacity::new(
         u32::try_from(pts.len()).unwrap(),
         u32::try_from(n0).unwrap(),
@@ -40,15 +37,34 @@ fn bench(c: &mut Criterion) {
         .sample_size(10)
         .warm_up_time(Duration::from_millis(500))
         .measurement_time(Duration::from_secs(5));
-    // Thread counts side by side in one run (the machine's cores; 1 is the per-core figure).
+    // Every supported instruction set at 1 thread, and the best one at the machine's core
+    // count, side by side in one run. TRAV_BENCH_ISA=avx2,portable limits the paths.
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    for threads in [1, cores]
-        .into_iter()
-        .collect::<std::collections::BTreeSet<_>>()
+    let only = std::env::var("TRAV_BENCH_ISA").ok();
+    let mut runs = Vec::new();
+    for (isa, k) in trav_core::kernels::Kernels::each() {
+        let wanted = only
+            .as_deref()
+            .is_none_or(|o| o.split(',').any(|n| n == isa.name()));
+        match k {
+            Some(k) if wanted => runs.push((k, 1)),
+            None => eprintln!("skipped: {isa} (not supported by this CPU)"),
+            _ => {}
+        }
+    }
+    if let Some(&(best, _)) = runs.last()
+        && cores > 1
     {
+        runs.push((best, cores));
+    }
+    for (kern, threads) in runs {
         let exec = Threads::new(threads);
-        let engine = Engine::new(model).unwrap().with_executor(&exec);
-        group.bench_function(format!("kitti_{voxel}m/threads={threads}"), |b| {
+        let engine = Engine::new(model)
+            .unwrap()
+            .with_executor(&exec)
+            .with_kernels(kern);
+        let isa = engine.kernels().isa();
+        group.bench_function(format!("kitti_{voxel}m/{isa}/threads={threads}"), |b| {
             b.iter(|| {
                 let mut ws = hw.workspace().unwrap();
                 let p = engine

@@ -9,9 +9,11 @@
 //! up exactly one), neighbour indices drawn near the output's own index (the partial memory
 //! locality of coordinate-sorted voxels).
 //!
-//! `opt` is the optimised kernel at the level's voxel count; `ref` the reference kernel at
-//! 1/16 of it (it is ~10x slower and its MAC/s does not depend on the count). Set
-//! `TRAV_BENCH_NO_REF=1` to skip the reference. Must not assert on timings.
+//! One id per instruction set this CPU supports (`portable`, `avx2`, `avx-vnni`,
+//! `avx512-vnni`: the optimised kernel at the level's voxel count, side by side in one run);
+//! `ref` is the reference kernel at 1/16 of it (it is ~10x slower and its MAC/s does not
+//! depend on the count). Set `TRAV_BENCH_NO_REF=1` to skip the reference and
+//! `TRAV_BENCH_ISA=avx2,portable` to run only those paths. Must not assert on timings.
 
 #![allow(missing_docs)] // criterion_group! generates undocumented items
 #![allow(clippy::unwrap_used)] // a bench aborts on bad synthetic parameters
@@ -21,8 +23,8 @@ use std::hint::black_box;
 use std::time::Duration;
 use trav_core::kernels::reference::{conv1x1_s8_ref, conv1x1_s8_s32_ref, sparse_conv_s8_ref};
 use trav_core::kernels::{
-    ConvDims, ConvParams, NONE, PerChannelQuant, conv1x1_s8, conv1x1_s8_s32, pack_conv_weights,
-    packed_conv_len, sparse_conv_s8,
+    ConvDims, ConvParams, Isa, Kernels, NONE, PerChannelQuant, conv1x1_s8, conv1x1_s8_s32,
+    pack_conv_weights, packed_conv_len, sparse_conv_s8,
 };
 use trav_core::model::config::{ConvKind, LayerId, MinkUNetConfig};
 use trav_core::quant::Requant;
@@ -149,6 +151,25 @@ fn problem(kind: ConvKind, c_in: usize, c_out: usize, n_out: usize, seed: u64) -
     }
 }
 
+/// The supported paths, filtered by `TRAV_BENCH_ISA` (comma-separated names) when set.
+fn kernels() -> Vec<Kernels> {
+    let only = std::env::var("TRAV_BENCH_ISA").ok();
+    let mut out = Vec::new();
+    for (isa, k) in Kernels::each() {
+        if only
+            .as_deref()
+            .is_some_and(|o| !o.split(',').any(|n| Isa::from_name(n) == Some(isa)))
+        {
+            continue;
+        }
+        match k {
+            Some(k) => out.push(k),
+            None => eprintln!("skipped: {isa} (not supported by this CPU)"),
+        }
+    }
+    out
+}
+
 fn bench_layers(c: &mut Criterion) {
     let with_ref = std::env::var_os("TRAV_BENCH_NO_REF").is_none();
     let p = ConvParams {
@@ -181,11 +202,14 @@ fn bench_layers(c: &mut Criterion) {
         g.sample_size(10).warm_up_time(Duration::from_millis(500));
         g.measurement_time(Duration::from_secs(2));
         let k = l.kind.kernel_volume();
-        let mut runs = vec![("opt", n)];
+        let mut runs: Vec<(&str, Option<Kernels>, usize)> = kernels()
+            .into_iter()
+            .map(|k| (k.isa().name(), Some(k), n))
+            .collect();
         if with_ref {
-            runs.push(("ref", (n / 16).max(64)));
+            runs.push(("ref", None, (n / 16).max(64)));
         }
-        for (which, n) in runs {
+        for (which, kern, n) in runs {
             let pr = problem(l.kind, c_in, c_out, n, i as u64 + 1);
             g.throughput(Throughput::Elements(pr.macs));
             let id = BenchmarkId::new(
@@ -199,7 +223,7 @@ fn bench_layers(c: &mut Criterion) {
                 let mut out = vec![0i32; n * c_out];
                 g.bench_function(id, |b| {
                     b.iter(|| {
-                        let r = if which == "opt" {
+                        let r = if kern.is_some() {
                             conv1x1_s8_s32(3, &pr.d, &pr.packed, &pr.bias, &pr.input, &mut out)
                         } else {
                             conv1x1_s8_s32_ref(3, &pr.d, &pr.weights, &pr.bias, &pr.input, &mut out)
@@ -211,8 +235,10 @@ fn bench_layers(c: &mut Criterion) {
                 let mut out = vec![0i8; n * c_out];
                 g.bench_function(id, |b| {
                     b.iter(|| {
-                        let r = if which == "opt" {
-                            conv1x1_s8(&p, &q, &pr.d, &pr.packed, &pr.bias, &pr.input, &mut out)
+                        let r = if let Some(kern) = kern {
+                            conv1x1_s8(
+                                kern, &p, &q, &pr.d, &pr.packed, &pr.bias, &pr.input, &mut out,
+                            )
                         } else {
                             conv1x1_s8_ref(
                                 &p,
@@ -231,9 +257,10 @@ fn bench_layers(c: &mut Criterion) {
                 let mut out = vec![0i8; n * c_out];
                 g.bench_function(id, |b| {
                     b.iter(|| {
-                        let r = if which == "opt" {
+                        let r = if let Some(kern) = kern {
                             sparse_conv_s8(
-                                &p, &q, &pr.d, &pr.packed, &pr.bias, &pr.nbr, &pr.input, &mut out,
+                                kern, &p, &q, &pr.d, &pr.packed, &pr.bias, &pr.nbr, &pr.input,
+                                &mut out,
                             )
                         } else {
                             sparse_conv_s8_ref(

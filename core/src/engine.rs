@@ -16,6 +16,7 @@
 use crate::Error;
 use crate::Point;
 use crate::exec::{Executor, Serial};
+use crate::kernels::{Isa, Kernels};
 use crate::model::minkunet::{Parts, forward};
 use crate::model::quantized::QuantizedModel;
 use crate::preprocess::{PreprocessBuffers, PreprocessConfig, PreprocessStats};
@@ -35,6 +36,8 @@ pub struct RunStats {
     pub voxels: VoxelStats,
     /// Points labelled traversable.
     pub traversable: u32,
+    /// The instruction set the convolutions ran on.
+    pub isa: Isa,
 }
 
 /// The integer engine over one quantised model, running its layers through an
@@ -43,6 +46,7 @@ pub struct RunStats {
 pub struct Engine<'m> {
     model: &'m QuantizedModel<'m>,
     exec: &'m dyn Executor,
+    kern: Kernels,
 }
 
 impl core::fmt::Debug for Engine<'_> {
@@ -50,6 +54,7 @@ impl core::fmt::Debug for Engine<'_> {
         f.debug_struct("Engine")
             .field("model", &self.model)
             .field("workers", &self.exec.workers())
+            .field("isa", &self.kern.isa())
             .finish()
     }
 }
@@ -66,7 +71,8 @@ fn split<'x, T>(
 }
 
 impl<'m> Engine<'m> {
-    /// An engine after [`QuantizedModel::validate`].
+    /// An engine after [`QuantizedModel::validate`], on the fastest instruction set this CPU
+    /// has ([`Kernels::detect`]).
     ///
     /// # Errors
     /// The model's validation error.
@@ -75,7 +81,26 @@ impl<'m> Engine<'m> {
         Ok(Self {
             model,
             exec: &Serial,
-        })
+            kern: Kernels::PORTABLE,
+        }
+        .with_kernels(Kernels::detect()))
+    }
+
+    /// The same engine on the instruction set of `kern` (a [`Kernels`] exists only for
+    /// paths this CPU supports). A path that needs weights in `[-127, 127]` is replaced by
+    /// the portable one for a model with a -128 weight (trav's quantiser never writes one);
+    /// [`Engine::kernels`] says what was chosen. The output bits are the same on every path.
+    pub fn with_kernels(self, kern: Kernels) -> Self {
+        let symmetric = !kern.isa().needs_symmetric_weights() || self.model.weights_symmetric();
+        Self {
+            kern: kern.for_weights(symmetric),
+            ..self
+        }
+    }
+
+    /// The instruction set the convolutions run on.
+    pub fn kernels(&self) -> Kernels {
+        self.kern
     }
 
     /// The same engine running each convolution's output rows in chunks on `exec` (the
@@ -137,6 +162,7 @@ impl<'m> Engine<'m> {
             },
             n0,
             self.exec,
+            self.kern,
         )?;
         ws.probs.get(..n0).ok_or(Error::ShapeMismatch)
     }
@@ -216,6 +242,7 @@ impl<'m> Engine<'m> {
             },
             n0,
             self.exec,
+            self.kern,
         )?;
         let thr = self.model.threshold_u8;
         let mut traversable = 0u32;
@@ -236,6 +263,7 @@ impl<'m> Engine<'m> {
             preprocess,
             voxels: vstats,
             traversable,
+            isa: self.kern.isa(),
         })
     }
 }

@@ -124,7 +124,7 @@ impl<'a> StridedPoints<'a> {
                 }
             }
         }
-        if bytes.len() % point_step != 0 {
+        if !bytes.len().is_multiple_of(point_step) {
             return Err(crate::Error::InvalidConfig {
                 what: "point buffer length is not a multiple of point_step",
             });

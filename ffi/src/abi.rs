@@ -47,7 +47,10 @@ const _: () = assert!(core::mem::size_of::<trav_core::voxel::Slot>() == 12);
 /// `T`s.
 pub(crate) fn cast_plain<T: Plain>(bytes: &mut [u8]) -> Option<&mut [T]> {
     let size = core::mem::size_of::<T>();
-    if size == 0 || bytes.len() % size != 0 || bytes.as_ptr().align_offset(align_of::<T>()) != 0 {
+    if size == 0
+        || !bytes.len().is_multiple_of(size)
+        || bytes.as_ptr().align_offset(align_of::<T>()) != 0
+    {
         return None;
     }
     let n = bytes.len() / size;

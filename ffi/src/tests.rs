@@ -209,7 +209,7 @@ fn workspace_size_rejects_null_and_bad_capacities() {
         0
     );
     let n = size(&caps(1000));
-    assert!(n > 0 && n % TRAV_WORKSPACE_ALIGN == 0);
+    assert!(n > 0 && n.is_multiple_of(TRAV_WORKSPACE_ALIGN));
     assert!(size(&caps(1001)) > n);
 }
 

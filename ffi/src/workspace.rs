@@ -30,7 +30,7 @@ pub(crate) const HEADER_WORDS: usize = 16;
 /// Bytes of the engine header (a multiple of `TRAV_WORKSPACE_ALIGN`).
 pub(crate) const HEADER_BYTES: usize = HEADER_WORDS * 8;
 
-const _: () = assert!(HEADER_BYTES % TRAV_WORKSPACE_ALIGN == 0);
+const _: () = assert!(HEADER_BYTES.is_multiple_of(TRAV_WORKSPACE_ALIGN));
 const _: () = assert!(TRAV_WORKSPACE_ALIGN.is_power_of_two());
 
 /// Buffer lengths, in elements, implied by a set of capacities.

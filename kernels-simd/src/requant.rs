@@ -3,13 +3,13 @@
 //! +inf, rounding right shift with ties away from zero), then an offset, a clamp and `i8`.
 //!
 //! [`requant_clamp16`] is the convolution epilogue for one panel of [`NR`] channels,
-//! [`add16`] the residual add. On AVX-512 builds each is a straight-line vector sequence
+//! [`add16`] the residual add. On the AVX-512 path each is a straight-line vector sequence
 //! (no per-lane branch); otherwise, and as the oracle of the vector path's tests, a scalar
 //! loop computes the same bits. `trav-core`'s tests check both against `trav_core::quant`.
 //!
 //! Must not: allocate, panic, or read/write outside its arguments.
 
-use crate::NR;
+use crate::{Kernels, NR};
 
 /// Per-channel scales of one panel: `multiplier` (Q31) and `shift` (positive: left), shifts
 /// clamped into `-31..=30` as `trav_core::quant::requantize` does.
@@ -48,6 +48,7 @@ pub struct AddQuant {
 /// the bias, saturating add of the offset), as `trav_core::quant::requant_clamp`.
 #[inline(always)]
 pub fn requant_clamp16(
+    k: Kernels,
     acc: &[i32; NR],
     bias: &[i32; NR],
     q: &Requant16,
@@ -55,24 +56,12 @@ pub fn requant_clamp16(
     lo: i8,
     hi: i8,
 ) -> [i8; NR] {
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx512f",
-        target_feature = "avx512bw",
-        target_feature = "avx512vnni"
-    ))]
-    {
-        x86::requant_clamp16(acc, bias, q, offset, lo, hi)
+    #[cfg(all(feature = "x86", target_arch = "x86_64"))]
+    if let Some(v) = x86::requant_clamp16_on(k, acc, bias, q, offset, lo, hi) {
+        return v;
     }
-    #[cfg(not(all(
-        target_arch = "x86_64",
-        target_feature = "avx512f",
-        target_feature = "avx512bw",
-        target_feature = "avx512vnni"
-    )))]
-    {
-        requant_clamp16_portable(acc, bias, q, offset, lo, hi)
-    }
+    let _ = k;
+    requant_clamp16_portable(acc, bias, q, offset, lo, hi)
 }
 
 /// The portable definition of [`requant_clamp16`].
@@ -98,25 +87,13 @@ pub fn requant_clamp16_portable(
 /// adds, as `trav_core::kernels::add_s8` (whose validation keeps the offsets in -256..=256
 /// and the shift at most 20, so the shifted inputs fit `i32`).
 #[inline(always)]
-pub fn add16(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
-    #[cfg(all(
-        target_arch = "x86_64",
-        target_feature = "avx512f",
-        target_feature = "avx512bw",
-        target_feature = "avx512vnni"
-    ))]
-    {
-        x86::add16(a, b, p)
+pub fn add16(k: Kernels, a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
+    #[cfg(all(feature = "x86", target_arch = "x86_64"))]
+    if let Some(v) = x86::add16_on(k, a, b, p) {
+        return v;
     }
-    #[cfg(not(all(
-        target_arch = "x86_64",
-        target_feature = "avx512f",
-        target_feature = "avx512bw",
-        target_feature = "avx512vnni"
-    )))]
-    {
-        add16_portable(a, b, p)
-    }
+    let _ = k;
+    add16_portable(a, b, p)
 }
 
 /// The portable definition of [`add16`].
@@ -168,16 +145,40 @@ mod scalar {
     }
 }
 
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "avx512f",
-    target_feature = "avx512bw",
-    target_feature = "avx512vnni"
-))]
+#[cfg(all(feature = "x86", target_arch = "x86_64"))]
 #[allow(unsafe_code)]
 mod x86 {
     use super::{AddQuant, NR, Requant16};
+    use crate::{Isa, Kernels};
     use core::arch::x86_64::*;
+
+    /// [`requant_clamp16`] when `k` is the AVX-512 path, else `None`.
+    #[inline(always)]
+    pub(super) fn requant_clamp16_on(
+        k: Kernels,
+        acc: &[i32; NR],
+        bias: &[i32; NR],
+        q: &Requant16,
+        offset: i32,
+        lo: i8,
+        hi: i8,
+    ) -> Option<[i8; NR]> {
+        // SAFETY: `k` is a Kernels for AVX-512 VNNI, so the CPU has avx512f.
+        (k.isa() == Isa::Avx512Vnni)
+            .then(|| unsafe { requant_clamp16(acc, bias, q, offset, lo, hi) })
+    }
+
+    /// [`add16`] when `k` is the AVX-512 path, else `None`.
+    #[inline(always)]
+    pub(super) fn add16_on(
+        k: Kernels,
+        a: &[i8; NR],
+        b: &[i8; NR],
+        p: &AddQuant,
+    ) -> Option<[i8; NR]> {
+        // SAFETY: as in `requant_clamp16_on`.
+        (k.isa() == Isa::Avx512Vnni).then(|| unsafe { add16(a, b, p) })
+    }
 
     /// `a + b` per lane, saturating (AVX-512 has no 32-bit saturating add).
     #[target_feature(enable = "avx512f")]
@@ -292,8 +293,10 @@ mod x86 {
         _mm512_cvtepi8_epi32(v)
     }
 
-    #[inline(always)]
-    pub(super) fn requant_clamp16(
+    /// # Safety
+    /// The CPU has avx512f.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn requant_clamp16(
         acc: &[i32; NR],
         bias: &[i32; NR],
         q: &Requant16,
@@ -301,40 +304,35 @@ mod x86 {
         lo: i8,
         hi: i8,
     ) -> [i8; NR] {
-        // SAFETY: the module is compiled only when avx512f (with bw and vnni) is enabled
-        // for the whole build.
-        unsafe {
-            let x = _mm512_add_epi32(load_i32(acc), load_i32(bias));
-            let y = requantize(x, load_i32(&q.multiplier), load_i8_widened(&q.shift));
-            clamp_pack(adds_epi32(y, _mm512_set1_epi32(offset)), lo, hi)
-        }
+        let x = _mm512_add_epi32(load_i32(acc), load_i32(bias));
+        let y = requantize(x, load_i32(&q.multiplier), load_i8_widened(&q.shift));
+        clamp_pack(adds_epi32(y, _mm512_set1_epi32(offset)), lo, hi)
     }
 
-    #[inline(always)]
-    pub(super) fn add16(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
-        // SAFETY: as in `requant_clamp16`.
-        unsafe {
-            let ls = _mm512_set1_epi32(p.left_shift.min(20) as i32);
-            let u = _mm512_sllv_epi32(
-                _mm512_add_epi32(load_i8_widened(a), _mm512_set1_epi32(p.a_offset)),
-                ls,
-            );
-            let v = _mm512_sllv_epi32(
-                _mm512_add_epi32(load_i8_widened(b), _mm512_set1_epi32(p.b_offset)),
-                ls,
-            );
-            let q = |(m, s): (i32, i8)| (_mm512_set1_epi32(m), _mm512_set1_epi32(i32::from(s)));
-            let (am, ash) = q(p.a_requant);
-            let (bm, bsh) = q(p.b_requant);
-            let (om, osh) = q(p.out_requant);
-            let s = adds_epi32(requantize(u, am, ash), requantize(v, bm, bsh));
-            let y = requantize(s, om, osh);
-            clamp_pack(
-                adds_epi32(y, _mm512_set1_epi32(p.output_offset)),
-                p.act_min,
-                p.act_max,
-            )
-        }
+    /// # Safety
+    /// The CPU has avx512f.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn add16(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
+        let ls = _mm512_set1_epi32(p.left_shift.min(20) as i32);
+        let u = _mm512_sllv_epi32(
+            _mm512_add_epi32(load_i8_widened(a), _mm512_set1_epi32(p.a_offset)),
+            ls,
+        );
+        let v = _mm512_sllv_epi32(
+            _mm512_add_epi32(load_i8_widened(b), _mm512_set1_epi32(p.b_offset)),
+            ls,
+        );
+        let q = |(m, s): (i32, i8)| (_mm512_set1_epi32(m), _mm512_set1_epi32(i32::from(s)));
+        let (am, ash) = q(p.a_requant);
+        let (bm, bsh) = q(p.b_requant);
+        let (om, osh) = q(p.out_requant);
+        let s = adds_epi32(requantize(u, am, ash), requantize(v, bm, bsh));
+        let y = requantize(s, om, osh);
+        clamp_pack(
+            adds_epi32(y, _mm512_set1_epi32(p.output_offset)),
+            p.act_min,
+            p.act_max,
+        )
     }
 }
 
@@ -363,35 +361,37 @@ mod tests {
 
     #[test]
     fn vector_requant_matches_portable() {
-        let mut r = Rng(0x9e37_79b9_7f4a_7c15);
-        for _ in 0..20_000 {
-            let acc: [i32; NR] = core::array::from_fn(|_| r.i32());
-            let bias: [i32; NR] = core::array::from_fn(|_| r.i32() >> (r.next() % 32));
-            let q = Requant16 {
-                multiplier: core::array::from_fn(|_| r.i32()),
-                shift: core::array::from_fn(|_| (r.next() % 70) as i8 - 35),
-            };
-            let off = (r.next() % 600) as i32 - 300;
-            let (lo, hi) = ((r.next() % 256) as i8, (r.next() % 256) as i8);
-            assert_eq!(
-                requant_clamp16(&acc, &bias, &q, off, lo, hi),
-                requant_clamp16_portable(&acc, &bias, &q, off, lo, hi)
-            );
-            let a: [i8; NR] = core::array::from_fn(|_| r.next() as i8);
-            let b: [i8; NR] = core::array::from_fn(|_| r.next() as i8);
-            let sh = |r: &mut Rng| (r.next() % 70) as i8 - 35;
-            let p = AddQuant {
-                a_offset: (r.next() % 513) as i32 - 256,
-                b_offset: (r.next() % 513) as i32 - 256,
-                left_shift: (r.next() % 21) as u32,
-                a_requant: (r.i32(), sh(&mut r)),
-                b_requant: (r.i32(), sh(&mut r)),
-                out_requant: (r.i32(), sh(&mut r)),
-                output_offset: off,
-                act_min: lo,
-                act_max: hi,
-            };
-            assert_eq!(add16(&a, &b, &p), add16_portable(&a, &b, &p));
+        for k in crate::isa::tests::each_supported() {
+            let mut r = Rng(0x9e37_79b9_7f4a_7c15);
+            for _ in 0..20_000 {
+                let acc: [i32; NR] = core::array::from_fn(|_| r.i32());
+                let bias: [i32; NR] = core::array::from_fn(|_| r.i32() >> (r.next() % 32));
+                let q = Requant16 {
+                    multiplier: core::array::from_fn(|_| r.i32()),
+                    shift: core::array::from_fn(|_| (r.next() % 70) as i8 - 35),
+                };
+                let off = (r.next() % 600) as i32 - 300;
+                let (lo, hi) = ((r.next() % 256) as i8, (r.next() % 256) as i8);
+                assert_eq!(
+                    requant_clamp16(k, &acc, &bias, &q, off, lo, hi),
+                    requant_clamp16_portable(&acc, &bias, &q, off, lo, hi)
+                );
+                let a: [i8; NR] = core::array::from_fn(|_| r.next() as i8);
+                let b: [i8; NR] = core::array::from_fn(|_| r.next() as i8);
+                let sh = |r: &mut Rng| (r.next() % 70) as i8 - 35;
+                let p = AddQuant {
+                    a_offset: (r.next() % 513) as i32 - 256,
+                    b_offset: (r.next() % 513) as i32 - 256,
+                    left_shift: (r.next() % 21) as u32,
+                    a_requant: (r.i32(), sh(&mut r)),
+                    b_requant: (r.i32(), sh(&mut r)),
+                    out_requant: (r.i32(), sh(&mut r)),
+                    output_offset: off,
+                    act_min: lo,
+                    act_max: hi,
+                };
+                assert_eq!(add16(k, &a, &b, &p), add16_portable(&a, &b, &p));
+            }
         }
     }
 }

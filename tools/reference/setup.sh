@@ -61,7 +61,7 @@ stage_me() {
   stage_torch
   if "$PY" -c "import MinkowskiEngine" 2>/dev/null; then echo "[setup] MinkowskiEngine: already installed"; return; fi
   local work; work="$(mktemp -d /tmp/me-build.XXXXXX)"
-  trap 'rm -rf "$work"' EXIT  # also on failure
+  trap "rm -rf '$work'" EXIT  # also on failure (expanded now: $work is local)
   cd "$work"
   # pip cannot download the sdist (its metadata step imports torch and probes BLAS and
   # fails), but with -vvv it prints the archive's address before failing.

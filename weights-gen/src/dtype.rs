@@ -149,7 +149,7 @@ impl DType {
     /// `None` for a non-float type or a ragged length.
     pub fn decode_all_f32(self, bytes: &[u8], little_endian: bool) -> Option<Vec<f32>> {
         let n = self.size();
-        if !self.is_float() || bytes.len() % n != 0 {
+        if !self.is_float() || !bytes.len().is_multiple_of(n) {
             return None;
         }
         bytes

@@ -543,7 +543,7 @@ impl Vm<'_> {
     }
 
     fn set_items(&mut self, items: Vec<Value>) -> Result<()> {
-        if items.len() % 2 != 0 {
+        if !items.len().is_multiple_of(2) {
             bail!("SETITEMS with an odd number of values");
         }
         let i = self.target_index()?;

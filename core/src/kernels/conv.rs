@@ -1,12 +1,12 @@
 //! Optimised sparse and pointwise int8 convolutions (safe Rust).
 //!
 //! Two drivers compute the same exact integer sums:
-//! - on AVX-512 VNNI builds (feature `simd`), `kernels::tiled`: for each 64-output tile and
+//! - `kernels::tiled`, on every instruction set ([`Kernels`]): for each 64-output tile and
 //!   block of up to 64 output channels, the present (output, input) pairs of each offset go
-//!   six at a time through the register-blocked `trav_kernels_simd::mac_tile`, and a 16-lane
-//!   requantisation stores the results;
-//! - otherwise (and for the shapes the tiled driver leaves out, such as one output channel),
-//!   the portable output-stationary loop below: for a tile of output voxels and a block of
+//!   six at a time through the register-blocked `trav_kernels_simd::mac_tile` (portable,
+//!   AVX2, AVX-VNNI or AVX-512 VNNI), and a 16-lane requantisation stores the results;
+//! - for the shapes the tiled driver leaves out (one output channel, more than 512 input
+//!   channels), the portable output-stationary loop below: for a tile of output voxels and a block of
 //!   [`CONV_NR`] output channels the `i32` accumulators stay in registers while the kernel
 //!   walks the offsets `j`, gathers the input row of each present neighbour (NONE rows cost
 //!   one compare) and runs a contiguous multiply-add over the packed weight block of that
@@ -22,7 +22,7 @@
 //! Must not: allocate, use float, index unchecked or panic; all shapes are validated once at
 //! entry by `validate_conv`.
 
-use super::{ConvDims, ConvParams, NONE, PerChannelQuant, need, validate_conv};
+use super::{ConvDims, ConvParams, Kernels, NONE, PerChannelQuant, need, validate_conv};
 use crate::Error;
 use crate::quant::requant_clamp;
 
@@ -129,7 +129,6 @@ fn mac_row(acc: &mut [i32; CONV_NR], row: &[i8], off: i16, groups: &[i8]) {
 }
 
 /// The weight sums stored at the end of a block.
-#[cfg(feature = "simd")]
 #[inline(always)]
 pub(super) fn block_sums(block: &[i8]) -> [i32; CONV_NR] {
     let mut out = [0i32; CONV_NR];
@@ -140,6 +139,19 @@ pub(super) fn block_sums(block: &[i8]) -> [i32; CONV_NR] {
         }
     }
     out
+}
+
+/// Whether every weight of a packed buffer lies in `[-127, 127]` (the weight sums at the end
+/// of each block are not weights and are skipped). One pass over the weights, vectorised.
+pub fn packed_weights_symmetric(packed: &[i8], c_in: usize) -> bool {
+    let blen = packed_block_len(c_in);
+    let glen = blen.saturating_sub(WSUM);
+    if blen == 0 {
+        return true;
+    }
+    packed
+        .chunks(blen)
+        .all(|b| !b.iter().take(glen).fold(false, |m, &w| m | (w == i8::MIN)))
 }
 
 /// Tile driver shared by all convolutions: `rows(o, j)` gives the input row of output `o`
@@ -161,10 +173,6 @@ where
         return;
     };
     let n_cb = d.c_out.div_ceil(CONV_NR);
-    #[cfg(feature = "simd")]
-    let use_simd = trav_kernels_simd::VNNI;
-    #[cfg(not(feature = "simd"))]
-    let use_simd = false;
     let mut o0 = 0;
     while o0 < d.n_out {
         let o1 = d.n_out.min(o0 + TILE_O);
@@ -187,26 +195,6 @@ where
                     }
                     if let Some(first) = acc.first_mut() {
                         *first = a0;
-                    }
-                } else if use_simd {
-                    #[cfg(feature = "simd")]
-                    {
-                        // Σ (x + 128) w over present neighbours, then the offset correction
-                        // (off - 128) Σ_{present j} wsum[j] (exact, wrapping: the entry
-                        // bound proves the true sum fits i32).
-                        let mut wsum = [0i32; CONV_NR];
-                        for (j, block) in wcb.chunks_exact(blen).enumerate() {
-                            if let (Some(row), Some(groups)) = (rows(o, j), block.get(..glen)) {
-                                trav_kernels_simd::dot_u8s8(&mut acc, row, groups);
-                                for (s, w) in wsum.iter_mut().zip(block_sums(block)) {
-                                    *s = s.wrapping_add(w);
-                                }
-                            }
-                        }
-                        let corr = off - 128;
-                        for (a, w) in acc.iter_mut().zip(wsum) {
-                            *a = a.wrapping_add(corr.wrapping_mul(w));
-                        }
                     }
                 } else {
                     for (j, block) in wcb.chunks_exact(blen).enumerate() {
@@ -256,7 +244,8 @@ fn store_s8(
 /// up convolutions (their maps have one present offset per output).
 ///
 /// `packed` comes from [`pack_conv_weights`]. Bit-exact with
-/// [`super::reference::sparse_conv_s8_ref`].
+/// [`super::reference::sparse_conv_s8_ref`] on every [`Kernels`] (a path that needs weights
+/// in `[-127, 127]` falls back to the portable one when `packed` holds a -128).
 ///
 /// # Errors
 /// `InvalidConfig` for zero dimensions, `input_offset` outside
@@ -275,12 +264,14 @@ fn store_s8(
 /// pack_conv_weights(2, 1, 1, &w, &mut packed)?;
 /// let q = PerChannelQuant { requant: &[Requant::IDENTITY] };
 /// let mut out = [0i8; 2];
-/// sparse_conv_s8(&ConvParams::PLAIN, &q, &d, &packed, &[0], &[0, 1, 1, NONE], &[10, 20], &mut out)?;
+/// let kern = Kernels::detect(); // the fastest path this CPU has
+/// sparse_conv_s8(kern, &ConvParams::PLAIN, &q, &d, &packed, &[0], &[0, 1, 1, NONE], &[10, 20], &mut out)?;
 /// assert_eq!(out, [50, 20]);
 /// # Ok::<(), trav_core::Error>(())
 /// ```
 #[allow(clippy::too_many_arguments)]
 pub fn sparse_conv_s8(
+    kern: Kernels,
     p: &ConvParams,
     q: &PerChannelQuant<'_>,
     d: &ConvDims,
@@ -297,17 +288,17 @@ pub fn sparse_conv_s8(
         Some(packed_conv_len(d.k, d.c_in, d.c_out)),
     )?;
     let (k, c_in, c_out) = (d.k, d.c_in, d.c_out);
-    #[cfg(feature = "simd")]
-    {
-        let index = |o: usize, j: usize| {
-            let idx = *nbr.get(o * k + j)?;
-            (idx != NONE).then_some(idx as usize)
-        };
-        if let Some(e) = super::tiled::S8Epilogue::new(p, q, bias, c_out) {
-            let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
-            if super::tiled::run(d, packed, p.input_offset, input, index, epi) {
-                return Ok(());
-            }
+    let kern = kern.for_weights(
+        !kern.isa().needs_symmetric_weights() || packed_weights_symmetric(packed, c_in),
+    );
+    let index = |o: usize, j: usize| {
+        let idx = *nbr.get(o * k + j)?;
+        (idx != NONE).then_some(idx as usize)
+    };
+    if let Some(e) = super::tiled::S8Epilogue::new(kern, p, q, bias, c_out) {
+        let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
+        if super::tiled::run(kern, d, packed, p.input_offset, input, index, epi) {
+            return Ok(());
         }
     }
     let rows = |o: usize, j: usize| {
@@ -340,6 +331,7 @@ fn check_1x1(d: &ConvDims) -> Result<(), Error> {
 /// # Errors
 /// As [`sparse_conv_s8`], plus `InvalidConfig` unless `d.k == 1` and `d.n_in == d.n_out`.
 pub fn conv1x1_s8(
+    kern: Kernels,
     p: &ConvParams,
     q: &PerChannelQuant<'_>,
     d: &ConvDims,
@@ -356,13 +348,13 @@ pub fn conv1x1_s8(
         Some(packed_conv_len(1, d.c_in, d.c_out)),
     )?;
     let (c_in, c_out) = (d.c_in, d.c_out);
-    #[cfg(feature = "simd")]
-    {
-        if let Some(e) = super::tiled::S8Epilogue::new(p, q, bias, c_out) {
-            let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
-            if super::tiled::run(d, packed, p.input_offset, input, |o, _| Some(o), epi) {
-                return Ok(());
-            }
+    let kern = kern.for_weights(
+        !kern.isa().needs_symmetric_weights() || packed_weights_symmetric(packed, c_in),
+    );
+    if let Some(e) = super::tiled::S8Epilogue::new(kern, p, q, bias, c_out) {
+        let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
+        if super::tiled::run(kern, d, packed, p.input_offset, input, |o, _| Some(o), epi) {
+            return Ok(());
         }
     }
     let rows = |o: usize, _j: usize| input.get(o * c_in..o * c_in + c_in);

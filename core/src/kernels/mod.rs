@@ -22,7 +22,6 @@
 pub mod conv;
 pub mod pointwise;
 pub mod reference;
-#[cfg(feature = "simd")]
 pub mod tiled;
 
 #[cfg(test)]
@@ -40,14 +39,10 @@ pub use pointwise::{
 use crate::Error;
 use crate::quant::Requant;
 
-/// Whether the convolutions run the AVX-512 VNNI microkernels (feature `simd` on a build
-/// whose target has avx512f, avx512bw and avx512vnni); otherwise the portable loops.
-#[cfg(feature = "simd")]
-pub const SIMD_VNNI: bool = trav_kernels_simd::VNNI;
-/// Whether the convolutions run the AVX-512 VNNI microkernels (feature `simd` on a build
-/// whose target has avx512f, avx512bw and avx512vnni); otherwise the portable loops.
-#[cfg(not(feature = "simd"))]
-pub const SIMD_VNNI: bool = false;
+/// The instruction set a convolution runs on, and the token proving the CPU has it
+/// (`trav-kernels-simd`): [`Kernels::detect`] picks the fastest; with the `simd` feature off
+/// only [`Kernels::PORTABLE`] exists.
+pub use trav_kernels_simd::{Isa, Kernels};
 
 /// "No input voxel" marker in a neighbour table.
 pub const NONE: u32 = u32::MAX;

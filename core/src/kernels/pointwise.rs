@@ -6,7 +6,7 @@
 //! LLVM vectorises where it can. Must not: allocate, panic, or use float (except the two
 //! documented offline builders [`build_sigmoid_lut`] and [`prob_threshold_u8`]).
 
-use super::{INPUT_OFFSET_RANGE, need};
+use super::{INPUT_OFFSET_RANGE, Kernels, need};
 use crate::Error;
 use crate::quant::{Requant, clamp_i8, requantize, sat_i8};
 
@@ -94,15 +94,20 @@ impl AddParams {
 ///     act_min: -128, act_max: 127,
 /// };
 /// let mut out = [0i8; 3];
-/// add_s8(&p, &[10, -10, 100], &[20, -30, 100], &mut out)?;
+/// add_s8(trav_core::kernels::Kernels::detect(), &p, &[10, -10, 100], &[20, -30, 100], &mut out)?;
 /// assert_eq!(out, [15, -20, 100]);
 /// # Ok::<(), trav_core::Error>(())
 /// ```
-pub fn add_s8(p: &AddParams, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<(), Error> {
+pub fn add_s8(
+    kern: Kernels,
+    p: &AddParams,
+    a: &[i8],
+    b: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
     p.validate(a.len(), b.len(), output.len())?;
-    // AVX-512 builds: 16 elements per step, bit-exact with the scalar loop below (which
-    // then only sees the tail).
-    #[cfg(feature = "simd")]
+    // 16 elements per step (vector on the AVX-512 path), bit-exact with the scalar loop
+    // below (which then only sees the tail).
     let (output, a, b) = {
         let q = trav_kernels_simd::requant::AddQuant {
             a_offset: p.a_offset,
@@ -129,7 +134,7 @@ pub fn add_s8(p: &AddParams, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<()
                 <&[i8; 16]>::try_from(x1),
                 <&[i8; 16]>::try_from(x2),
             ) {
-                *y = trav_kernels_simd::requant::add16(x1, x2, &q);
+                *y = trav_kernels_simd::requant::add16(kern, x1, x2, &q);
             }
         }
         (ys.into_remainder(), x1s.remainder(), x2s.remainder())

@@ -16,7 +16,8 @@ use std::vec::Vec;
 /// One kernel invocation: everything both paths need, owned.
 trait KernelCase: Debug + Sized + Clone {
     type Out: PartialEq + Debug;
-    fn run_opt(&self) -> Self::Out;
+    /// The optimised kernel on the instruction set of `k`.
+    fn run_opt(&self, k: Kernels) -> Self::Out;
     fn run_ref(&self) -> Self::Out;
     fn edge_cases() -> Vec<Self>;
     fn strategy() -> BoxedStrategy<Self>;
@@ -31,8 +32,10 @@ macro_rules! kernel_tests {
             fn edge_cases_bit_exact() {
                 let cases = <$case as KernelCase>::edge_cases();
                 assert!(!cases.is_empty());
-                for c in cases {
-                    assert_eq!(c.run_opt(), c.run_ref(), "case {c:?}");
+                for k in supported() {
+                    for c in &cases {
+                        assert_eq!(c.run_opt(k), c.run_ref(), "{} case {c:?}", k.isa());
+                    }
                 }
             }
 
@@ -40,11 +43,28 @@ macro_rules! kernel_tests {
                 #![proptest_config(ProptestConfig::with_cases($cases))]
                 #[test]
                 fn random_bit_exact(c in <$case as KernelCase>::strategy()) {
-                    prop_assert_eq!(c.run_opt(), c.run_ref());
+                    let want = c.run_ref();
+                    for k in supported() {
+                        prop_assert_eq!(c.run_opt(k), want.clone(), "{}", k.isa());
+                    }
                 }
             }
         }
     };
+}
+
+/// Every instruction set this CPU runs (the others named on stderr: a skipped path must be
+/// visible in the test log).
+fn supported() -> Vec<Kernels> {
+    Kernels::each()
+        .into_iter()
+        .filter_map(|(isa, k)| {
+            if k.is_none() {
+                std::eprintln!("SKIPPED: the {isa} kernels (this CPU does not support them)");
+            }
+            k
+        })
+        .collect()
 }
 
 /// SplitMix64: deterministic case expansion from a proptest-chosen seed.
@@ -147,7 +167,17 @@ impl ConvCase {
                 c_in,
                 c_out,
             },
-            weights: r.i8s(k * c_in * c_out),
+            // Half the cases in trav's symmetric weight range [-127, 127] (the AVX2 path runs
+            // only there), half over all of i8 (-128 sends AVX2 to its portable fallback).
+            weights: {
+                let symmetric = r.below(2) == 0;
+                let w = r.i8s(k * c_in * c_out);
+                if symmetric {
+                    w.into_iter().map(|x| x.max(-127)).collect()
+                } else {
+                    w
+                }
+            },
             bias: (0..c_out)
                 .map(|_| r.range(-(1 << 20), 1 << 20) as i32)
                 .collect(),
@@ -217,7 +247,7 @@ fn conv_edge_cases(k: usize) -> Vec<ConvCase> {
     c.nbr.iter_mut().for_each(|n| *n = NONE);
     cases.push(c.clone());
     c.nbr.iter_mut().enumerate().for_each(|(i, n)| {
-        *n = if (i / k) % 2 == 0 {
+        *n = if (i / k).is_multiple_of(2) {
             (i % 5) as u32
         } else {
             NONE
@@ -275,11 +305,12 @@ struct SparseConv(ConvCase);
 
 impl KernelCase for SparseConv {
     type Out = Result<Vec<i8>, Error>;
-    fn run_opt(&self) -> Self::Out {
+    fn run_opt(&self, k: Kernels) -> Self::Out {
         let c = &self.0;
         let packed = c.packed()?;
         let mut out = c.out_buf();
         sparse_conv_s8(
+            k,
             &c.p,
             &c.q(),
             &c.d,
@@ -325,11 +356,11 @@ struct Conv1x1(ConvCase);
 
 impl KernelCase for Conv1x1 {
     type Out = Result<Vec<i8>, Error>;
-    fn run_opt(&self) -> Self::Out {
+    fn run_opt(&self, k: Kernels) -> Self::Out {
         let c = &self.0;
         let packed = c.packed()?;
         let mut out = c.out_buf();
-        conv1x1_s8(&c.p, &c.q(), &c.d, &packed, &c.bias, &c.input, &mut out)?;
+        conv1x1_s8(k, &c.p, &c.q(), &c.d, &packed, &c.bias, &c.input, &mut out)?;
         Ok(out)
     }
     fn run_ref(&self) -> Self::Out {
@@ -355,7 +386,7 @@ struct Conv1x1S32(ConvCase);
 
 impl KernelCase for Conv1x1S32 {
     type Out = Result<Vec<i32>, Error>;
-    fn run_opt(&self) -> Self::Out {
+    fn run_opt(&self, _k: Kernels) -> Self::Out {
         let c = &self.0;
         let packed = c.packed()?;
         let mut out = vec![0x5555_5555; c.d.n_out * c.d.c_out + 1];
@@ -437,9 +468,9 @@ impl Add {
 
 impl KernelCase for Add {
     type Out = Result<Vec<i8>, Error>;
-    fn run_opt(&self) -> Self::Out {
+    fn run_opt(&self, k: Kernels) -> Self::Out {
         let mut out = vec![SENTINEL; self.a.len() + 2];
-        add_s8(&self.p, &self.a, &self.b, &mut out)?;
+        add_s8(k, &self.p, &self.a, &self.b, &mut out)?;
         Ok(out)
     }
     fn run_ref(&self) -> Self::Out {
@@ -512,7 +543,7 @@ impl Concat {
 
 impl KernelCase for Concat {
     type Out = Result<Vec<i8>, Error>;
-    fn run_opt(&self) -> Self::Out {
+    fn run_opt(&self, _k: Kernels) -> Self::Out {
         let mut out = vec![SENTINEL; self.n * (self.ca + self.cb) + 1];
         concat_channels_s8(
             &self.p, self.n, &self.a, self.ca, &self.b, self.cb, &mut out,
@@ -550,7 +581,7 @@ struct Lut {
 
 impl KernelCase for Lut {
     type Out = Result<Vec<u8>, Error>;
-    fn run_opt(&self) -> Self::Out {
+    fn run_opt(&self, _k: Kernels) -> Self::Out {
         let mut out = vec![0xAA; self.logits.len() + 1];
         sigmoid_lut_u8(&self.lut, &self.logits, &mut out)?;
         Ok(out)
@@ -597,8 +628,14 @@ kernel_tests!(sigmoid_lut_u8_vs_ref, Lut, 256);
 
 // ---- hand-computed values (catch bugs both paths would share) ----
 
+/// The optimised sparse convolution on every supported path; they must agree.
 fn run_sparse(c: &ConvCase) -> Result<Vec<i8>, Error> {
-    SparseConv(c.clone()).run_opt()
+    let s = SparseConv(c.clone());
+    let first = s.run_opt(Kernels::PORTABLE);
+    for k in supported() {
+        assert_eq!(s.run_opt(k), first, "{}", k.isa());
+    }
+    first
 }
 
 #[test]
@@ -732,6 +769,7 @@ fn errors_are_reported_not_panics() {
     let packed = c.packed().unwrap();
     let mut out = vec![0; 19];
     let e = sparse_conv_s8(
+        Kernels::detect(),
         &c.p,
         &c.q(),
         &c.d,
@@ -751,6 +789,7 @@ fn errors_are_reported_not_panics() {
     // packed too small
     let mut out = vec![0; 20];
     let e = sparse_conv_s8(
+        Kernels::detect(),
         &c.p,
         &c.q(),
         &c.d,
@@ -775,12 +814,23 @@ fn errors_are_reported_not_panics() {
         c_in: 1000,
         c_out: 1,
     };
-    let e = sparse_conv_s8(&c.p, &c.q(), &d, &[], &[0], &[], &[], &mut []);
+    let e = sparse_conv_s8(
+        Kernels::detect(),
+        &c.p,
+        &c.q(),
+        &d,
+        &[],
+        &[0],
+        &[],
+        &[],
+        &mut [],
+    );
     assert!(matches!(e, Err(Error::InvalidConfig { .. })));
     // zero dims
     let d = ConvDims { c_in: 0, ..c.d };
     assert!(matches!(
         sparse_conv_s8(
+            Kernels::detect(),
             &c.p,
             &c.q(),
             &d,
@@ -795,11 +845,11 @@ fn errors_are_reported_not_panics() {
     // add: length mismatch
     let a = Add::random(&mut r, 4);
     assert_eq!(
-        add_s8(&a.p, &a.a, &a.b[..3], &mut [0; 4]),
+        add_s8(Kernels::detect(), &a.p, &a.a, &a.b[..3], &mut [0; 4]),
         Err(Error::ShapeMismatch)
     );
     assert!(matches!(
-        add_s8(&a.p, &a.a, &a.b, &mut [0; 3]),
+        add_s8(Kernels::detect(), &a.p, &a.a, &a.b, &mut [0; 3]),
         Err(Error::BufferTooSmall {
             what: "output",
             needed: 4
@@ -859,7 +909,14 @@ fn add_hand_computed_with_fused_relu() {
         act_max: 127,
     };
     let mut out = [0i8; 4];
-    add_s8(&p, &[1, -20, 100, 127], &[4, 3, 100, 127], &mut out).unwrap();
+    add_s8(
+        Kernels::detect(),
+        &p,
+        &[1, -20, 100, 127],
+        &[4, 3, 100, 127],
+        &mut out,
+    )
+    .unwrap();
     // (1+3) + 2 - 10 = -4; (-17) + 2 (1.5 -> 2) - 10 = -25 -> -10; 103 + 50 - 10 = 143 -> 127
     assert_eq!(out, [-4, -10, 127, 127]);
     assert_eq!(requantize(3, p.b_requant), 2);
@@ -907,7 +964,6 @@ fn random_conv_cases_are_mostly_unsaturated() {
     assert!(inside * 2 > total, "{inside} of {total} unsaturated");
 }
 
-#[cfg(feature = "simd")]
 proptest! {
     /// The 16-lane requantisation of `trav-kernels-simd` (vector on AVX-512 builds) equals
     /// `quant::requant_clamp` lane by lane, extremes included.
@@ -923,11 +979,13 @@ proptest! {
     ) {
         use trav_kernels_simd::requant::{Requant16, requant_clamp16};
         let q = Requant16 { multiplier: mult, shift };
-        let got = requant_clamp16(&acc, &bias, &q, offset, lo, hi);
-        for c in 0..16 {
-            let r = Requant { multiplier: mult[c], shift: shift[c] };
-            let want = crate::quant::requant_clamp(acc[c].wrapping_add(bias[c]), r, offset, lo, hi);
-            prop_assert_eq!(got[c], want, "lane {}", c);
+        for k in supported() {
+            let got = requant_clamp16(k, &acc, &bias, &q, offset, lo, hi);
+            for c in 0..16 {
+                let r = Requant { multiplier: mult[c], shift: shift[c] };
+                let want = crate::quant::requant_clamp(acc[c].wrapping_add(bias[c]), r, offset, lo, hi);
+                prop_assert_eq!(got[c], want, "{} lane {}", k.isa(), c);
+            }
         }
     }
 }
@@ -946,11 +1004,15 @@ fn few_input_channels_match_the_reference() {
                     let mut c = ConvCase::random(&mut r, k, n_in, n_out, c_in, c_out);
                     c.p.input_offset = off;
                     let s = SparseConv(c);
-                    assert_eq!(
-                        s.run_opt(),
-                        s.run_ref(),
-                        "c_in {c_in} k {k} off {off} n_out {n_out}"
-                    );
+                    let want = s.run_ref();
+                    for kern in supported() {
+                        assert_eq!(
+                            s.run_opt(kern),
+                            want,
+                            "{} c_in {c_in} k {k} off {off} n_out {n_out}",
+                            kern.isa()
+                        );
+                    }
                 }
             }
         }

@@ -1,4 +1,5 @@
-//! The register-blocked int8 convolution driver of AVX-512 VNNI builds (feature `simd`).
+//! The register-blocked int8 convolution driver, the same for every instruction set: the
+//! microkernel is [`trav_kernels_simd::mac_tile`] on the engine's [`Kernels`].
 //!
 //! For a tile of [`TILE_ROWS`] consecutive output voxels and a block of up to [`NB_MAX`]
 //! weight panels (64 output channels) it walks the offsets `j`, lists the outputs of the
@@ -7,19 +8,20 @@
 //! go to the epilogue. Only present neighbours are multiplied; the last microtile of an
 //! offset is padded with rows aimed at a scratch row.
 //!
-//! The zero-point correction of the `u8` trick, `(input_offset - 128) * Σ_ci w[j][ci][co]`,
-//! is added once per present pair (`mac_tile`'s `corr`), from the weight sums stored in the
+//! The zero-point correction, `(input_offset - b) * Σ_ci w[j][ci][co]` with `b` the path's
+//! [`trav_kernels_simd::Isa::input_bias`] (128 for the `u8` forms of `vpdpbusd`), is added
+//! once per present pair (`mac_tile`'s `corr`), from the weight sums stored in the
 //! packed blocks. Inputs whose channel count is not a multiple of 4 (the stem: 2 features)
 //! are copied, zero-padded to the next multiple of 4, into a small stack buffer per
 //! microtile; the packed weights of the padding channels are zero.
 //!
 //! Must not: allocate, panic, or run on shapes it does not cover: [`run`] returns `false`
 //! (and does nothing) for `C_in > MAX_CIN`, an unaligned `C_in` above [`MAX_PADDED_CIN`] or
-//! `C_out == 1`, and the caller falls back to the portable loops. Stack: about 18 KB (the
+//! `C_out == 1`, and the caller falls back to the output-stationary loop of `conv`. Stack: about 18 KB (the
 //! tile buffer and `mac_tile`'s row buffer).
 
 use trav_kernels_simd::requant::{Requant16, requant_clamp16};
-use trav_kernels_simd::{MAX_CIN, MR, NB_MAX, NR, Tile, mac_tile};
+use trav_kernels_simd::{Kernels, MAX_CIN, MR, NB_MAX, NR, Tile, mac_tile};
 
 use super::conv::{CONV_NR, block_sums, packed_block_len};
 use super::{ConvDims, ConvParams, PerChannelQuant};
@@ -37,7 +39,15 @@ const _: () = assert!(NR == CONV_NR);
 /// one panel of finished accumulators. Returns `false`, having done nothing, when the shape
 /// is not covered or `packed` is too short (checked before any work; the later `false`
 /// returns guard bounds those checks already imply).
-pub fn run<I, E>(d: &ConvDims, packed: &[i8], off: i32, input: &[i8], index: I, mut epi: E) -> bool
+pub fn run<I, E>(
+    kern: Kernels,
+    d: &ConvDims,
+    packed: &[i8],
+    off: i32,
+    input: &[i8],
+    index: I,
+    mut epi: E,
+) -> bool
 where
     I: Fn(usize, usize) -> Option<usize>,
     E: FnMut(usize, usize, &[i32; CONV_NR]),
@@ -45,13 +55,7 @@ where
     let (k, c_in) = (d.k, d.c_in);
     let c_pad = c_in.next_multiple_of(4);
     let padded = c_pad != c_in;
-    if !trav_kernels_simd::VNNI
-        || c_in == 0
-        || c_pad > MAX_CIN
-        || (padded && c_in > MAX_PADDED_CIN)
-        || k == 0
-        || d.c_out < 2
-    {
+    if c_in == 0 || c_pad > MAX_CIN || (padded && c_in > MAX_PADDED_CIN) || k == 0 || d.c_out < 2 {
         return false;
     }
     let blen = packed_block_len(c_in);
@@ -62,7 +66,7 @@ where
     if n_cb.checked_mul(per_cb).is_none_or(|n| n > packed.len()) {
         return false;
     }
-    let scale = off.wrapping_sub(128);
+    let scale = off.wrapping_sub(kern.isa().input_bias());
     let zero_row = [0i8; MAX_CIN];
     let mut acc = [0i32; (TILE_ROWS + 1) * NB_MAX * NR];
     let mut corr = [0i32; NB_MAX * NR];
@@ -101,7 +105,7 @@ where
             nb,
             corr: corr.get(..nb * NR).unwrap_or(&[]),
         };
-        mac_tile(acc, at, &t)
+        mac_tile(kern, acc, at, &t)
     };
     let mut o0 = 0;
     while o0 < d.n_out {
@@ -187,6 +191,7 @@ const EPI_PANELS: usize = MAX_EPILOGUE_COUT / CONV_NR;
 /// (`Requant16` and a zero-padded bias per 16 channels), for
 /// [`trav_kernels_simd::requant::requant_clamp16`].
 pub struct S8Epilogue {
+    kern: Kernels,
     quant: [Requant16; EPI_PANELS],
     bias: [[i32; CONV_NR]; EPI_PANELS],
     c_out: usize,
@@ -200,6 +205,7 @@ impl S8Epilogue {
     /// [`MAX_EPILOGUE_COUT`] channels or for short `bias` / `q` (then the scalar epilogue
     /// runs).
     pub fn new(
+        kern: Kernels,
         p: &ConvParams,
         q: &PerChannelQuant<'_>,
         bias: &[i32],
@@ -209,6 +215,7 @@ impl S8Epilogue {
             return None;
         }
         let mut e = Self {
+            kern,
             quant: [Requant16::default(); EPI_PANELS],
             bias: [[0; CONV_NR]; EPI_PANELS],
             c_out,
@@ -218,16 +225,16 @@ impl S8Epilogue {
         };
         for (co, (&b, r)) in bias.iter().zip(q.requant).take(c_out).enumerate() {
             let (pi, lane) = (co / CONV_NR, co % CONV_NR);
-            if let (Some(qp), Some(bp)) = (e.quant.get_mut(pi), e.bias.get_mut(pi)) {
-                if let (Some(m), Some(s), Some(bl)) = (
+            if let (Some(qp), Some(bp)) = (e.quant.get_mut(pi), e.bias.get_mut(pi))
+                && let (Some(m), Some(s), Some(bl)) = (
                     qp.multiplier.get_mut(lane),
                     qp.shift.get_mut(lane),
                     bp.get_mut(lane),
-                ) {
-                    *m = r.multiplier;
-                    *s = r.shift;
-                    *bl = b;
-                }
+                )
+            {
+                *m = r.multiplier;
+                *s = r.shift;
+                *bl = b;
             }
         }
         Some(e)
@@ -239,7 +246,7 @@ impl S8Epilogue {
         let (Some(q), Some(b)) = (self.quant.get(cb), self.bias.get(cb)) else {
             return;
         };
-        let v = requant_clamp16(acc, b, q, self.offset, self.lo, self.hi);
+        let v = requant_clamp16(self.kern, acc, b, q, self.offset, self.lo, self.hi);
         let co0 = cb * CONV_NR;
         let co1 = self.c_out.min(co0 + CONV_NR);
         let base = o * self.c_out;

@@ -13,7 +13,7 @@
 use crate::Error;
 use crate::exec::{Executor, MAX_WORKERS};
 use crate::kernels::{
-    ConvDims, PerChannelQuant, add_s8, concat_channels_s8, conv1x1_s8, conv1x1_s8_s32,
+    ConvDims, Kernels, PerChannelQuant, add_s8, concat_channels_s8, conv1x1_s8, conv1x1_s8_s32,
     sigmoid_lut_u8, sparse_conv_s8,
 };
 use crate::model::quantized::{QConv, QuantizedModel};
@@ -80,6 +80,7 @@ const MIN_ROWS_PER_TASK: usize = 256;
 /// Output rows `o0..o0 + n` of a convolution (`n = output.len() / c_out`): the sparse map's
 /// rows `o0..` against the whole input, or, for a 1x1 (no map), input rows `o0..` as well.
 fn conv_rows(
+    kern: Kernels,
     q: &QConv<'_>,
     map: Option<&KernelMap<'_>>,
     n_in: usize,
@@ -107,7 +108,7 @@ fn conv_rows(
                 c_in,
                 c_out,
             };
-            sparse_conv_s8(&q.params, &pq, &d, packed, q.bias, nbr, input, output)
+            sparse_conv_s8(kern, &q.params, &pq, &d, packed, q.bias, nbr, input, output)
         }
         None => {
             let rows = input
@@ -120,7 +121,7 @@ fn conv_rows(
                 c_in,
                 c_out,
             };
-            conv1x1_s8(&q.params, &pq, &d, packed, q.bias, rows, output)
+            conv1x1_s8(kern, &q.params, &pq, &d, packed, q.bias, rows, output)
         }
     }
 }
@@ -129,6 +130,7 @@ fn conv_rows(
 /// row's bits do not depend on the split).
 fn conv(
     exec: &dyn Executor,
+    kern: Kernels,
     q: &QConv<'_>,
     map: Option<&KernelMap<'_>>,
     n_in: usize,
@@ -147,7 +149,7 @@ fn conv(
         return Err(Error::ShapeMismatch);
     }
     par_rows(exec, output, n_out, c_out, |o0, out| {
-        conv_rows(q, map, n_in, o0, input, out)
+        conv_rows(kern, q, map, n_in, o0, input, out)
     })
 }
 
@@ -277,6 +279,7 @@ fn part_mut(s: &mut [i8], n: usize) -> Result<&mut [i8], Error> {
 
 struct Stage<'g, 'm, 'a> {
     exec: &'g dyn Executor,
+    kern: Kernels,
     model: &'g QuantizedModel<'a>,
     cur: Cursor<'m, 'a>,
     add: usize,
@@ -315,6 +318,7 @@ impl Stage<'_, '_, '_> {
                 let (src, dst) = pair(s, x, a)?;
                 conv(
                     self.exec,
+                    self.kern,
                     q1,
                     Some(k3),
                     n,
@@ -332,6 +336,7 @@ impl Stage<'_, '_, '_> {
                 let (src, dst) = pair(s, a, b)?;
                 conv(
                     self.exec,
+                    self.kern,
                     q2,
                     Some(k3),
                     n,
@@ -345,6 +350,7 @@ impl Stage<'_, '_, '_> {
                 let (src, dst) = pair(s, x, c)?;
                 conv(
                     self.exec,
+                    self.kern,
                     qd,
                     None,
                     n,
@@ -366,7 +372,7 @@ impl Stage<'_, '_, '_> {
                 let (Some(a), Some(b)) = (ya.get(span.clone()), yb.get(span)) else {
                     return Err(Error::ShapeMismatch);
                 };
-                add_s8(p, a, b, out)
+                add_s8(self.kern, p, a, b, out)
             })?;
             x = a;
         }
@@ -437,6 +443,7 @@ pub(crate) fn forward(
     p: Parts<'_>,
     n0: usize,
     exec: &dyn Executor,
+    kern: Kernels,
 ) -> Result<(), Error> {
     let cfg = &model.config;
     let cap = p.cap;
@@ -530,6 +537,7 @@ pub(crate) fn forward(
     }
     let mut st = Stage {
         exec,
+        kern,
         model,
         cur: Cursor {
             layers: cfg.conv_layers(),
@@ -543,6 +551,7 @@ pub(crate) fn forward(
         let [s0, ..] = &mut skips;
         conv(
             st.exec,
+            st.kern,
             qs,
             Some(&k5),
             n0,
@@ -563,6 +572,7 @@ pub(crate) fn forward(
             let dst = scratch.get_mut(0).ok_or(Error::ShapeMismatch)?;
             conv(
                 st.exec,
+                st.kern,
                 qd,
                 Some(&get(&dn, l - 1)?),
                 nf,
@@ -591,6 +601,7 @@ pub(crate) fn forward(
             let cu = usize::from(lu.c_out);
             conv(
                 st.exec,
+                st.kern,
                 qu,
                 Some(&get(&up, lf)?),
                 nc,

@@ -58,6 +58,15 @@ pub struct QuantizedModel<'a> {
 }
 
 impl QuantizedModel<'_> {
+    /// Whether every convolution weight lies in `[-127, 127]` (what trav's quantiser writes;
+    /// the AVX2 kernels rely on it, see [`crate::kernels::Isa::needs_symmetric_weights`]).
+    pub fn weights_symmetric(&self) -> bool {
+        self.convs.iter().all(|q| {
+            let packed: &[i8] = bytemuck::cast_slice(q.packed);
+            crate::kernels::conv::packed_weights_symmetric(packed, usize::from(q.c_in))
+        })
+    }
+
     /// Checks that the model matches its configuration: one [`QConv`] per layer with the
     /// layer's shape, enough requant and bias entries, packed weights of the right length,
     /// one add per block and four concatenations.

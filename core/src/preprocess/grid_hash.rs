@@ -156,11 +156,11 @@ impl<'s> Selector<'s> {
     /// Heap mode: `n` replaces the farthest held neighbour if it is nearer.
     #[inline]
     fn replace_worst(&mut self, n: Neighbour) {
-        if let Some(root) = self.heap.first_mut() {
-            if n.before(root) {
-                *root = n;
-                self.sift_down(0);
-            }
+        if let Some(root) = self.heap.first_mut()
+            && n.before(root)
+        {
+            *root = n;
+            self.sift_down(0);
         }
     }
 
@@ -176,13 +176,12 @@ impl<'s> Selector<'s> {
             };
             let mut big = l;
             let mut big_v = li;
-            if r < self.len {
-                if let Some(&rv) = self.heap.get(r) {
-                    if big_v.before(&rv) {
-                        big = r;
-                        big_v = rv;
-                    }
-                }
+            if r < self.len
+                && let Some(&rv) = self.heap.get(r)
+                && big_v.before(&rv)
+            {
+                big = r;
+                big_v = rv;
             }
             if !cur.before(&big_v) {
                 return;

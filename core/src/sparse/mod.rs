@@ -225,7 +225,7 @@ pub fn submanifold<'b>(
     size: u8,
     nbr: &'b mut [u32],
 ) -> Result<KernelMap<'b>, Error> {
-    if size % 2 == 0 || size > 15 {
+    if size.is_multiple_of(2) || size > 15 {
         return Err(Error::InvalidConfig {
             what: "sub-manifold kernel size: odd, 1..=15",
         });

@@ -328,8 +328,12 @@ mod tests {
             for _ in 0..(3u32 << cap_log) {
                 let r = next();
                 let coord = |v: u64| -> i32 {
-                    if v % 97 == 0 {
-                        if v % 2 == 0 { COORD_MIN } else { COORD_MAX }
+                    if v.is_multiple_of(97) {
+                        if v.is_multiple_of(2) {
+                            COORD_MIN
+                        } else {
+                            COORD_MAX
+                        }
                     } else {
                         ((v % (2 * spread as u64 + 1)) as i64 - spread) as i32
                     }

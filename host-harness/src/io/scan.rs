@@ -166,7 +166,7 @@ pub fn read_bin(path: &Path) -> Result<Scan> {
 /// # Errors
 /// A length that is not a multiple of 16 bytes.
 pub fn parse_bin(bytes: &[u8]) -> Result<(Vec<Point>, Vec<f32>)> {
-    if bytes.len() % KITTI_POINT_BYTES != 0 {
+    if !bytes.len().is_multiple_of(KITTI_POINT_BYTES) {
         bail!(
             "KITTI .bin length {} is not a multiple of {KITTI_POINT_BYTES} bytes (x, y, z, intensity as f32)",
             bytes.len()
@@ -210,7 +210,7 @@ pub fn read_labels(path: &Path) -> Result<Vec<u32>> {
 /// # Errors
 /// A length that is not a multiple of 4 bytes.
 pub fn parse_labels(bytes: &[u8]) -> Result<Vec<u32>> {
-    if bytes.len() % 4 != 0 {
+    if !bytes.len().is_multiple_of(4) {
         bail!(
             ".label length {} is not a multiple of 4 bytes (u32 per point)",
             bytes.len()

@@ -1,0 +1,272 @@
+//! Which instruction set the int8 kernels run on: the [`Isa`] names, CPU detection, and
+//! [`Kernels`], the token that proves a path is usable on this CPU.
+//!
+//! Detection reads `cpuid` and `xgetbv` through `core::arch` (no std needed): a path counts
+//! as present only when the CPU has its instructions **and** the operating system saves the
+//! registers it uses (XCR0's YMM bits for AVX2 / AVX-VNNI, the opmask and ZMM bits as well
+//! for AVX-512). A firmware build that wants one path only turns the `runtime-detect`
+//! feature off: then a path is present exactly when the build enables its target features
+//! (`-C target-feature=+avx2`, ...), no `cpuid` is executed, and the choice is made at
+//! compile time.
+//!
+//! Must not: assume a feature without checking it, or hand out a [`Kernels`] for a path the
+//! CPU cannot run (the SIMD entry points rely on that for soundness).
+
+/// An implementation of the int8 microkernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[repr(u8)]
+pub enum Isa {
+    /// Portable Rust, written for the auto-vectoriser; runs everywhere.
+    Portable = 0,
+    /// x86-64 AVX2: exact `vpmaddubsw` + `vpmaddwd` with the sign trick (weights in
+    /// `[-127, 127]`).
+    Avx2 = 1,
+    /// x86-64 AVX-VNNI: 256-bit VEX `vpdpbusd` (Alder Lake and later, Zen 5).
+    AvxVnni = 2,
+    /// x86-64 AVX-512 VNNI: 512-bit `vpdpbusd` (Ice Lake / Sapphire Rapids servers, Zen 4).
+    Avx512Vnni = 3,
+}
+
+impl Isa {
+    /// Every path, slowest first.
+    pub const ALL: [Isa; 4] = [Isa::Portable, Isa::Avx2, Isa::AvxVnni, Isa::Avx512Vnni];
+
+    /// The short name used on the command line and in reports (`portable`, `avx2`,
+    /// `avx-vnni`, `avx512-vnni`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Isa::Portable => "portable",
+            Isa::Avx2 => "avx2",
+            Isa::AvxVnni => "avx-vnni",
+            Isa::Avx512Vnni => "avx512-vnni",
+        }
+    }
+
+    /// The path of a [`Isa::name`], or `None`.
+    pub fn from_name(s: &str) -> Option<Isa> {
+        Isa::ALL.into_iter().find(|i| i.name() == s)
+    }
+
+    /// The path of a `repr(u8)` value, or `None`.
+    pub const fn from_u8(v: u8) -> Option<Isa> {
+        match v {
+            0 => Some(Isa::Portable),
+            1 => Some(Isa::Avx2),
+            2 => Some(Isa::AvxVnni),
+            3 => Some(Isa::Avx512Vnni),
+            _ => None,
+        }
+    }
+
+    /// Whether this CPU (and OS) can run the path, and the build contains it.
+    pub fn is_supported(self) -> bool {
+        match self {
+            Isa::Portable => true,
+            _ => supported(self),
+        }
+    }
+
+    /// The fastest supported path: AVX-512 VNNI, then AVX-VNNI, then AVX2, then portable.
+    pub fn detect() -> Isa {
+        Isa::ALL
+            .into_iter()
+            .rev()
+            .find(|i| i.is_supported())
+            .unwrap_or(Isa::Portable)
+    }
+
+    /// The value added to every `i8` input inside the path's dot products (`u8` paths:
+    /// 128), which the caller's `corr` compensates: [`crate::mac_tile`] adds
+    /// `corr + Σ (x + input_bias) * w`.
+    pub const fn input_bias(self) -> i32 {
+        match self {
+            Isa::AvxVnni | Isa::Avx512Vnni => 128,
+            Isa::Portable | Isa::Avx2 => 0,
+        }
+    }
+
+    /// Whether the path is exact only for weights in `[-127, 127]` (the sign trick of
+    /// AVX2 cannot negate -128); the convolution drivers check the weights before using it.
+    pub const fn needs_symmetric_weights(self) -> bool {
+        matches!(self, Isa::Avx2)
+    }
+}
+
+impl core::fmt::Display for Isa {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A path proven usable on this CPU: only [`Kernels::new`] (which checks
+/// [`Isa::is_supported`]), [`Kernels::detect`] and [`Kernels::PORTABLE`] make one, so the
+/// kernels may run its instructions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Kernels {
+    isa: Isa,
+}
+
+impl Kernels {
+    /// The portable path (always available).
+    pub const PORTABLE: Kernels = Kernels { isa: Isa::Portable };
+
+    /// `isa`, if this CPU supports it.
+    pub fn new(isa: Isa) -> Option<Kernels> {
+        isa.is_supported().then_some(Kernels { isa })
+    }
+
+    /// The fastest supported path ([`Isa::detect`]).
+    pub fn detect() -> Kernels {
+        Kernels { isa: Isa::detect() }
+    }
+
+    /// The path.
+    pub const fn isa(self) -> Isa {
+        self.isa
+    }
+
+    /// `self`, or the portable path when `self` needs weights in `[-127, 127]` and
+    /// `weights_symmetric` says they are not (the drivers' fallback).
+    pub const fn for_weights(self, weights_symmetric: bool) -> Kernels {
+        if self.isa.needs_symmetric_weights() && !weights_symmetric {
+            Kernels::PORTABLE
+        } else {
+            self
+        }
+    }
+
+    /// Every path, `Some` where this CPU supports it (tests run each and name the others).
+    pub fn each() -> [(Isa, Option<Kernels>); 4] {
+        Isa::ALL.map(|isa| (isa, Kernels::new(isa)))
+    }
+}
+
+impl Default for Kernels {
+    fn default() -> Self {
+        Kernels::detect()
+    }
+}
+
+/// Whether the build enables a path's target features at compile time.
+const fn compiled_in(isa: Isa) -> bool {
+    match isa {
+        Isa::Portable => true,
+        Isa::Avx2 => cfg!(all(
+            feature = "x86",
+            target_arch = "x86_64",
+            target_feature = "avx2"
+        )),
+        Isa::AvxVnni => cfg!(all(
+            feature = "x86",
+            target_arch = "x86_64",
+            target_feature = "avx2",
+            target_feature = "avxvnni"
+        )),
+        Isa::Avx512Vnni => cfg!(all(
+            feature = "x86",
+            target_arch = "x86_64",
+            target_feature = "avx512f",
+            target_feature = "avx512bw",
+            target_feature = "avx512vnni"
+        )),
+    }
+}
+
+#[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
+fn supported(isa: Isa) -> bool {
+    compiled_in(isa) || cpu::has(isa)
+}
+
+#[cfg(not(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64")))]
+fn supported(isa: Isa) -> bool {
+    compiled_in(isa)
+}
+
+#[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
+#[allow(unsafe_code)]
+mod cpu {
+    use super::Isa;
+    use core::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
+
+    const fn bit(x: u32, b: u32) -> bool {
+        (x >> b) & 1 == 1
+    }
+
+    /// XCR0, the register state the OS saves on context switches.
+    ///
+    /// # Safety
+    /// The CPU must report OSXSAVE (cpuid leaf 1, ECX bit 27): then `xgetbv` exists and is
+    /// enabled by the OS.
+    #[target_feature(enable = "xsave")]
+    unsafe fn xcr0() -> u64 {
+        // SAFETY: `xgetbv` with ECX = 0 is valid whenever OSXSAVE is set (caller's contract).
+        unsafe { _xgetbv(0) }
+    }
+
+    /// Whether the CPU has `isa` and the OS saves its registers.
+    pub(super) fn has(isa: Isa) -> bool {
+        let max_leaf = __cpuid(0).eax;
+        if max_leaf < 7 {
+            return false;
+        }
+        let l1 = __cpuid(1);
+        let (osxsave, avx) = (bit(l1.ecx, 27), bit(l1.ecx, 28));
+        if !(osxsave && avx) {
+            return false;
+        }
+        // SAFETY: OSXSAVE is set (checked above).
+        let xcr0 = unsafe { xcr0() };
+        let ymm_saved = xcr0 & 0x6 == 0x6; // SSE + AVX state
+        let zmm_saved = xcr0 & 0xe6 == 0xe6; // + opmask, ZMM_Hi256, Hi16_ZMM
+        let l7 = __cpuid_count(7, 0);
+        let avx2 = ymm_saved && bit(l7.ebx, 5);
+        match isa {
+            Isa::Portable => true,
+            Isa::Avx2 => avx2,
+            Isa::AvxVnni => avx2 && bit(__cpuid_count(7, 1).eax, 4),
+            Isa::Avx512Vnni => zmm_saved && bit(l7.ebx, 16) && bit(l7.ebx, 30) && bit(l7.ecx, 11),
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    extern crate std;
+    use super::{Isa, Kernels};
+    use std::vec::Vec;
+
+    /// Every path this CPU runs; the others are named on stderr (the tests must say
+    /// loudly what they could not check here).
+    pub(crate) fn each_supported() -> Vec<Kernels> {
+        let mut out = Vec::new();
+        for (isa, k) in Kernels::each() {
+            match k {
+                Some(k) => out.push(k),
+                None => {
+                    std::eprintln!("SKIPPED: the {isa} kernels (this CPU does not support them)")
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn names_round_trip_and_detection_is_consistent() {
+        for isa in Isa::ALL {
+            assert_eq!(Isa::from_name(isa.name()), Some(isa));
+            assert_eq!(Isa::from_u8(isa as u8), Some(isa));
+        }
+        assert_eq!(Isa::from_name("sse9"), None);
+        assert_eq!(Isa::from_u8(4), None);
+        let best = Isa::detect();
+        assert!(best.is_supported());
+        assert!(Isa::Portable.is_supported());
+        assert!(Isa::ALL.iter().all(|&i| i <= best || !i.is_supported()));
+        assert_eq!(Kernels::detect().isa(), best);
+        // AVX-VNNI and AVX-512 VNNI imply AVX2 on every CPU that has them.
+        if Isa::AvxVnni.is_supported() || Isa::Avx512Vnni.is_supported() {
+            assert!(Isa::Avx2.is_supported());
+        }
+        std::eprintln!("detected: {best}");
+    }
+}

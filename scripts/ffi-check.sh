@@ -8,9 +8,9 @@
 #   2. the static and shared libraries (normal panic handler);
 #   3. the C programs of tests/c, `cc -std=c11 -Wall -Wextra -Werror`, against both;
 #   4. run them under `valgrind --error-exitcode=1 --leak-check=full` (trav_run, the network,
-#      only on a 3,000-point crop of the scan: valgrind cannot execute AVX-512, so the
-#      libraries are built for x86-64-v2 and their portable kernels are slow under it), and
-#      compare that run's labels with `trav infer`'s on the same crop;
+#      only on a 3,000-point crop of the scan: valgrind's emulated CPU reports AVX2 but not
+#      AVX-512 in cpuid, so the library's run-time dispatch picks the AVX2 kernels there by
+#      detection alone), and compare that run's labels with `trav infer`'s on the same crop;
 #   5. compare the C program's features on a KITTI scan with `trav features` (byte for byte
 #      against the .npy payload), when that command exists;
 #   6. run trav_run natively on the whole scan and compare its labels with `trav infer`'s
@@ -27,10 +27,10 @@ ROOT=$PWD
 SCAN=${1:-data/semantickitti/sequences/00/velodyne/000000.bin}
 TARGET=${CARGO_TARGET_DIR:-$ROOT/target}
 OUT=$TARGET/ffi-check
-# The C libraries are built for baseline x86-64 (v2) in a target dir of their own: valgrind
-# 3.19 cannot execute AVX-512, which the repo's native-CPU flags (.cargo/config.toml) enable.
-# RUSTFLAGS in the environment replaces the config's flags for these builds only.
-FFI_ENV=(env RUSTFLAGS="-C target-cpu=x86-64-v2" CARGO_TARGET_DIR="$TARGET/ffi-build")
+# The C libraries are built for baseline x86-64 (no target-cpu: they run on any x86-64 and
+# pick AVX2 / AVX-VNNI / AVX-512 VNNI kernels with cpuid at run time), with panic = abort,
+# in a target dir of their own.
+FFI_ENV=(env CARGO_TARGET_DIR="$TARGET/ffi-build")
 FFI_RELEASE=$TARGET/ffi-build/release
 CC=${CC:-cc}
 CFLAGS=(-std=c11 -Wall -Wextra -Werror -O2 -I"$ROOT/ffi/include")

@@ -19,7 +19,7 @@
 #include <stddef.h>
 #include <stdint.h>
 /* (major << 16) | minor of the ABI this header describes; compare with trav_abi_version(). */
-#define TRAV_ABI_VERSION 0x00020000u
+#define TRAV_ABI_VERSION 0x00020001u
 
 // Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
 #define TRAV_WORKSPACE_ALIGN 16
@@ -38,6 +38,21 @@
 
 // `trav_settings.non_finite_policy`: fail the scan with `TRAV_STATUS_ERR_NON_FINITE`.
 #define TRAV_NON_FINITE_REJECT 1
+
+// `trav_settings.isa`: the fastest instruction set this CPU has (cpuid at init).
+#define TRAV_ISA_AUTO 0
+
+// `trav_settings.isa` / `trav_run_stats.isa`: the portable kernels (any CPU).
+#define TRAV_ISA_PORTABLE 1
+
+// x86-64 AVX2 kernels.
+#define TRAV_ISA_AVX2 2
+
+// x86-64 AVX-VNNI kernels (256-bit `vpdpbusd`).
+#define TRAV_ISA_AVX_VNNI 3
+
+// x86-64 AVX-512 VNNI kernels.
+#define TRAV_ISA_AVX512_VNNI 4
 
 // Largest capacity accepted for points, cells and voxels, `UINT32_MAX - 4` (indices are
 // `uint32_t`; the top values are markers).
@@ -87,6 +102,8 @@ enum trav_status
   // `trav_engine_run` on an engine initialised with `TRAV_CAPACITY_FEATURES_ONLY` (its
   // workspace has no network buffers).
   TRAV_STATUS_ERR_NO_NETWORK = -13,
+  // `trav_settings.isa` names an instruction set this CPU (or this build) cannot run.
+  TRAV_STATUS_ERR_UNSUPPORTED_ISA = -14,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L
@@ -129,8 +146,12 @@ typedef struct trav_settings {
   // the integer domain as `round(255 * p)`: a point is traversable when its u8 probability
   // is at least that.
   float threshold_override;
+  // Instruction set of the int8 convolutions: `TRAV_ISA_AUTO` (default: the fastest this
+  // CPU has) or one `TRAV_ISA_*` path; a path the CPU lacks fails `trav_engine_init` with
+  // `TRAV_STATUS_ERR_UNSUPPORTED_ISA`. The outputs are bit-identical on every path.
+  uint32_t isa;
   // Must be zero (room for settings added later without changing the struct's size).
-  uint32_t reserved[4];
+  uint32_t reserved[3];
 } trav_settings;
 
 // The sizes an engine is built for. A scan with more points, more 3 cm cells after the crop
@@ -191,8 +212,10 @@ typedef struct trav_run_stats {
   // The threshold `trav_engine_run` applied, as a probability: its u8 threshold / 255 (0
   // from `trav_engine_features`).
   float threshold;
+  // The `TRAV_ISA_*` path the convolutions ran on (0 from `trav_engine_features`).
+  uint32_t isa;
   // Zero (room for statistics added later without changing the struct's size).
-  uint32_t reserved[4];
+  uint32_t reserved[3];
 } trav_run_stats;
 
 // The compiled-in model, as `trav_model_info_get` reports it. The strings are static; never free
@@ -220,8 +243,10 @@ typedef struct trav_model_info {
   // weights of every convolution, concatenated in state-dict order: identifies the
   // weights, not a cryptographic hash.
   uint64_t weights_fnv1a64;
+  // The `TRAV_ISA_*` path `TRAV_ISA_AUTO` selects on this CPU (the fastest it has).
+  uint32_t isa;
   // Zero (room for fields added later without changing the struct's size).
-  uint32_t reserved[4];
+  uint32_t reserved[3];
 } trav_model_info;
 
 // Geometry of an occupancy grid (`nav_msgs/OccupancyGrid`): `width` x `height` cells of

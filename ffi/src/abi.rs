@@ -208,6 +208,9 @@ pub unsafe extern "C" fn trav_engine_init(
     if caps.validate().is_err() || settings.to_config().is_err() {
         return trav_status::ErrInvalidArgument;
     }
+    if let Err(e) = settings.kernels() {
+        return e;
+    }
     let Some(needed) = workspace::bytes(&caps) else {
         return trav_status::ErrInvalidArgument;
     };

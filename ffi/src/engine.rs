@@ -58,6 +58,7 @@ pub fn write_header(
     words[word::NORMAL_SEARCH] = u64::from(settings.normal_search);
     words[word::NON_FINITE] = u64::from(settings.non_finite_policy);
     words[word::THRESHOLD] = u64::from(settings.threshold_override.to_bits());
+    words[word::ISA] = u64::from(settings.isa);
     w.copy_from_slice(&words);
     Ok(())
 }
@@ -112,7 +113,8 @@ pub fn read_header(arena: &[u8]) -> Result<(trav_capacities, trav_settings), tra
         normal_search: u32_word(w, word::NORMAL_SEARCH)?,
         non_finite_policy: u32_word(w, word::NON_FINITE)?,
         threshold_override: f32::from_bits(u32_word(w, word::THRESHOLD)?),
-        reserved: [0; 4],
+        isa: u32_word(w, word::ISA)?,
+        reserved: [0; 3],
     };
     if workspace::bytes(&caps) != Some(len) || arena.len() < len {
         return Err(trav_status::ErrInvalidArgument);
@@ -176,7 +178,8 @@ pub fn features(
         voxels,
         points_traversable: 0,
         threshold: 0.0,
-        reserved: [0; 4],
+        isa: 0,
+        reserved: [0; 3],
     };
     let dst = out.get_mut(..needed).ok_or(trav_status::ErrInternal)?;
     dst.copy_from_slice(bytemuck::cast_slice(feats));
@@ -268,7 +271,10 @@ pub fn run(
         threshold_u8: thr,
         ..trav_core::weights::MODEL
     };
-    let net_engine = Engine::new(&model).map_err(|_| trav_status::ErrModelUnavailable)?;
+    let kern = settings.kernels()?;
+    let net_engine = Engine::new(&model)
+        .map_err(|_| trav_status::ErrModelUnavailable)?
+        .with_kernels(kern);
     let source = layout.source(bytes)?;
     let body = arena
         .get_mut(HEADER_BYTES..)
@@ -344,7 +350,8 @@ pub fn run(
         voxels,
         points_traversable: rs.traversable,
         threshold: f32::from(thr) / 255.0,
-        reserved: [0; 4],
+        isa: crate::types::isa_code(rs.isa),
+        reserved: [0; 3],
     };
     if let Some(dst) = probs_out {
         dst.get_mut(..n)
@@ -441,6 +448,7 @@ pub fn model_info() -> trav_model_info {
         convolutions: u32::try_from(m.convs.len()).unwrap_or(u32::MAX),
         weight_bytes: trav_core::weights::WEIGHT_BYTES as u64,
         weights_fnv1a64: weights_fnv1a64(),
-        reserved: [0; 4],
+        isa: crate::types::isa_code(trav_core::kernels::Kernels::detect().isa()),
+        reserved: [0; 3],
     }
 }

@@ -81,7 +81,7 @@ pub use types::*;
 /// changed; `trav_engine_run` and `trav_model_info_get` were added). An engine initialised by
 /// one version is used by that version only.
 /// `ffi/cbindgen.toml` writes the same number into the header (a unit test compares them).
-pub(crate) const ABI_VERSION: u32 = 0x0002_0000;
+pub(crate) const ABI_VERSION: u32 = 0x0002_0001;
 
 #[cfg(test)]
 mod tests;

@@ -47,10 +47,12 @@ pub enum trav_status {
     /// `trav_engine_run` on an engine initialised with `TRAV_CAPACITY_FEATURES_ONLY` (its
     /// workspace has no network buffers).
     ErrNoNetwork = -13,
+    /// `trav_settings.isa` names an instruction set this CPU (or this build) cannot run.
+    ErrUnsupportedIsa = -14,
 }
 
 /// Every code this build defines, in numeric order (0 first, then decreasing).
-pub(crate) const ALL: [trav_status; 14] = [
+pub(crate) const ALL: [trav_status; 15] = [
     trav_status::Ok,
     trav_status::ErrNull,
     trav_status::ErrInvalidArgument,
@@ -65,6 +67,7 @@ pub(crate) const ALL: [trav_status; 14] = [
     trav_status::ErrBufferTooSmall,
     trav_status::ErrModelUnavailable,
     trav_status::ErrNoNetwork,
+    trav_status::ErrUnsupportedIsa,
 ];
 
 /// Codes no test scenario can reach: the compiled-in model always validates.
@@ -94,6 +97,9 @@ impl trav_status {
             Self::ErrBufferTooSmall => c"an output buffer is too small for the scan",
             Self::ErrModelUnavailable => c"the network is not compiled into this build",
             Self::ErrNoNetwork => c"the engine was initialised features-only (no network buffers)",
+            Self::ErrUnsupportedIsa => {
+                c"this CPU cannot run the instruction set trav_settings.isa names"
+            }
         }
     }
 }
@@ -136,7 +142,7 @@ mod tests {
             assert_eq!(trav_status::from_i32(*s as i32), Some(*s));
         }
         assert_eq!(trav_status::from_i32(1), None);
-        assert_eq!(trav_status::from_i32(-14), None);
+        assert_eq!(trav_status::from_i32(-15), None);
         assert_eq!(trav_status::from_i32(i32::MIN), None);
     }
 

@@ -189,7 +189,7 @@ fn status_strings() {
         let c = unsafe { CStr::from_ptr(trav_status_str(s as i32)) };
         assert_eq!(c, s.as_cstr());
     }
-    for v in [1, -14, 100, i32::MIN, i32::MAX] {
+    for v in [1, -15, 100, i32::MIN, i32::MAX] {
         // SAFETY: as above.
         let c = unsafe { CStr::from_ptr(trav_status_str(v)) };
         assert_eq!(c.to_str().unwrap(), "unknown trav_status code");
@@ -265,7 +265,7 @@ fn init_checks_and_writes_nothing_on_error() {
             n,
             c,
             trav_settings {
-                reserved: [1, 0, 0, 0],
+                reserved: [1, 0, 0],
                 ..s
             },
             trav_status::ErrInvalidArgument,
@@ -305,8 +305,13 @@ fn features_match_the_core_and_count_drops() {
     assert!(stats.voxels[0] > 0 && stats.voxels[0] <= 180);
     assert_eq!(stats.voxels[1..], [0; 4]);
     assert_eq!(
-        (stats.points_traversable, stats.threshold, stats.reserved),
-        (0, 0.0, [0; 4])
+        (
+            stats.points_traversable,
+            stats.threshold,
+            stats.isa,
+            stats.reserved
+        ),
+        (0, 0.0, 0, [0; 3])
     );
     // Floor points face up, the wall sideways.
     assert!(out[0] > 0.99 && out[2 * 150] < 0.01);
@@ -599,6 +604,50 @@ fn error_scenarios() -> BTreeSet<i32> {
         trav_status::ErrInvalidArgument,
         "unknown capacity flag",
     );
+    // Instruction sets: an unknown code is an invalid argument; a path this CPU lacks is
+    // ERR_UNSUPPORTED_ISA at init (on a CPU with every path that code cannot be reached:
+    // counted as seen, and said so).
+    let bad_isa = trav_settings {
+        isa: TRAV_ISA_AVX512_VNNI + 1,
+        ..trav_settings_default()
+    };
+    expect(
+        init_at(
+            &mut Mem::new(size(&caps(300))),
+            0,
+            size(&caps(300)),
+            &caps(300),
+            &bad_isa,
+        )
+        .0,
+        trav_status::ErrInvalidArgument,
+        "unknown isa",
+    );
+    let mut lacking = false;
+    for (isa, k) in trav_core::kernels::Kernels::each() {
+        let s = trav_settings {
+            isa: crate::types::isa_code(isa),
+            ..trav_settings_default()
+        };
+        let st = init_at(
+            &mut Mem::new(size(&caps(300))),
+            0,
+            size(&caps(300)),
+            &caps(300),
+            &s,
+        )
+        .0;
+        if k.is_some() {
+            assert_eq!(st, trav_status::Ok, "{isa}");
+        } else {
+            lacking = true;
+            expect(st, trav_status::ErrUnsupportedIsa, "unsupported isa");
+        }
+    }
+    if !lacking {
+        std::eprintln!("ERR_UNSUPPORTED_ISA not reachable here: this CPU has every path");
+        seen.insert(trav_status::ErrUnsupportedIsa as i32);
+    }
     seen
 }
 
@@ -891,6 +940,35 @@ fn engine_run_on_a_real_crop_matches_the_core() {
     assert_eq!(l2, want_l2);
 }
 
+/// `trav_settings.isa`: every path this CPU has gives the same bits, and the statistics
+/// name the path that ran.
+#[test]
+fn engine_run_gives_the_same_bits_on_every_isa() {
+    let pts = kitti_crop();
+    let n = pts.len();
+    let bytes = kitti(&pts);
+    let (_m0, e0) = engine(&caps(n as u32), &trav_settings_default());
+    let (st, want_p, want_l, auto) = net_run(e0, &view(&bytes, n), Some(n), Some(n));
+    assert_eq!(st, trav_status::Ok);
+    let best = trav_core::kernels::Kernels::detect().isa();
+    assert_eq!(auto.isa, crate::types::isa_code(best));
+    for (isa, k) in trav_core::kernels::Kernels::each() {
+        if k.is_none() {
+            std::eprintln!("SKIPPED: the {isa} kernels (this CPU does not support them)");
+            continue;
+        }
+        let s = trav_settings {
+            isa: crate::types::isa_code(isa),
+            ..trav_settings_default()
+        };
+        let (_m, e) = engine(&caps(n as u32), &s);
+        let (st, p, l, stats) = net_run(e, &view(&bytes, n), Some(n), Some(n));
+        assert_eq!(st, trav_status::Ok, "{isa}");
+        assert_eq!(stats.isa, crate::types::isa_code(isa));
+        assert!(p == want_p && l == want_l, "{isa} differs from auto");
+    }
+}
+
 #[test]
 fn engine_run_errors_leave_outputs_untouched() {
     let pts = scene();
@@ -1052,7 +1130,9 @@ fn model_info_describes_the_compiled_in_model() {
         (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
     });
     assert_eq!(info.weights_fnv1a64, fnv);
-    assert_eq!(info.reserved, [0; 4]);
+    assert_eq!(info.reserved, [0; 3]);
+    let best = trav_core::kernels::Kernels::detect().isa();
+    assert_eq!(info.isa, crate::types::isa_code(best));
 }
 
 /// `trav_occupancy_grid` with a sentinel-filled grid; asserts it is untouched on error.

@@ -16,6 +16,7 @@ use trav_core::preprocess::config::{
 use trav_core::point::{PointSource, StridedPoints};
 
 use crate::status::trav_status;
+use trav_core::kernels::{Isa, Kernels};
 
 /// Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
 pub const TRAV_WORKSPACE_ALIGN: usize = 16;
@@ -32,6 +33,22 @@ pub const TRAV_NORMALS_KNN: u32 = 1;
 pub const TRAV_NON_FINITE_SKIP: u32 = 0;
 /// `trav_settings.non_finite_policy`: fail the scan with `TRAV_STATUS_ERR_NON_FINITE`.
 pub const TRAV_NON_FINITE_REJECT: u32 = 1;
+
+/// `trav_settings.isa`: the fastest instruction set this CPU has (cpuid at init).
+pub const TRAV_ISA_AUTO: u32 = 0;
+/// `trav_settings.isa` / `trav_run_stats.isa`: the portable kernels (any CPU).
+pub const TRAV_ISA_PORTABLE: u32 = 1;
+/// x86-64 AVX2 kernels.
+pub const TRAV_ISA_AVX2: u32 = 2;
+/// x86-64 AVX-VNNI kernels (256-bit `vpdpbusd`).
+pub const TRAV_ISA_AVX_VNNI: u32 = 3;
+/// x86-64 AVX-512 VNNI kernels.
+pub const TRAV_ISA_AVX512_VNNI: u32 = 4;
+
+/// The `TRAV_ISA_*` code of a path (`repr(u8)` value + 1).
+pub(crate) const fn isa_code(isa: Isa) -> u32 {
+    isa as u32 + 1
+}
 
 /// The voxel size of the compiled-in model (metres, from its model card);
 /// `trav_engine_run` checks `trav_settings.voxel_size` against it.
@@ -118,8 +135,12 @@ pub struct trav_settings {
     /// the integer domain as `round(255 * p)`: a point is traversable when its u8 probability
     /// is at least that.
     pub threshold_override: f32,
+    /// Instruction set of the int8 convolutions: `TRAV_ISA_AUTO` (default: the fastest this
+    /// CPU has) or one `TRAV_ISA_*` path; a path the CPU lacks fails `trav_engine_init` with
+    /// `TRAV_STATUS_ERR_UNSUPPORTED_ISA`. The outputs are bit-identical on every path.
+    pub isa: u32,
     /// Must be zero (room for settings added later without changing the struct's size).
-    pub reserved: [u32; 4],
+    pub reserved: [u32; 3],
 }
 
 impl Default for trav_settings {
@@ -139,8 +160,27 @@ impl trav_settings {
         normal_search: TRAV_NORMALS_HYBRID,
         non_finite_policy: TRAV_NON_FINITE_SKIP,
         threshold_override: -1.0,
-        reserved: [0; 4],
+        isa: TRAV_ISA_AUTO,
+        reserved: [0; 3],
     };
+
+    /// The kernels `isa` selects.
+    ///
+    /// # Errors
+    /// `ERR_INVALID_ARGUMENT` for an unknown code, `ERR_UNSUPPORTED_ISA` for a path this CPU
+    /// cannot run.
+    pub fn kernels(&self) -> Result<Kernels, trav_status> {
+        if self.isa == TRAV_ISA_AUTO {
+            return Ok(Kernels::detect());
+        }
+        let isa = self
+            .isa
+            .checked_sub(1)
+            .and_then(|v| u8::try_from(v).ok())
+            .and_then(Isa::from_u8)
+            .ok_or(trav_status::ErrInvalidArgument)?;
+        Kernels::new(isa).ok_or(trav_status::ErrUnsupportedIsa)
+    }
 
     /// The core preprocessing configuration, after checking every field.
     pub fn to_config(&self) -> Result<PreprocessConfig, trav_status> {
@@ -160,7 +200,8 @@ impl trav_settings {
         let t = self.threshold_override;
         let threshold_ok = t < 0.0 || (0.0..=1.0).contains(&t);
         let voxel_ok = self.voxel_size.is_finite() && self.voxel_size > 0.0;
-        if !threshold_ok || !voxel_ok || self.reserved != [0; 4] {
+        let isa_known = self.isa <= TRAV_ISA_AVX512_VNNI;
+        if !threshold_ok || !voxel_ok || !isa_known || self.reserved != [0; 3] {
             return Err(trav_status::ErrInvalidArgument);
         }
         let config = PreprocessConfig {
@@ -272,8 +313,10 @@ pub struct trav_run_stats {
     /// The threshold `trav_engine_run` applied, as a probability: its u8 threshold / 255 (0
     /// from `trav_engine_features`).
     pub threshold: f32,
+    /// The `TRAV_ISA_*` path the convolutions ran on (0 from `trav_engine_features`).
+    pub isa: u32,
     /// Zero (room for statistics added later without changing the struct's size).
-    pub reserved: [u32; 4],
+    pub reserved: [u32; 3],
 }
 
 /// The compiled-in model, as `trav_model_info_get` reports it. The strings are static; never free
@@ -303,8 +346,10 @@ pub struct trav_model_info {
     /// weights of every convolution, concatenated in state-dict order: identifies the
     /// weights, not a cryptographic hash.
     pub weights_fnv1a64: u64,
+    /// The `TRAV_ISA_*` path `TRAV_ISA_AUTO` selects on this CPU (the fastest it has).
+    pub isa: u32,
     /// Zero (room for fields added later without changing the struct's size).
-    pub reserved: [u32; 4],
+    pub reserved: [u32; 3],
 }
 
 /// The opaque engine: it lives at the start of the caller's workspace. Obtain one from
@@ -371,7 +416,7 @@ mod tests {
                 ..d
             },
             trav_settings {
-                reserved: [0, 0, 1, 0],
+                reserved: [0, 0, 1],
                 ..d
             },
         ];

@@ -348,6 +348,8 @@ pub(crate) mod word {
     pub(crate) const THRESHOLD: usize = 13;
     /// `trav_capacities.flags`.
     pub(crate) const FLAGS: usize = 14;
+    /// `trav_settings.isa`.
+    pub(crate) const ISA: usize = 15;
 }
 
 #[cfg(test)]

@@ -96,6 +96,16 @@ pub fn default_model() -> PathBuf {
     model_dir().join(DEFAULT_MODEL)
 }
 
+/// Whether `model` is the checkpoint compiled into the core (`trav_core::weights`), so its
+/// quantised form needs no run-time quantisation.
+pub fn is_compiled_in(model: &std::path::Path) -> bool {
+    let compiled = PathBuf::from(trav_core::weights::MODEL_PATH);
+    match (model.canonicalize(), compiled.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -32,19 +32,30 @@ pub(crate) fn mac_tile(acc: &mut [i32], at: &[usize; MR], t: &Tile<'_>, bias: i3
     }
 }
 
-/// `Σ_ci x[ci] * w[ci / 4][c][ci % 4]` per lane: every product of two `i8` fits `i16`, and
-/// pairs of them are summed in `i32` (the shape of `pmaddwd`).
+/// `Σ_ci x[ci] * w[ci / 4][c][ci % 4]` per lane, in the shape of `pmaddwd`: the 64 weights
+/// of a group are multiplied element by element with the group's 4 inputs repeated 16
+/// times (every product of two `i8` fits `i16`), adjacent products summed into 32 `i32`
+/// pair accumulators, and each lane's two pairs added at the end.
 #[inline(always)]
 fn panel_dot(row: &[i8], panel: &[i8]) -> [i32; NR] {
-    let mut sum = [0i32; NR];
+    let mut pairs = [0i32; 2 * NR];
     for (x, w) in row.chunks_exact(4).zip(panel.chunks_exact(GROUP)) {
         let [x0, x1, x2, x3] = [0, 1, 2, 3].map(|i| i16::from(x.get(i).copied().unwrap_or(0)));
-        for (s, w4) in sum.iter_mut().zip(w.chunks_exact(4)) {
-            if let [w0, w1, w2, w3] = *w4 {
-                let lo = i32::from(x0 * i16::from(w0)) + i32::from(x1 * i16::from(w1));
-                let hi = i32::from(x2 * i16::from(w2)) + i32::from(x3 * i16::from(w3));
-                *s = s.wrapping_add(lo + hi);
+        // Two lanes (8 weights, 4 pairs) per step: pairs (x0 x1), (x2 x3), (x0 x1), (x2 x3).
+        for (acc, w8) in pairs.chunks_exact_mut(4).zip(w.chunks_exact(8)) {
+            if let ([a0, a1, a2, a3], [w0, w1, w2, w3, w4, w5, w6, w7]) = (acc, w8) {
+                let m = |x: i16, w: &i8| i32::from(x * i16::from(*w));
+                *a0 = a0.wrapping_add(m(x0, w0) + m(x1, w1));
+                *a1 = a1.wrapping_add(m(x2, w2) + m(x3, w3));
+                *a2 = a2.wrapping_add(m(x0, w4) + m(x1, w5));
+                *a3 = a3.wrapping_add(m(x2, w6) + m(x3, w7));
             }
+        }
+    }
+    let mut sum = [0i32; NR];
+    for (s, p) in sum.iter_mut().zip(pairs.chunks_exact(2)) {
+        if let [a, b] = p {
+            *s = a.wrapping_add(*b);
         }
     }
     sum

@@ -146,7 +146,7 @@ int main(void) {
 
     /* Version, strings. */
     check(trav_abi_version() == TRAV_ABI_VERSION, "abi version");
-    for (int code = 0; code >= TRAV_STATUS_ERR_NO_NETWORK; code--) {
+    for (int code = 0; code >= TRAV_STATUS_ERR_UNSUPPORTED_ISA; code--) {
         const char *s = trav_status_str(code);
         check(s != NULL && strlen(s) > 0 && strcmp(s, "unknown trav_status code") != 0,
               "status string");
@@ -326,6 +326,33 @@ int main(void) {
     expect(net(fo, &p, N_SCENE, N_SCENE, &stats, "run features-only"),
            TRAV_STATUS_ERR_NO_NETWORK, "run on a features-only engine");
 
+    /* Instruction sets: an unknown code is invalid; each known one either initialises (and
+       a run reports it) or is unsupported on this CPU. */
+    trav_settings isa = def;
+    isa.isa = TRAV_ISA_AVX512_VNNI + 1;
+    trav_engine *bad_isa = NULL;
+    expect(trav_engine_init(workspace2, need, &caps, &isa, &bad_isa),
+           TRAV_STATUS_ERR_INVALID_ARGUMENT, "unknown isa");
+    int lacking = 0;
+    for (uint32_t code = TRAV_ISA_PORTABLE; code <= TRAV_ISA_AVX512_VNNI; code++) {
+        isa.isa = code;
+        trav_engine *ie = NULL;
+        trav_status st = trav_engine_init(workspace2, need, &caps, &isa, &ie);
+        if (st == TRAV_STATUS_ERR_UNSUPPORTED_ISA) {
+            expect(st, TRAV_STATUS_ERR_UNSUPPORTED_ISA, "unsupported isa");
+            printf("isa %u: not supported by this CPU\n", (unsigned)code);
+            lacking = 1;
+            continue;
+        }
+        expect(st, TRAV_STATUS_OK, "init with a supported isa");
+        expect(net(ie, &p, N_SCENE, N_SCENE, &stats, "run isa"), TRAV_STATUS_OK, "run on an isa");
+        check(stats.isa == code, "run stats name the isa");
+    }
+    if (!lacking) {
+        printf("TRAV_STATUS_ERR_UNSUPPORTED_ISA not reachable: this CPU has every path\n");
+        seen[-TRAV_STATUS_ERR_UNSUPPORTED_ISA] = 1;
+    }
+
     /* The occupancy grid: errors leave the grid untouched. */
     static int8_t cells[64];
     trav_grid_settings g = trav_grid_settings_default();
@@ -370,7 +397,7 @@ int main(void) {
           "model unavailable has a string");
     seen[-TRAV_STATUS_ERR_INTERNAL] = 1;
     seen[-TRAV_STATUS_ERR_MODEL_UNAVAILABLE] = 1;
-    for (int code = 0; code >= TRAV_STATUS_ERR_NO_NETWORK; code--) {
+    for (int code = 0; code >= TRAV_STATUS_ERR_UNSUPPORTED_ISA; code--) {
         if (!seen[-code]) {
             printf("FAIL status %d (%s) never reached\n", code, trav_status_str(code));
             failed++;

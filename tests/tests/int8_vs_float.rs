@@ -10,6 +10,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
 use std::path::{Path, PathBuf};
+use trav_core::kernels::{Isa, Kernels};
 use trav_host::cli::compare::{ScanComparison, compare_scan, run_int8, run_int8_with};
 use trav_host::cli::features::{PreprocessArgs, read_points};
 use trav_host::reference::FloatModel;
@@ -132,10 +133,37 @@ fn int8_output_bits_do_not_depend_on_threads() {
     let serial = run_int8(model, &pts, &cfg, voxel).unwrap();
     for workers in [2, 3, 8] {
         let exec = trav_host::threads::Threads::new(workers);
-        let par = run_int8_with(model, &pts, &cfg, voxel, &exec).unwrap();
+        let par = run_int8_with(model, &pts, &cfg, voxel, &exec, Kernels::detect()).unwrap();
         assert!(par == serial, "{workers} workers changed the output");
     }
     assert!(serial.voxels > 10_000, "layers too small to be split");
+}
+
+/// The same bits on every instruction set this CPU has (the compiled-in model on the
+/// central 40 m x 40 m of a KITTI scan, a CI-sized run of every layer shape of the network,
+/// the stem's padded channels included).
+#[test]
+fn int8_output_bits_do_not_depend_on_the_isa() {
+    let model = &trav_core::weights::MODEL;
+    let mut pts = read_points(&scans()[0]).unwrap();
+    pts.retain(|p| p.x.abs() < 20.0 && p.y.abs() < 20.0);
+    let cfg = pre().config();
+    let voxel = trav_core::weights::VOXEL_SIZE;
+    let exec = trav_host::threads::Threads::new(2);
+    let want = run_int8_with(model, &pts, &cfg, voxel, &exec, Kernels::PORTABLE).unwrap();
+    assert_eq!(want.isa, Isa::Portable);
+    for (isa, k) in Kernels::each() {
+        let Some(k) = k else {
+            eprintln!("SKIPPED: the {isa} kernels (this CPU does not support them)");
+            continue;
+        };
+        let got = run_int8_with(model, &pts, &cfg, voxel, &exec, k).unwrap();
+        assert_eq!(got.isa, isa, "the engine ran another path");
+        assert!(
+            got.probs == want.probs && got.labels == want.labels,
+            "{isa} differs from portable"
+        );
+    }
 }
 
 /// An executor that skips its tasks makes the run fail instead of leaving rows unwritten.
@@ -160,6 +188,7 @@ fn a_skipped_task_is_an_error() {
         &pre().config(),
         voxel,
         &Lazy,
+        Kernels::detect(),
     );
     let e = r.expect_err("a skipped chunk must fail the run");
     assert!(e.to_string().contains("not run"), "{e}");

@@ -146,12 +146,18 @@ pub(super) fn block_sums(block: &[i8]) -> [i32; CONV_NR] {
 pub fn packed_weights_symmetric(packed: &[i8], c_in: usize) -> bool {
     let blen = packed_block_len(c_in);
     let glen = blen.saturating_sub(WSUM);
-    if blen == 0 {
-        return true;
+    // Block by block with split_at_checked (not `chunks`, whose zero-size check is a
+    // reachable panic for the C ABI's link check).
+    let mut rest = packed;
+    let mut minus_128 = false;
+    while let Some((block, tail)) = rest.split_at_checked(blen.min(rest.len()).max(1)) {
+        minus_128 |= block
+            .iter()
+            .take(glen)
+            .fold(false, |m, &w| m | (w == i8::MIN));
+        rest = tail;
     }
-    packed
-        .chunks(blen)
-        .all(|b| !b.iter().take(glen).fold(false, |m, &w| m | (w == i8::MIN)))
+    !minus_128
 }
 
 /// Tile driver shared by all convolutions: `rows(o, j)` gives the input row of output `o`

@@ -87,8 +87,12 @@ where
         let mut rows: [&[i8]; MR] = [&zero_row; MR];
         if padded {
             for ((dr, pr), &i) in rows.iter_mut().zip(pad.iter_mut()).zip(found).take(m) {
+                // Element-wise (not copy_from_slice, whose length-mismatch panic the C ABI's
+                // link check finds reachable): both sides are c_in long.
                 if let (Some(src), Some(dst)) = (row_of(i), pr.get_mut(..c_in)) {
-                    dst.copy_from_slice(src);
+                    for (d, &v) in dst.iter_mut().zip(src) {
+                        *d = v;
+                    }
                 }
                 *dr = pr;
             }
@@ -113,7 +117,13 @@ where
         let rows_here = o1 - o0;
         // Panel blocks of equal size where possible (96 channels: 3 + 3 panels rather than
         // 4 + 2, whose second block keeps only 12 accumulators busy).
-        let per_block = n_cb.div_ceil(n_cb.div_ceil(NB_MAX)).clamp(1, NB_MAX);
+        // (checked: no reachable divide-by-zero panic for the C ABI's link check)
+        let blocks = n_cb.div_ceil(NB_MAX).max(1);
+        let per_block = n_cb
+            .checked_add(blocks - 1)
+            .and_then(|x| x.checked_div(blocks))
+            .unwrap_or(NB_MAX)
+            .clamp(1, NB_MAX);
         let mut pb = 0;
         while pb < n_cb {
             let nb = (n_cb - pb).min(per_block);
@@ -170,7 +180,9 @@ where
                 for p in 0..nb {
                     let mut a = [0i32; CONV_NR];
                     if let Some(src) = acc.get(r * width + p * NR..r * width + (p + 1) * NR) {
-                        a.copy_from_slice(src);
+                        for (d, &v) in a.iter_mut().zip(src) {
+                            *d = v;
+                        }
                     }
                     epi(o, pb + p, &a);
                 }
@@ -254,7 +266,9 @@ impl S8Epilogue {
             output.get_mut(base + co0..base + co1),
             v.get(..co1.saturating_sub(co0)),
         ) {
-            dst.copy_from_slice(src);
+            for (d, &x) in dst.iter_mut().zip(src) {
+                *d = x;
+            }
         }
     }
 }

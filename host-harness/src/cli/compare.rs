@@ -78,6 +78,8 @@ pub struct Int8Result {
     pub labels: Vec<u8>,
     /// Level-0 voxels.
     pub voxels: u32,
+    /// The instruction set the convolutions ran on.
+    pub isa: trav_core::kernels::Isa,
 }
 
 /// Runs the int8 engine on `points`, with a workspace sized to this scan's voxel count.
@@ -90,10 +92,18 @@ pub fn run_int8(
     pre: &PreprocessConfig,
     voxel: f64,
 ) -> Result<Int8Result> {
-    run_int8_with(model, points, pre, voxel, &trav_core::exec::Serial)
+    run_int8_with(
+        model,
+        points,
+        pre,
+        voxel,
+        &trav_core::exec::Serial,
+        trav_core::kernels::Kernels::detect(),
+    )
 }
 
-/// [`run_int8`] with each layer's rows split over `exec` (same bits, less time).
+/// [`run_int8`] with each layer's rows split over `exec` and the convolutions on `kern`'s
+/// instruction set (the same bits for every executor and path, less time).
 ///
 /// # Errors
 /// Any engine error.
@@ -103,10 +113,12 @@ pub fn run_int8_with(
     pre: &PreprocessConfig,
     voxel: f64,
     exec: &dyn trav_core::exec::Executor,
+    kern: trav_core::kernels::Kernels,
 ) -> Result<Int8Result> {
     let engine = Engine::new(model)
         .map_err(|e| anyhow!("model: {e}"))?
-        .with_executor(exec);
+        .with_executor(exec)
+        .with_kernels(kern);
     // Voxel capacity: the distinct voxels of the finite points, an upper bound of what the
     // engine keeps after the crop (the host can afford to size per scan; counting this way
     // avoids running the preprocessing twice).
@@ -132,6 +144,7 @@ pub fn run_int8_with(
         probs,
         labels,
         voxels: st.voxels.voxels,
+        isa: st.isa,
     })
 }
 

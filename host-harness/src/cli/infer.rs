@@ -68,6 +68,11 @@ pub struct Args {
     /// output bits do not depend on it); default: one per core.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Instruction set of the int8 convolutions: `auto` (the fastest this CPU has), or one
+    /// of `portable`, `avx2`, `avx-vnni`, `avx512-vnni` (an error if the CPU lacks it). The
+    /// output bits are the same on every path.
+    #[arg(long, default_value = "auto")]
+    pub isa: String,
     /// Preprocessing options.
     #[command(flatten)]
     pub pre: PreprocessArgs,
@@ -219,22 +224,37 @@ pub fn run(args: &Args) -> Result<()> {
 /// `--engine int8`: quantises the model with the calibration beside it and runs the core's
 /// integer engine; writes probabilities (`u8 / 255`, NaN for dropped points) and the PLY.
 fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
-    let mut plan = trav_weights_gen::quantize::load_plan(&res.model)?;
-    if args.threshold.is_some() {
-        plan.threshold = f64::from(res.threshold);
-        plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
-    }
-    let hm = trav_weights_gen::quantize::HostModel::new(plan);
-    let convs = hm.convs();
-    let model = hm.model(&convs);
+    let kern = kernels(&args.isa)?;
+    // The shipped model at its own threshold is compiled into the core (bit-identical to
+    // the run-time quantiser, tests/int8_vs_float.rs): no quantisation at start-up.
+    let compiled = args.threshold.is_none() && crate::model_card::is_compiled_in(&res.model);
+    let hm = if compiled {
+        None
+    } else {
+        let mut plan = trav_weights_gen::quantize::load_plan(&res.model)?;
+        if args.threshold.is_some() {
+            plan.threshold = f64::from(res.threshold);
+            plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
+        }
+        Some(trav_weights_gen::quantize::HostModel::new(plan))
+    };
+    let convs = hm.as_ref().map(|h| h.convs());
+    let owned = hm.as_ref().zip(convs.as_ref()).map(|(h, c)| h.model(c));
+    let model = owned.as_ref().unwrap_or(&trav_core::weights::MODEL);
     let points = read_points(&args.scan)?;
     let t0 = Instant::now();
     let exec = args.threads.map_or_else(
         crate::threads::Threads::all_cores,
         crate::threads::Threads::new,
     );
-    let r =
-        crate::cli::compare::run_int8_with(&model, &points, &args.pre.config(), res.voxel, &exec)?;
+    let r = crate::cli::compare::run_int8_with(
+        model,
+        &points,
+        &args.pre.config(),
+        res.voxel,
+        &exec,
+        kern,
+    )?;
     let dt = t0.elapsed();
     let probs: Vec<f32> = r
         .probs
@@ -298,7 +318,7 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
     let kept = r.labels.iter().filter(|&&l| l != LABEL_DROPPED).count();
     let trav = r.labels.iter().filter(|&&l| l == LABEL_TRAVERSABLE).count();
     println!(
-        "{}: {} points ({} kept), {} voxels at {} m, {:.1} % traversable (u8 >= {}, threshold {} from {}), {:.0} ms (int8 {}, incl. preprocessing); wrote {} and {}",
+        "{}: {} points ({} kept), {} voxels at {} m, {:.1} % traversable (u8 >= {}, threshold {} from {}), {:.0} ms (int8 {}{}, {} kernels, incl. preprocessing); wrote {} and {}",
         args.scan.display(),
         points.len(),
         kept,
@@ -317,8 +337,37 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
             .file_name()
             .map(|f| f.to_string_lossy())
             .unwrap_or_default(),
+        if compiled { ", compiled in" } else { "" },
+        r.isa,
         npy_path.display(),
         ply_path.display()
     );
     Ok(())
+}
+
+/// The kernels `--isa` names (`auto`: the fastest this CPU has).
+///
+/// # Errors
+/// An unknown name, or a path this CPU does not support (the message lists those it does).
+pub fn kernels(name: &str) -> Result<trav_core::kernels::Kernels> {
+    use trav_core::kernels::{Isa, Kernels};
+    if name == "auto" {
+        return Ok(Kernels::detect());
+    }
+    let have: Vec<&str> = Kernels::each()
+        .iter()
+        .filter_map(|(i, k)| k.map(|_| i.name()))
+        .collect();
+    let isa = Isa::from_name(name).ok_or_else(|| {
+        anyhow!(
+            "unknown --isa `{name}`: use auto, portable, avx2, avx-vnni or avx512-vnni (this CPU: {})",
+            have.join(", ")
+        )
+    })?;
+    Kernels::new(isa).ok_or_else(|| {
+        anyhow!(
+            "--isa {name}: this CPU does not support it (it runs: {})",
+            have.join(", ")
+        )
+    })
 }

@@ -152,7 +152,8 @@ mod x86 {
     use crate::{Isa, Kernels};
     use core::arch::x86_64::*;
 
-    /// [`requant_clamp16`] when `k` is the AVX-512 path, else `None`.
+    /// [`requant_clamp16`] on `k`'s vector unit (AVX-512, or AVX2 for the AVX2 and
+    /// AVX-VNNI paths), `None` for the portable path.
     #[inline(always)]
     pub(super) fn requant_clamp16_on(
         k: Kernels,
@@ -163,12 +164,18 @@ mod x86 {
         lo: i8,
         hi: i8,
     ) -> Option<[i8; NR]> {
-        // SAFETY: `k` is a Kernels for AVX-512 VNNI, so the CPU has avx512f.
-        (k.isa() == Isa::Avx512Vnni)
-            .then(|| unsafe { requant_clamp16(acc, bias, q, offset, lo, hi) })
+        match k.isa() {
+            // SAFETY: `k` is a Kernels for AVX-512 VNNI, so the CPU has avx512f.
+            Isa::Avx512Vnni => Some(unsafe { requant_clamp16(acc, bias, q, offset, lo, hi) }),
+            // SAFETY: both paths require avx2, which `k` proves.
+            Isa::Avx2 | Isa::AvxVnni => {
+                Some(unsafe { super::avx2::requant_clamp16(acc, bias, q, offset, lo, hi) })
+            }
+            Isa::Portable => None,
+        }
     }
 
-    /// [`add16`] when `k` is the AVX-512 path, else `None`.
+    /// [`add16`] on `k`'s vector unit, `None` for the portable path.
     #[inline(always)]
     pub(super) fn add16_on(
         k: Kernels,
@@ -176,8 +183,13 @@ mod x86 {
         b: &[i8; NR],
         p: &AddQuant,
     ) -> Option<[i8; NR]> {
-        // SAFETY: as in `requant_clamp16_on`.
-        (k.isa() == Isa::Avx512Vnni).then(|| unsafe { add16(a, b, p) })
+        match k.isa() {
+            // SAFETY: as in `requant_clamp16_on`.
+            Isa::Avx512Vnni => Some(unsafe { add16(a, b, p) }),
+            // SAFETY: as in `requant_clamp16_on`.
+            Isa::Avx2 | Isa::AvxVnni => Some(unsafe { super::avx2::add16(a, b, p) }),
+            Isa::Portable => None,
+        }
     }
 
     /// `a + b` per lane, saturating (AVX-512 has no 32-bit saturating add).
@@ -333,6 +345,165 @@ mod x86 {
             p.act_min,
             p.act_max,
         )
+    }
+}
+
+/// The AVX2 form of the AVX-512 sequence above, 8 lanes at a time (two halves per panel):
+/// AVX2 has no 64-bit arithmetic shift, but only the low 32 bits of `(n + adj) >> 31` are
+/// kept, and those are the same for a logical shift.
+#[cfg(all(feature = "x86", target_arch = "x86_64"))]
+#[allow(unsafe_code)]
+mod avx2 {
+    use super::{AddQuant, NR, Requant16};
+    use core::arch::x86_64::*;
+
+    /// `a + b` per lane, saturating.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn adds_epi32(a: __m256i, b: __m256i) -> __m256i {
+        let s = _mm256_add_epi32(a, b);
+        let ovf = _mm256_and_si256(_mm256_xor_si256(a, s), _mm256_xor_si256(b, s));
+        let ovf = _mm256_srai_epi32::<31>(ovf);
+        let neg = _mm256_srai_epi32::<31>(a);
+        // a < 0: i32::MIN, else i32::MAX (= MAX ^ all-ones for the negative lanes)
+        let sat = _mm256_xor_si256(_mm256_set1_epi32(i32::MAX), neg);
+        _mm256_blendv_epi8(s, sat, ovf)
+    }
+
+    /// Low 32 bits of `round(p / 2^31)` of 64-bit products (gemmlowp nudge, truncation).
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn high_half(p: __m256i) -> __m256i {
+        let zero = _mm256_setzero_si256();
+        let neg_p = _mm256_cmpgt_epi64(zero, p);
+        let nudge = _mm256_blendv_epi8(
+            _mm256_set1_epi64x(1i64 << 30),
+            _mm256_set1_epi64x(1 - (1i64 << 30)),
+            neg_p,
+        );
+        let n = _mm256_add_epi64(p, nudge);
+        let adj = _mm256_and_si256(_mm256_cmpgt_epi64(zero, n), _mm256_set1_epi64x(0x7fff_ffff));
+        _mm256_srli_epi64::<31>(_mm256_add_epi64(n, adj))
+    }
+
+    /// `requantize` of 8 lanes with per-lane multiplier and (unclamped) shift.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn requantize(x: __m256i, mult: __m256i, shift: __m256i) -> __m256i {
+        let zero = _mm256_setzero_si256();
+        let shift = _mm256_min_epi32(
+            _mm256_max_epi32(shift, _mm256_set1_epi32(-31)),
+            _mm256_set1_epi32(30),
+        );
+        let left = _mm256_max_epi32(shift, zero);
+        let right = _mm256_max_epi32(_mm256_sub_epi32(zero, shift), zero);
+        // Saturating x << left: overflow iff shifting back does not give x.
+        let y = _mm256_sllv_epi32(x, left);
+        let same = _mm256_cmpeq_epi32(_mm256_srav_epi32(y, left), x);
+        let sat = _mm256_xor_si256(_mm256_set1_epi32(i32::MAX), _mm256_srai_epi32::<31>(x));
+        let y = _mm256_blendv_epi8(sat, y, same);
+        // Doubling high multiply: even lanes, then odd lanes moved down.
+        let q_even = high_half(_mm256_mul_epi32(y, mult));
+        let q_odd = high_half(_mm256_mul_epi32(
+            _mm256_srli_epi64::<32>(y),
+            _mm256_srli_epi64::<32>(mult),
+        ));
+        let s = _mm256_blend_epi32::<0xAA>(q_even, _mm256_slli_epi64::<32>(q_odd));
+        let min = _mm256_set1_epi32(i32::MIN);
+        let both_min = _mm256_and_si256(_mm256_cmpeq_epi32(y, min), _mm256_cmpeq_epi32(mult, min));
+        let s = _mm256_blendv_epi8(s, _mm256_set1_epi32(i32::MAX), both_min);
+        // Rounding divide by 2^right, ties away from zero.
+        let one = _mm256_set1_epi32(1);
+        let mask = _mm256_sub_epi32(_mm256_sllv_epi32(one, right), one);
+        let rem = _mm256_and_si256(s, mask);
+        let half = _mm256_srli_epi32::<1>(mask);
+        // s < 0: threshold half + 1 (subtracting the all-ones sign mask adds 1)
+        let thr = _mm256_sub_epi32(half, _mm256_srai_epi32::<31>(s));
+        let res = _mm256_srav_epi32(s, right);
+        _mm256_sub_epi32(res, _mm256_cmpgt_epi32(rem, thr))
+    }
+
+    /// `clamp(v, lo, hi)` of 16 lanes (two vectors), then `i8`.
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn clamp_pack(v0: __m256i, v1: __m256i, lo: i8, hi: i8) -> [i8; NR] {
+        let (l, h) = (
+            _mm256_set1_epi32(i32::from(lo)),
+            _mm256_set1_epi32(i32::from(hi)),
+        );
+        let v0 = _mm256_min_epi32(_mm256_max_epi32(v0, l), h);
+        let v1 = _mm256_min_epi32(_mm256_max_epi32(v1, l), h);
+        // Within i8 after the clamp: the saturating packs are exact; packs work per 128-bit
+        // lane, so the 64-bit quarters come out in the order 0, 2, 1, 3.
+        let w = _mm256_packs_epi32(v0, v1);
+        let b = _mm256_packs_epi16(w, w);
+        let b = _mm256_permutevar8x32_epi32(b, _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7));
+        let mut out = [0i8; NR];
+        // SAFETY: `out` is 16 writable bytes; the low 128 bits hold the 16 results.
+        unsafe { _mm_storeu_si128(out.as_mut_ptr().cast(), _mm256_castsi256_si128(b)) };
+        out
+    }
+
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn load8(x: &[i32; NR], half: usize) -> __m256i {
+        let half = half.min(1);
+        // SAFETY: 8 i32 = 32 readable bytes at lane 8 * half <= 8 of a 16-lane array.
+        unsafe { _mm256_loadu_si256(x.as_ptr().add(8 * half).cast()) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    #[inline]
+    fn load8_i8_widened(x: &[i8; NR], half: usize) -> __m256i {
+        let half = half.min(1);
+        // SAFETY: 8 bytes at 8 * half <= 8 of a 16-byte array; unaligned 64-bit load.
+        let v = unsafe { _mm_loadl_epi64(x.as_ptr().add(8 * half).cast()) };
+        _mm256_cvtepi8_epi32(v)
+    }
+
+    /// # Safety
+    /// The CPU has avx2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn requant_clamp16(
+        acc: &[i32; NR],
+        bias: &[i32; NR],
+        q: &Requant16,
+        offset: i32,
+        lo: i8,
+        hi: i8,
+    ) -> [i8; NR] {
+        let off = _mm256_set1_epi32(offset);
+        let half = |h: usize| {
+            let x = _mm256_add_epi32(load8(acc, h), load8(bias, h));
+            let y = requantize(x, load8(&q.multiplier, h), load8_i8_widened(&q.shift, h));
+            adds_epi32(y, off)
+        };
+        clamp_pack(half(0), half(1), lo, hi)
+    }
+
+    /// # Safety
+    /// The CPU has avx2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn add16(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
+        let ls = _mm256_set1_epi32(p.left_shift.min(20) as i32);
+        let q = |(m, s): (i32, i8)| (_mm256_set1_epi32(m), _mm256_set1_epi32(i32::from(s)));
+        let (am, ash) = q(p.a_requant);
+        let (bm, bsh) = q(p.b_requant);
+        let (om, osh) = q(p.out_requant);
+        let off = _mm256_set1_epi32(p.output_offset);
+        let half = |h: usize| {
+            let u = _mm256_sllv_epi32(
+                _mm256_add_epi32(load8_i8_widened(a, h), _mm256_set1_epi32(p.a_offset)),
+                ls,
+            );
+            let v = _mm256_sllv_epi32(
+                _mm256_add_epi32(load8_i8_widened(b, h), _mm256_set1_epi32(p.b_offset)),
+                ls,
+            );
+            let s = adds_epi32(requantize(u, am, ash), requantize(v, bm, bsh));
+            adds_epi32(requantize(s, om, osh), off)
+        };
+        clamp_pack(half(0), half(1), p.act_min, p.act_max)
     }
 }
 

@@ -167,8 +167,8 @@ mod x86 {
         match k.isa() {
             // SAFETY: `k` is a Kernels for AVX-512 VNNI, so the CPU has avx512f.
             Isa::Avx512Vnni => Some(unsafe { requant_clamp16(acc, bias, q, offset, lo, hi) }),
-            // SAFETY: both paths require avx2, which `k` proves.
             Isa::Avx2 | Isa::AvxVnni => {
+                // SAFETY: both paths require avx2, which `k` proves.
                 Some(unsafe { super::avx2::requant_clamp16(acc, bias, q, offset, lo, hi) })
             }
             Isa::Portable => None,

@@ -207,9 +207,21 @@ impl ConcatParams {
 }
 
 #[inline(always)]
-fn rescale_into(dst: &mut [i8], src: &[i8], off: i32, q: Requant, out_off: i32) {
+/// `rescale(x)` for every `i8` input, as a table indexed by `x as u8` (the rescale is a
+/// function of one `i8`, so 256 entries give every output bit for bit).
+fn rescale_table(off: i32, q: Requant, out_off: i32) -> [i8; 256] {
+    let mut t = [0i8; 256];
+    for (i, e) in t.iter_mut().enumerate() {
+        let x = i32::from(i as u8 as i8);
+        *e = sat_i8(requantize(x + off, q).saturating_add(out_off));
+    }
+    t
+}
+
+fn rescale_into(dst: &mut [i8], src: &[i8], table: &[i8; 256]) {
     for (y, &x) in dst.iter_mut().zip(src) {
-        *y = sat_i8(requantize(i32::from(x) + off, q).saturating_add(out_off));
+        // `x as u8` < 256 = table.len(): `get` never misses.
+        *y = table.get(usize::from(x as u8)).copied().unwrap_or(0);
     }
 }
 
@@ -236,6 +248,8 @@ pub fn concat_channels_s8(
     // Rows are split off with `split_at*_checked` rather than zipped `chunks_exact`: the
     // out-of-line `Zip::new` divides by the chunk width, which keeps a divide-by-zero panic
     // reachable from the C ABI (its no-panic link check found it), whatever was validated.
+    let ta = rescale_table(p.a_offset, p.a_requant, p.output_offset);
+    let tb = rescale_table(p.b_offset, p.b_requant, p.output_offset);
     let (mut out, mut a, mut b) = (output, a, b);
     for _ in 0..n {
         let (Some((row, out_rest)), Some((ra, a_rest)), Some((rb, b_rest))) = (
@@ -248,8 +262,8 @@ pub fn concat_channels_s8(
         let Some((oa, ob)) = row.split_at_mut_checked(ca) else {
             return Err(Error::ShapeMismatch);
         };
-        rescale_into(oa, ra, p.a_offset, p.a_requant, p.output_offset);
-        rescale_into(ob, rb, p.b_offset, p.b_requant, p.output_offset);
+        rescale_into(oa, ra, &ta);
+        rescale_into(ob, rb, &tb);
         (out, a, b) = (out_rest, a_rest, b_rest);
     }
     Ok(())

@@ -32,6 +32,7 @@
 #![deny(clippy::indexing_slicing)]
 
 pub mod isa;
+pub mod peak;
 mod portable;
 pub mod requant;
 #[cfg(all(feature = "x86", target_arch = "x86_64"))]

@@ -1,0 +1,181 @@
+//! Peak int8 multiply-accumulate rate of each path's inner-loop instruction mix, measured on
+//! the machine at hand (the denominator of the kernels' efficiency figures in
+//! `docs/BENCHMARKS.md`): 12 independent accumulator chains, each with its own weight
+//! vector re-read from L1 every iteration (through `black_box`, so the optimiser cannot
+//! hoist the products out of the loop), so only the execution ports limit it.
+//!
+//! - [`Mix::Avx2Exact`]: `vpsignb + vpmaddubsw + vpmaddwd + vpaddd`, the AVX2 kernel's exact
+//!   form (32 MACs per 4 instructions);
+//! - [`Mix::Avx2Saturating`]: `vpmaddubsw + vpmaddwd + vpaddd` without the sign step (the
+//!   usual, saturating, AVX2 int8 idiom: the upper bound no exact AVX2 kernel reaches);
+//! - [`Mix::AvxVnni`]: 256-bit `vpdpbusd` (32 MACs);
+//! - [`Mix::Avx512Vnni`]: 512-bit `vpdpbusd` (64 MACs).
+//!
+//! Must not: be used for results (the sums are a checksum only).
+
+use crate::{Isa, Kernels};
+
+/// An instruction mix.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mix {
+    /// AVX2 exact (sign trick).
+    Avx2Exact,
+    /// AVX2 saturating (no sign step).
+    Avx2Saturating,
+    /// AVX-VNNI.
+    AvxVnni,
+    /// AVX-512 VNNI.
+    Avx512Vnni,
+}
+
+impl Mix {
+    /// Every mix.
+    pub const ALL: [Mix; 4] = [
+        Mix::Avx2Exact,
+        Mix::Avx2Saturating,
+        Mix::AvxVnni,
+        Mix::Avx512Vnni,
+    ];
+
+    /// The path whose instructions the mix uses.
+    pub const fn isa(self) -> Isa {
+        match self {
+            Mix::Avx2Exact | Mix::Avx2Saturating => Isa::Avx2,
+            Mix::AvxVnni => Isa::AvxVnni,
+            Mix::Avx512Vnni => Isa::Avx512Vnni,
+        }
+    }
+
+    /// A short name for reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Mix::Avx2Exact => "avx2-exact",
+            Mix::Avx2Saturating => "avx2-saturating",
+            Mix::AvxVnni => "avx-vnni",
+            Mix::Avx512Vnni => "avx512-vnni",
+        }
+    }
+}
+
+/// Chains per loop iteration.
+const CHAINS: usize = 12;
+
+/// Runs `iters` iterations of `mix` on `k`'s CPU and returns (multiply-accumulates done, a
+/// checksum that keeps the work alive); `None` when `k` is not the mix's path.
+pub fn run(k: Kernels, mix: Mix, iters: u64) -> Option<(u64, i32)> {
+    if k.isa() != mix.isa() {
+        return None;
+    }
+    #[cfg(all(feature = "x86", target_arch = "x86_64"))]
+    {
+        let lanes: u64 = if mix == Mix::Avx512Vnni { 64 } else { 32 };
+        let sum = x86::run(mix, iters);
+        Some((iters * CHAINS as u64 * lanes, sum))
+    }
+    #[cfg(not(all(feature = "x86", target_arch = "x86_64")))]
+    {
+        let _ = iters;
+        None
+    }
+}
+
+#[cfg(all(feature = "x86", target_arch = "x86_64"))]
+#[allow(unsafe_code)]
+mod x86 {
+    use super::{CHAINS, Mix};
+    use core::arch::x86_64::*;
+    use core::hint::black_box;
+
+    /// Only called by `super::run` after checking that its `Kernels` (which exists only for
+    /// supported paths) is the mix's path.
+    pub(super) fn run(mix: Mix, iters: u64) -> i32 {
+        // SAFETY: `super::run` checked that the CPU has the mix's instructions (its Kernels
+        // is the mix's path).
+        unsafe {
+            match mix {
+                Mix::Avx2Exact => avx2::<true>(iters),
+                Mix::Avx2Saturating => avx2::<false>(iters),
+                Mix::AvxVnni => avxvnni(iters),
+                Mix::Avx512Vnni => avx512(iters),
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn sum256(v: &[__m256i; CHAINS]) -> i32 {
+        let mut t = _mm256_setzero_si256();
+        for &x in v {
+            t = _mm256_add_epi32(t, x);
+        }
+        _mm256_extract_epi32::<0>(t) ^ _mm256_extract_epi32::<7>(t)
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn avx2<const EXACT: bool>(iters: u64) -> i32 {
+        let a = black_box(_mm256_set1_epi8(3));
+        let s = black_box(_mm256_set1_epi8(-1));
+        let ones = black_box(_mm256_set1_epi16(1));
+        let ws: [__m256i; CHAINS] = core::array::from_fn(|i| _mm256_set1_epi8(i as i8 - 6));
+        let mut v = [_mm256_setzero_si256(); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                let w2 = if EXACT { _mm256_sign_epi8(w, s) } else { w };
+                let p = _mm256_madd_epi16(_mm256_maddubs_epi16(a, w2), ones);
+                *x = _mm256_add_epi32(*x, p);
+            }
+        }
+        sum256(&v)
+    }
+
+    #[target_feature(enable = "avx2,avxvnni")]
+    fn avxvnni(iters: u64) -> i32 {
+        let a = black_box(_mm256_set1_epi8(3));
+        let ws: [__m256i; CHAINS] = core::array::from_fn(|i| _mm256_set1_epi8(i as i8 - 6));
+        let mut v = [_mm256_setzero_si256(); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                *x = _mm256_dpbusd_avx_epi32(*x, a, w);
+            }
+        }
+        sum256(&v)
+    }
+
+    #[target_feature(enable = "avx512f,avx512vnni")]
+    fn avx512(iters: u64) -> i32 {
+        let a = black_box(_mm512_set1_epi8(3));
+        let ws: [__m512i; CHAINS] = core::array::from_fn(|i| _mm512_set1_epi8(i as i8 - 6));
+        let mut v = [_mm512_setzero_si512(); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                *x = _mm512_dpbusd_epi32(*x, a, w);
+            }
+        }
+        let mut t = _mm512_setzero_si512();
+        for &x in &v {
+            t = _mm512_add_epi32(t, x);
+        }
+        _mm512_reduce_add_epi32(t)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_supported_mix_runs_and_counts() {
+        for mix in Mix::ALL {
+            let Some(k) = Kernels::new(mix.isa()) else {
+                continue;
+            };
+            let (macs, sum) = run(k, mix, 10).expect("the mix's own path");
+            let lanes = if mix == Mix::Avx512Vnni { 64 } else { 32 };
+            assert_eq!(macs, 10 * CHAINS as u64 * lanes, "{}", mix.name());
+            let _ = sum;
+            assert!(run(Kernels::PORTABLE, mix, 1).is_none());
+        }
+    }
+}

@@ -31,6 +31,8 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 #![deny(clippy::indexing_slicing)]
 
+#[cfg(target_arch = "aarch64")]
+mod aarch64;
 pub mod isa;
 pub mod peak;
 mod portable;

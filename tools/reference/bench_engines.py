@@ -53,7 +53,10 @@ def main():
     tmp = os.path.join(REPO, "target", "bench-engines")
     os.makedirs(tmp, exist_ok=True)
     pre = statistics.median(trav_ms(["features", SCAN, "--out", os.path.join(tmp, "f.npy")])[0] for _ in range(a.runs))
+    cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "unknown CPU")
+    isa = re.search(r"([a-z0-9-]+) kernels", trav_ms(["infer", SCAN, "--threads", "1", "--out", os.path.join(tmp, "i")])[1])
     print(f"## MinkUNet34C on {SCAN} (122,253 points after the 45 m crop), one run, back to back\n")
+    print(f"CPU: {cpu} ({os.cpu_count()} cores); trav int8 kernels: {isa.group(1) if isa else '?'} (auto-detected)\n")
     print("Command: `OMP_NUM_THREADS=1 .venv-ref/bin/python tools/reference/bench_engines.py "
           f"--voxels {a.voxels} --runs {a.runs}`; median of {a.runs}; 1 thread each.\n")
     print(f"trav preprocessing alone (crop, 3 cm normals, features): {pre:.0f} ms\n")

@@ -208,7 +208,7 @@ impl<'m> Engine<'m> {
         let v0 = cap.max_voxels[0] as usize;
         let (pf, vf) = split(ws.feats, p, "workspace feats")?;
         let pf = pf.get_mut(..np).ok_or(Error::ShapeMismatch)?;
-        let preprocess = pre.run(points, pre_config, pf)?;
+        let preprocess = pre.run_with(points, pre_config, pf, self.exec)?;
         let (vidx, maps) = split(ws.index, v0 + p, "workspace index")?;
         let (counts, p2v) = split(vidx, v0, "workspace index")?;
         let p2v = p2v.get_mut(..np).ok_or(Error::ShapeMismatch)?;

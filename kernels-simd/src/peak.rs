@@ -58,6 +58,7 @@ impl Mix {
 }
 
 /// Chains per loop iteration.
+#[cfg_attr(not(all(feature = "x86", target_arch = "x86_64")), allow(dead_code))]
 const CHAINS: usize = 12;
 
 /// Runs `iters` iterations of `mix` on `k`'s CPU and returns (multiply-accumulates done, a

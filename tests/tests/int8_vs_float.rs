@@ -166,6 +166,53 @@ fn int8_output_bits_do_not_depend_on_the_isa() {
     }
 }
 
+/// Preprocessing with its normals split over 2, 3 or 8 workers (run in reverse order by a
+/// test executor, and on real threads) gives the serial run's features and counts bit for
+/// bit, on a full KITTI scan.
+#[test]
+fn preprocessing_bits_do_not_depend_on_threads() {
+    struct Reversed(usize);
+    impl trav_core::exec::Executor for Reversed {
+        fn workers(&self) -> usize {
+            self.0
+        }
+        fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
+            for t in tasks.iter_mut().rev() {
+                t();
+            }
+        }
+    }
+    let pts = read_points(&scans()[0]).unwrap();
+    let cfg = pre().config();
+    let run = |exec: &dyn trav_core::exec::Executor| {
+        let mut hp = trav_host::cli::features::HostPreprocess::new(
+            trav_core::preprocess::Capacity::for_points(pts.len()),
+        );
+        let mut out = vec![[0.0f32; 2]; pts.len()];
+        let st = hp
+            .buffers()
+            .run_with(&pts[..], &cfg, &mut out, exec)
+            .unwrap();
+        (
+            out.iter()
+                .flatten()
+                .map(|f| f.to_bits())
+                .collect::<Vec<_>>(),
+            st,
+        )
+    };
+    let serial = run(&trav_core::exec::Serial);
+    assert!(serial.1.cells > 50_000, "scan too small to split");
+    for w in [2, 3, 8] {
+        assert!(
+            run(&Reversed(w)) == serial,
+            "{w} reversed workers changed the features"
+        );
+        let threads = trav_host::threads::Threads::new(w);
+        assert!(run(&threads) == serial, "{w} threads changed the features");
+    }
+}
+
 /// An executor that skips its tasks makes the run fail instead of leaving rows unwritten.
 #[test]
 fn a_skipped_task_is_an_error() {

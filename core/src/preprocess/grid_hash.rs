@@ -404,10 +404,64 @@ impl<'a> BucketGrid<'a> {
     where
         F: FnMut(u32, &[Neighbour], &[[f64; 3]]) -> Result<(), Error>,
     {
+        self.for_each_hybrid_in(
+            0..self.buckets(),
+            r2,
+            max_nn,
+            scratch,
+            |_, cell, nb, pos| f(cell, nb, pos),
+        )
+    }
+
+    /// Slot `slot`'s bucket boundaries for splitting the cells into `parts` runs of whole
+    /// buckets with about equal cell counts: `out[k]..out[k + 1]` are the buckets of part
+    /// `k` (`out[parts] = buckets()`); returns `parts` clamped to `1..=out.len() - 1`.
+    pub fn split_buckets(&self, parts: usize, out: &mut [usize]) -> usize {
+        let parts = parts.clamp(1, out.len().saturating_sub(1).max(1));
+        let n = self.n_cells;
+        for (k, o) in out.iter_mut().enumerate().take(parts + 1) {
+            let want = n.saturating_mul(k).checked_div(parts).unwrap_or(0);
+            *o = if k == parts {
+                self.buckets()
+            } else {
+                self.start.partition_point(|&st| (st as usize) < want)
+            };
+        }
+        parts
+    }
+
+    /// First slot of bucket `b` (`n_cells` past the last bucket).
+    pub fn first_slot(&self, b: usize) -> usize {
+        self.start.get(b).map_or(self.n_cells, |&s| s as usize)
+    }
+
+    /// Cell index per slot (the bucket-sorted order `for_each_hybrid_in` visits).
+    pub fn sorted_cells(&self) -> &[u32] {
+        self.sorted_cell
+    }
+
+    /// [`Self::for_each_hybrid`] over the buckets `buckets` only, `f(slot, cell, neighbours,
+    /// positions)` with `slot` the cell's position in the bucket-sorted order. A cell's
+    /// neighbourhood does not depend on the range it is visited in (the search sees the
+    /// whole grid), so disjoint ranges on different threads give the same results.
+    ///
+    /// # Errors
+    /// Whatever `f` returns.
+    pub fn for_each_hybrid_in<F>(
+        &self,
+        buckets: core::ops::Range<usize>,
+        r2: f64,
+        max_nn: usize,
+        scratch: &mut [Neighbour],
+        mut f: F,
+    ) -> Result<(), Error>
+    where
+        F: FnMut(usize, u32, &[Neighbour], &[[f64; 3]]) -> Result<(), Error>,
+    {
         let mut sel = Selector::new(scratch, max_nn);
         // Box margin: a position can sit an ulp outside the box its bucket index implies.
         let margin = self.edge * 1e-9;
-        for b in 0..self.buckets() {
+        for b in buckets {
             let Some((s, e)) = self.range(b) else {
                 continue;
             };
@@ -437,7 +491,7 @@ impl<'a> BucketGrid<'a> {
             let near = near.get(..n_near).unwrap_or(&[]);
             let cells = self.sorted_cell.get(s..e).unwrap_or(&[]);
             let poss = self.sorted_pos.get(s..e).unwrap_or(&[]);
-            for (&qc, &q) in cells.iter().zip(poss) {
+            for (slot, (&qc, &q)) in (s..).zip(cells.iter().zip(poss)) {
                 let q = &q; // a local copy: stays in registers across the selector's writes
                 sel.clear();
                 // Squared distance from q to the neighbour boxes along each axis: the box
@@ -465,7 +519,7 @@ impl<'a> BucketGrid<'a> {
                         }
                     }
                 }
-                f(qc, self.fill_cells(sel.take()), self.sorted_pos)?;
+                f(slot, qc, self.fill_cells(sel.take()), self.sorted_pos)?;
             }
         }
         Ok(())

@@ -61,6 +61,7 @@ pub use normals::NormalStats;
 pub use status::PointStatus;
 
 use crate::Error;
+use crate::exec::{Executor, MAX_WORKERS, Serial};
 use crate::point::PointSource;
 use config::MAX_NEIGHBOURS;
 use grid_hash::{BucketGrid, GridBuffers};
@@ -207,6 +208,90 @@ pub struct PreprocessBuffers<'a> {
     pub neighbours: &'a mut [Neighbour],
 }
 
+/// Fewest cells a normals task is given (below that the split costs more than it saves).
+const MIN_CELLS_PER_TASK: usize = 4096;
+
+/// The hybrid normals of the first `n` cells on `exec`: `nz[slot]` gets the `n_z` of the
+/// cell at bucket-sorted `slot` (see [`PreprocessBuffers::normals_with`]).
+fn normals_parallel(
+    grid: &BucketGrid<'_>,
+    r2: f64,
+    max_nn: u32,
+    nz: &mut [f32],
+    n: usize,
+    workers: usize,
+    exec: &dyn Executor,
+) -> Result<NormalStats, Error> {
+    let parts = workers.min(n / MIN_CELLS_PER_TASK).clamp(1, MAX_WORKERS);
+    let mut bounds = [0usize; MAX_WORKERS + 1];
+    let parts = grid.split_buckets(parts, &mut bounds);
+    const NOT_RUN: Result<NormalStats, Error> = Err(Error::InvalidConfig {
+        what: "executor: a task was not run",
+    });
+    let mut results = [NOT_RUN; MAX_WORKERS];
+    {
+        // Each part's slots, split off in order.
+        let mut rest = nz.get_mut(..n).ok_or(Error::ShapeMismatch)?;
+        let mut chunks: [Option<(usize, &mut [f32])>; MAX_WORKERS] = Default::default();
+        for (k, c) in chunks.iter_mut().enumerate().take(parts) {
+            let (b0, b1) = match (bounds.get(k), bounds.get(k + 1)) {
+                (Some(&a), Some(&b)) => (a, b),
+                _ => return Err(Error::ShapeMismatch),
+            };
+            let (s0, s1) = (grid.first_slot(b0), grid.first_slot(b1));
+            let (head, tail) = core::mem::take(&mut rest)
+                .split_at_mut_checked(s1.saturating_sub(s0))
+                .ok_or(Error::ShapeMismatch)?;
+            *c = Some((s0, head));
+            rest = tail;
+        }
+        let mut res = results.iter_mut();
+        let mut chunk_iter = chunks.iter_mut();
+        let mut tasks: [_; MAX_WORKERS] = core::array::from_fn(|k| {
+            let mut chunk = chunk_iter.next().and_then(Option::take);
+            let mut r = res.next();
+            let range = match (bounds.get(k), bounds.get(k + 1)) {
+                (Some(&a), Some(&b)) if k < parts => a..b,
+                _ => 0..0,
+            };
+            move || {
+                let (Some((s0, out)), Some(r)) = (chunk.take(), r.take()) else {
+                    return;
+                };
+                let mut scratch = [Neighbour::default(); MAX_NEIGHBOURS as usize];
+                let mut st = NormalStats::default();
+                let run = grid.for_each_hybrid_in(
+                    range.clone(),
+                    r2,
+                    max_nn as usize,
+                    &mut scratch,
+                    |slot, _cell, nb, pos| {
+                        let (normal, kind) = normals::cell_normal(nb, pos);
+                        match kind {
+                            NormalKind::Solved => {}
+                            NormalKind::Degenerate => st.degenerate += 1,
+                            NormalKind::NonFinite => st.non_finite += 1,
+                        }
+                        let at = slot.checked_sub(s0).ok_or(Error::ShapeMismatch)?;
+                        *out.get_mut(at).ok_or(Error::ShapeMismatch)? = normal[2] as f32;
+                        Ok(())
+                    },
+                );
+                *r = run.map(|()| st);
+            }
+        });
+        let mut refs = tasks.each_mut().map(|t| t as &mut (dyn FnMut() + Send));
+        exec.run(refs.get_mut(..parts).ok_or(Error::ShapeMismatch)?);
+    }
+    let mut stats = NormalStats::default();
+    for r in results.into_iter().take(parts) {
+        let st = r?;
+        stats.degenerate += st.degenerate;
+        stats.non_finite += st.non_finite;
+    }
+    Ok(stats)
+}
+
 fn too_small(what: &'static str, needed: usize) -> Error {
     Error::BufferTooSmall {
         what,
@@ -331,6 +416,25 @@ impl<'a> PreprocessBuffers<'a> {
         crop: &CropSummary,
         cells: u32,
     ) -> Result<NormalStats, Error> {
+        self.normals_with(config, crop, cells, &Serial)
+    }
+
+    /// [`Self::normals`] with the hybrid search split over `exec`'s workers: runs of whole
+    /// buckets with about equal cell counts, each task with its own neighbour scratch (on
+    /// its stack) writing its cells' `n_z` in bucket order into its own part of `cell_nz`,
+    /// then one serial pass puts them in cell order (through `bucket_of_cell`, free once the
+    /// grid is built). Every cell's neighbourhood and normal are computed as in the serial
+    /// run, so the bits do not depend on the split. The k-nearest search runs serially.
+    ///
+    /// # Errors
+    /// As [`Self::normals`]; [`Error::InvalidConfig`] when the executor skipped a task.
+    pub fn normals_with(
+        &mut self,
+        config: &PreprocessConfig,
+        crop: &CropSummary,
+        cells: u32,
+        exec: &dyn Executor,
+    ) -> Result<NormalStats, Error> {
         let cap = self.check(config)?;
         let n = (cells as usize).min(cap.max_cells);
         let positions = self.cell_pos.get(..n).ok_or(Error::ShapeMismatch)?;
@@ -353,6 +457,25 @@ impl<'a> PreprocessBuffers<'a> {
                 sorted_pos: self.sorted_pos,
             },
         )?;
+        let workers = exec.workers().clamp(1, MAX_WORKERS);
+        if let (Some((r2, max_nn)), true) = (search, workers > 1 && n >= MIN_CELLS_PER_TASK * 2) {
+            let stats = normals_parallel(&grid, r2, max_nn, &mut *self.cell_nz, n, workers, exec)?;
+            // Bucket order -> cell order (the grid's borrows end here).
+            let (Some(nz), Some(order), Some(tmp)) = (
+                self.cell_nz.get_mut(..n),
+                self.sorted_cell.get(..n),
+                self.bucket_of_cell.get_mut(..n),
+            ) else {
+                return Err(Error::ShapeMismatch);
+            };
+            for (t, &z) in tmp.iter_mut().zip(nz.iter()) {
+                *t = z.to_bits();
+            }
+            for (&c, &t) in order.iter().zip(tmp.iter()) {
+                *nz.get_mut(c as usize).ok_or(Error::ShapeMismatch)? = f32::from_bits(t);
+            }
+            return Ok(stats);
+        }
         let mut stats = NormalStats::default();
         let cell_nz = &mut *self.cell_nz;
         let mut sink = |cell: u32, nb: &[Neighbour], pos: &[[f64; 3]]| -> Result<(), Error> {
@@ -408,6 +531,21 @@ impl<'a> PreprocessBuffers<'a> {
         config: &PreprocessConfig,
         out: &mut [[f32; 2]],
     ) -> Result<PreprocessStats, Error> {
+        self.run_with(points, config, out, &Serial)
+    }
+
+    /// [`Self::run`] with the normals on `exec`'s workers ([`Self::normals_with`]): the same
+    /// bits for every executor.
+    ///
+    /// # Errors
+    /// See [`preprocess`].
+    pub fn run_with<S: PointSource + ?Sized>(
+        &mut self,
+        points: &S,
+        config: &PreprocessConfig,
+        out: &mut [[f32; 2]],
+        exec: &dyn Executor,
+    ) -> Result<PreprocessStats, Error> {
         let cap = self.check(config)?;
         self.check_points(points.len(), &cap)?;
         if out.len() < points.len() {
@@ -415,7 +553,7 @@ impl<'a> PreprocessBuffers<'a> {
         }
         let c = self.crop(points, config)?;
         let cells = self.downsample(points, config, &c)?;
-        let ns = self.normals(config, &c, cells)?;
+        let ns = self.normals_with(config, &c, cells, exec)?;
         self.features(points, &c, out)?;
         Ok(PreprocessStats {
             input: c.input,

@@ -13,3 +13,5 @@ cargo test -p trav-core --no-default-features --release
 cargo check -p trav-core --features defmt
 echo "== C ABI: no_std gate, no-panic link check, C programs under valgrind"
 bash scripts/ffi-check.sh
+echo "== firmware packaging: static + shared library, trav.h, pkg-config, CMake into a prefix"
+bash scripts/package.sh "${CARGO_TARGET_DIR:-target}/package-prefix" --check

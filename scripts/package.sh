@@ -1,0 +1,197 @@
+#!/usr/bin/env bash
+# Firmware packaging: builds the C libraries of trav-ffi and installs them into a prefix, the
+# way a firmware or robot project consumes a C library:
+#
+#   PREFIX/include/trav.h
+#   PREFIX/lib/libtrav_ffi.a             static, no_std (needs only libm)
+#   PREFIX/lib/libtrav_ffi.so            shared
+#   PREFIX/lib/pkgconfig/trav.pc         pkg-config --cflags --libs trav         (shared)
+#   PREFIX/lib/pkgconfig/trav-static.pc  pkg-config --cflags --libs trav-static  (static)
+#   PREFIX/lib/cmake/trav/travConfig.cmake (+ travConfigVersion.cmake): find_package(trav)
+#                                        gives trav::trav (shared) and trav::trav_static
+#   PREFIX/share/trav/examples/trav_hello.c  the example CI builds against the prefix
+#
+# The libraries are built exactly as scripts/ffi-check.sh builds them (same command, same
+# flags, same target dir: running both costs one build): release, `panic = "abort"`, for
+# baseline x86-64-v2 unless TRAV_RUSTFLAGS says otherwise, e.g.
+#   TRAV_RUSTFLAGS="-C target-cpu=native" bash scripts/package.sh /opt/trav
+# (the AVX-512 VNNI kernels for the build machine's CPU; outputs are bit-identical either way).
+# A model other than the shipped one is compiled in with TRAV_MODEL=/path/m.safetensors.
+#
+# Usage: scripts/package.sh PREFIX [--check]
+#   --check  also compile the example through `pkg-config --cflags --libs` against PREFIX
+#            (static and shared) and run both, and the CMake config when cmake is present.
+# Honours CARGO_TARGET_DIR (default: target) and CC (default: cc).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+if [ $# -lt 1 ] || [ $# -gt 2 ] || { [ $# -eq 2 ] && [ "$2" != --check ]; }; then
+    echo "usage: scripts/package.sh PREFIX [--check]" >&2
+    exit 2
+fi
+mkdir -p "$1"
+PREFIX=$(cd "$1" && pwd)
+CHECK=${2:-}
+TARGET=${CARGO_TARGET_DIR:-$ROOT/target}
+RUSTFLAGS_PKG=${TRAV_RUSTFLAGS:-"-C target-cpu=x86-64-v2"}
+if [ -n "${TRAV_RUSTFLAGS:-}" ]; then
+    BUILD_DIR=$TARGET/package-build      # other flags: do not thrash ffi-check's build
+else
+    BUILD_DIR=$TARGET/ffi-build
+fi
+CC=${CC:-cc}
+VERSION=$(sed -n '/^\[workspace.package\]/,/^\[/s/^version = "\(.*\)"/\1/p' Cargo.toml)
+ABI=$(sed -n 's/^#define TRAV_ABI_VERSION 0x\([0-9a-fA-F]*\)u$/\1/p' ffi/include/trav.h)
+[ -n "$VERSION" ] && [ -n "$ABI" ] || { echo "package: cannot read the version" >&2; exit 1; }
+ABI_MAJOR=$((16#$ABI >> 16))
+ABI_MINOR=$((16#$ABI & 0xffff))
+step() { printf '\n== package: %s\n' "$*"; }
+
+step "build libtrav_ffi.a / libtrav_ffi.so (release, panic=abort, RUSTFLAGS=$RUSTFLAGS_PKG)"
+env RUSTFLAGS="$RUSTFLAGS_PKG" CARGO_TARGET_DIR="$BUILD_DIR" \
+    cargo rustc -p trav-ffi --release --lib --crate-type staticlib,cdylib \
+    --config 'profile.release.panic="abort"'
+
+step "install into $PREFIX"
+install -d "$PREFIX/include" "$PREFIX/lib/pkgconfig" "$PREFIX/lib/cmake/trav" \
+    "$PREFIX/share/trav/examples"
+install -m 644 ffi/include/trav.h "$PREFIX/include/trav.h"
+install -m 644 "$BUILD_DIR/release/libtrav_ffi.a" "$PREFIX/lib/libtrav_ffi.a"
+install -m 755 "$BUILD_DIR/release/libtrav_ffi.so" "$PREFIX/lib/libtrav_ffi.so"
+install -m 644 tests/c/trav_hello.c "$PREFIX/share/trav/examples/trav_hello.c"
+
+# pkg-config: the prefix is written in absolute (as autotools and CMake installs do).
+cat >"$PREFIX/lib/pkgconfig/trav.pc" <<EOF
+prefix=$PREFIX
+includedir=\${prefix}/include
+libdir=\${prefix}/lib
+
+Name: trav
+Description: LiDAR traversability engine, C ABI $ABI_MAJOR.$ABI_MINOR (shared library)
+Version: $VERSION
+Cflags: -I\${includedir}
+Libs: -L\${libdir} -ltrav_ffi
+Libs.private: -lm
+EOF
+cat >"$PREFIX/lib/pkgconfig/trav-static.pc" <<EOF
+prefix=$PREFIX
+includedir=\${prefix}/include
+libdir=\${prefix}/lib
+
+Name: trav-static
+Description: LiDAR traversability engine, C ABI $ABI_MAJOR.$ABI_MINOR (static no_std library, no malloc)
+Version: $VERSION
+Cflags: -I\${includedir}
+Libs: \${libdir}/libtrav_ffi.a -lm
+EOF
+
+# CMake: relocatable (paths relative to the config file).
+cat >"$PREFIX/lib/cmake/trav/travConfig.cmake" <<'EOF'
+# find_package(trav) for the trav C ABI. Imported targets:
+#   trav::trav         the shared library libtrav_ffi.so
+#   trav::trav_static  the static no_std library libtrav_ffi.a (links libm only)
+# Installed by scripts/package.sh; relocatable with its prefix.
+get_filename_component(_trav_prefix "${CMAKE_CURRENT_LIST_DIR}/../../.." ABSOLUTE)
+if(NOT TARGET trav::trav)
+  add_library(trav::trav SHARED IMPORTED)
+  set_target_properties(trav::trav PROPERTIES
+    IMPORTED_LOCATION "${_trav_prefix}/lib/libtrav_ffi.so"
+    IMPORTED_NO_SONAME TRUE
+    INTERFACE_INCLUDE_DIRECTORIES "${_trav_prefix}/include")
+endif()
+if(NOT TARGET trav::trav_static)
+  add_library(trav::trav_static STATIC IMPORTED)
+  set_target_properties(trav::trav_static PROPERTIES
+    IMPORTED_LOCATION "${_trav_prefix}/lib/libtrav_ffi.a"
+    INTERFACE_INCLUDE_DIRECTORIES "${_trav_prefix}/include"
+    INTERFACE_LINK_LIBRARIES "m")
+endif()
+set(trav_INCLUDE_DIRS "${_trav_prefix}/include")
+set(trav_LIBRARIES trav::trav)
+unset(_trav_prefix)
+EOF
+cat >"$PREFIX/lib/cmake/trav/travConfigVersion.cmake" <<EOF
+# Same major version, at least the requested one.
+set(PACKAGE_VERSION "$VERSION")
+if(PACKAGE_FIND_VERSION VERSION_GREATER PACKAGE_VERSION)
+  set(PACKAGE_VERSION_COMPATIBLE FALSE)
+else()
+  string(REGEX MATCH "^[0-9]+" _trav_major "\${PACKAGE_VERSION}")
+  if(PACKAGE_FIND_VERSION_MAJOR STREQUAL _trav_major)
+    set(PACKAGE_VERSION_COMPATIBLE TRUE)
+  else()
+    set(PACKAGE_VERSION_COMPATIBLE FALSE)
+  endif()
+  if(PACKAGE_FIND_VERSION STREQUAL PACKAGE_VERSION)
+    set(PACKAGE_VERSION_EXACT TRUE)
+  endif()
+endif()
+EOF
+echo "installed trav $VERSION (C ABI $ABI_MAJOR.$ABI_MINOR) into $PREFIX"
+
+[ "$CHECK" = --check ] || exit 0
+
+# A consumer that knows nothing of this repository: only the prefix, through pkg-config.
+step "check: the example through pkg-config, static and shared"
+WORK=$(mktemp -d)
+trap 'rm -rf "$WORK"' EXIT
+cp "$PREFIX/share/trav/examples/trav_hello.c" "$WORK/"
+if ! command -v pkg-config >/dev/null 2>&1; then
+    # Not in every base image: a fresh machine installs it (CI runs as root).
+    echo "pkg-config missing: installing it with apt-get"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq pkg-config >/dev/null
+fi
+export PKG_CONFIG_PATH="$PREFIX/lib/pkgconfig"
+[ "$(pkg-config --modversion trav)" = "$VERSION" ]
+(
+    cd "$WORK"
+    # shellcheck disable=SC2046  # word splitting of pkg-config's flags is intended
+    "$CC" -std=c11 -Wall -Wextra -Werror -O2 trav_hello.c $(pkg-config --cflags --libs trav-static) \
+        -o hello_static
+    # shellcheck disable=SC2046
+    "$CC" -std=c11 -Wall -Wextra -Werror -O2 trav_hello.c $(pkg-config --cflags --libs trav) \
+        -o hello_shared
+    ./hello_static
+    # The shared build must really load the installed .so (no rpath: the loader path says where).
+    LD_LIBRARY_PATH="$PREFIX/lib" ldd ./hello_shared | grep -q "$PREFIX/lib/libtrav_ffi.so"
+    LD_LIBRARY_PATH="$PREFIX/lib" ./hello_shared >hello_shared.log
+    ./hello_static >hello_static.log
+    cmp hello_static.log hello_shared.log
+    echo "static and shared builds print the same"
+    if [ -z "${TRAV_MODEL:-}" ]; then
+        # The shipped model on the synthetic scene: the floor is traversable, the wall is not
+        # (its lowest row, on the floor, may be).
+        floor=$(sed -n 's/^floor: \([0-9]*\) of \([0-9]*\) .*/\1 \2/p' hello_static.log)
+        wall=$(sed -n 's/^wall:  \([0-9]*\) of \([0-9]*\) .*/\1 \2/p' hello_static.log)
+        read -r ft fn <<<"$floor"
+        read -r wt wn <<<"$wall"
+        [ $((100 * ft)) -ge $((99 * fn)) ] || { echo "package: floor $ft of $fn traversable" >&2; exit 1; }
+        [ $((100 * wt)) -le $((10 * wn)) ] || { echo "package: wall $wt of $wn traversable" >&2; exit 1; }
+        echo "shipped model: floor traversable, wall not"
+    fi
+)
+
+if command -v cmake >/dev/null 2>&1; then
+    step "check: the example through find_package(trav) (cmake)"
+    mkdir -p "$WORK/cmake"
+    cat >"$WORK/cmake/CMakeLists.txt" <<'EOF'
+cmake_minimum_required(VERSION 3.13)
+project(trav_hello C)
+find_package(trav 0.1 REQUIRED CONFIG)
+add_executable(trav_hello_static trav_hello.c)
+target_link_libraries(trav_hello_static PRIVATE trav::trav_static)
+add_executable(trav_hello_shared trav_hello.c)
+target_link_libraries(trav_hello_shared PRIVATE trav::trav)
+EOF
+    cp "$WORK/trav_hello.c" "$WORK/cmake/"
+    cmake -S "$WORK/cmake" -B "$WORK/cmake/build" -DCMAKE_PREFIX_PATH="$PREFIX" >/dev/null
+    cmake --build "$WORK/cmake/build" >/dev/null
+    "$WORK/cmake/build/trav_hello_static" >"$WORK/cmake_static.log"
+    LD_LIBRARY_PATH="$PREFIX/lib" "$WORK/cmake/build/trav_hello_shared" >"$WORK/cmake_shared.log"
+    cmp "$WORK/cmake_static.log" "$WORK/hello_static.log"
+    cmp "$WORK/cmake_shared.log" "$WORK/hello_static.log"
+    echo "cmake builds (static and shared) print the same as the pkg-config ones"
+else
+    echo "SKIP: cmake not installed, travConfig.cmake not exercised"
+fi
+printf '\npackage: ok\n'

@@ -5,13 +5,13 @@
 //! float32 `.npy`, a PLY coloured by label, and a one-line summary. This module wires stages
 //! together; it computes nothing itself.
 
-use crate::cli::features::{PreprocessArgs, preprocess, read_points};
+use crate::cli::features::{PreprocessArgs, read_points};
+use crate::cli::predict;
 use crate::io::{PlyColumn, npy, write_ply};
-use crate::reference::{FloatModel, Geometry, macs, slice_to_points, voxelize_owned};
+use crate::reference::macs;
 use anyhow::{Context, Result, anyhow, bail};
 use std::path::PathBuf;
 use std::time::Instant;
-use trav_core::model::MinkUNetConfig;
 
 /// Label written for a traversable point.
 pub const LABEL_TRAVERSABLE: u8 = 1;
@@ -27,8 +27,12 @@ const GREY: [u8; 3] = [128, 128, 128];
 /// Arguments of `trav infer`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Scan file (`.bin` KITTI / RELLIS-3D, `.ply`, `.pcd`).
+    /// Scan file (`.bin` KITTI / RELLIS-3D, `.ply`, `.pcd`), or a ROS 2 bag (`.mcap`, with
+    /// `--topic`; OUT is then a folder, see `crate::cli::bag`).
     pub scan: PathBuf,
+    /// The `sensor_msgs/msg/PointCloud2` topic to read from a bag.
+    #[arg(long)]
+    pub topic: Option<String>,
     /// Checkpoint: `.pth` (MinkowskiEngine `state_dict`) or `.safetensors`; default: the
     /// shipped model (`models/minkunet34c_v0.2.safetensors`). Its card (`<stem>.json`
     /// beside it) gives the voxel size and threshold.
@@ -74,21 +78,37 @@ pub struct Args {
 }
 
 /// What `trav infer` runs with, after the model card filled in what the user left out.
-#[derive(Debug)]
-struct Resolved {
-    model: PathBuf,
-    voxel: f64,
-    threshold: f32,
-    source: &'static str,
+#[derive(Clone, Debug)]
+pub struct Resolved {
+    /// The checkpoint.
+    pub model: PathBuf,
+    /// Voxel size, metres.
+    pub voxel: f64,
+    /// Probability threshold.
+    pub threshold: f32,
+    /// Where the threshold came from.
+    pub source: &'static str,
+    /// Whether the user gave the threshold.
+    pub user_threshold: bool,
 }
 
 fn resolve(args: &Args) -> Result<Resolved> {
-    let model = args
-        .model
-        .clone()
-        .unwrap_or_else(crate::model_card::default_model);
+    resolve_model(args.model.as_deref(), args.voxel, args.threshold)
+}
+
+/// The model (default: the shipped one), voxel size and threshold of a run: what the user
+/// gave, else the model card's.
+///
+/// # Errors
+/// An unreadable card, no voxel size anywhere, out-of-range values.
+pub fn resolve_model(
+    model: Option<&std::path::Path>,
+    voxel: Option<f64>,
+    threshold: Option<f32>,
+) -> Result<Resolved> {
+    let model = model.map_or_else(crate::model_card::default_model, |m| m.to_path_buf());
     let card = crate::model_card::ModelCard::beside(&model)?;
-    let voxel = match (args.voxel, &card) {
+    let voxel = match (voxel, &card) {
         (Some(v), _) => v,
         (None, Some(c)) => c.voxel_size,
         (None, None) => bail!("{} has no model card: give --voxel", model.display()),
@@ -96,7 +116,8 @@ fn resolve(args: &Args) -> Result<Resolved> {
     if !(voxel.is_finite() && voxel > 0.0) {
         bail!("--voxel must be a positive number of metres");
     }
-    let (threshold, source) = match (args.threshold, &card) {
+    let user_threshold = threshold.is_some();
+    let (threshold, source) = match (threshold, &card) {
         (Some(t), _) => (t, "--threshold"),
         (None, Some(c)) => (c.threshold as f32, "model card"),
         (None, None) => (0.5, "default 0.5, no model card"),
@@ -109,6 +130,7 @@ fn resolve(args: &Args) -> Result<Resolved> {
         voxel,
         threshold,
         source,
+        user_threshold,
     })
 }
 
@@ -119,6 +141,9 @@ fn resolve(args: &Args) -> Result<Resolved> {
 /// fit the architecture, preprocessing or voxelisation errors, unwritable outputs.
 pub fn run(args: &Args) -> Result<()> {
     let r = resolve(args)?;
+    if crate::cli::bag::is_bag(&args.scan) {
+        return crate::cli::bag::run(args, &r);
+    }
     if args.engine == "int8" {
         return run_int8_engine(args, &r);
     }
@@ -128,27 +153,12 @@ pub fn run(args: &Args) -> Result<()> {
             args.engine
         );
     }
-    let ck = trav_weights_gen::load(&r.model)?;
-    let config = match &args.arch {
-        Some(name) => {
-            MinkUNetConfig::by_name(name).ok_or_else(|| anyhow!("unknown architecture `{name}`"))?
-        }
-        None => {
-            trav_weights_gen::detect_architecture(&ck)
-                .ok_or_else(|| anyhow!("cannot detect the architecture of {}", r.model.display()))?
-                .1
-        }
-    };
-    let model = FloatModel::from_checkpoint(config, &ck)?;
+    let (model, config) = predict::load_float(&r.model, args.arch.as_deref())?;
 
     let points = read_points(&args.scan)?;
     let t0 = Instant::now();
-    let pre_cfg = args.pre.config();
-    let (features, stats, _) = preprocess(&points, &pre_cfg)?;
-    let vox = voxelize_owned(&points, &features, r.voxel)?;
-    let geom = Geometry::build(&vox.coords)?;
-    let out = model.forward(&geom, &vox.feature_matrix(), false)?;
-    let probs = slice_to_points(&out.probs, &vox.point_to_voxel);
+    let fwd = predict::float_forward(&model, &points, &args.pre.config(), r.voxel)?;
+    let (probs, stats) = (&fwd.probs, &fwd.stats);
     let dt = t0.elapsed();
 
     let (npy_path, ply_path) = if args.out.extension().is_some_and(|e| e == "npy") {
@@ -161,20 +171,9 @@ pub fn run(args: &Args) -> Result<()> {
         b.push(".ply");
         (PathBuf::from(a), PathBuf::from(b))
     };
-    npy::write_f32(&npy_path, &[probs.len()], &probs)
+    npy::write_f32(&npy_path, &[probs.len()], probs)
         .with_context(|| format!("writing {}", npy_path.display()))?;
-    let labels: Vec<u8> = probs
-        .iter()
-        .map(|&p| {
-            if p.is_nan() {
-                LABEL_DROPPED
-            } else if p >= r.threshold {
-                LABEL_TRAVERSABLE
-            } else {
-                LABEL_NOT_TRAVERSABLE
-            }
-        })
-        .collect();
+    let labels = predict::float_labels(probs, r.threshold);
     let colors: Vec<[u8; 3]> = labels
         .iter()
         .map(|&l| match l {
@@ -202,12 +201,12 @@ pub fn run(args: &Args) -> Result<()> {
         points.len(),
         kept,
         stats.dropped(),
-        vox.coords.len(),
+        fwd.voxels,
         r.voxel,
         share,
         r.threshold,
         r.source,
-        macs(&config, &geom) as f64 / 1e9,
+        macs(&config, &fwd.geom) as f64 / 1e9,
         dt.as_secs_f64() * 1e3,
         config.family_name().unwrap_or("custom"),
         npy_path.display(),
@@ -219,12 +218,7 @@ pub fn run(args: &Args) -> Result<()> {
 /// `--engine int8`: quantises the model with the calibration beside it and runs the core's
 /// integer engine; writes probabilities (`u8 / 255`, NaN for dropped points) and the PLY.
 fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
-    let mut plan = trav_weights_gen::quantize::load_plan(&res.model)?;
-    if args.threshold.is_some() {
-        plan.threshold = f64::from(res.threshold);
-        plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
-    }
-    let hm = trav_weights_gen::quantize::HostModel::new(plan);
+    let hm = predict::load_int8(&res.model, args.threshold.map(|_| res.threshold))?;
     let convs = hm.convs();
     let model = hm.model(&convs);
     let points = read_points(&args.scan)?;
@@ -236,18 +230,7 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
     let r =
         crate::cli::compare::run_int8_with(&model, &points, &args.pre.config(), res.voxel, &exec)?;
     let dt = t0.elapsed();
-    let probs: Vec<f32> = r
-        .probs
-        .iter()
-        .zip(&r.labels)
-        .map(|(&p, &l)| {
-            if l == trav_core::engine::LABEL_DROPPED {
-                f32::NAN
-            } else {
-                f32::from(p) / 255.0
-            }
-        })
-        .collect();
+    let probs = predict::int8_probs(&r.probs, &r.labels);
     let npy_path = if args.out.extension().is_some_and(|e| e == "npy") {
         args.out.clone()
     } else {

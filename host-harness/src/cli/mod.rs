@@ -5,11 +5,13 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+pub mod bag;
 pub mod calibrate;
 pub mod compare;
 pub mod eval;
 pub mod features;
 pub mod infer;
+pub mod predict;
 pub mod voxelize;
 
 /// Traversability of LiDAR scans.

@@ -22,9 +22,8 @@ pub mod pr;
 pub mod report;
 pub mod studies;
 
-use crate::cli::features::preprocess;
 use crate::io::{LabelMap, PlyColumn, ScanEntry, write_ply};
-use crate::reference::{FloatModel, Geometry, slice_to_points, voxelize_owned};
+use crate::reference::FloatModel;
 use anyhow::{Context, Result, anyhow, bail};
 use metrics::{Confusion, Metrics};
 use pr::{BestThreshold, ThresholdHistogram};
@@ -34,7 +33,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use studies::{DistanceHistogram, RotationSummary};
 use trav_core::Point;
-use trav_core::model::MinkUNetConfig;
 use trav_core::preprocess::PreprocessConfig;
 
 /// Distance bands of the distance study, metres: `[lo, hi)`.
@@ -117,11 +115,7 @@ impl FloatEngine {
     /// # Errors
     /// Unreadable checkpoint or unknown architecture.
     pub fn load(path: &Path, voxel: f64, threshold: f32, pre: PreprocessConfig) -> Result<Self> {
-        let ck = trav_weights_gen::load(path)?;
-        let config: MinkUNetConfig = trav_weights_gen::detect_architecture(&ck)
-            .ok_or_else(|| anyhow!("cannot detect the architecture of {}", path.display()))?
-            .1;
-        let model = FloatModel::from_checkpoint(config, &ck)?;
+        let (model, _) = crate::cli::predict::load_float(path, None)?;
         Ok(Self {
             model,
             voxel,
@@ -137,14 +131,9 @@ impl Engine for FloatEngine {
     }
 
     fn probabilities(&self, scan: &EvalScan<'_>) -> Result<Vec<f32>> {
-        let (features, _, _) = preprocess(scan.points, &self.pre)?;
-        let vox = voxelize_owned(scan.points, &features, self.voxel)?;
-        if vox.coords.is_empty() {
-            return Ok(vec![f32::NAN; scan.points.len()]);
-        }
-        let geom = Geometry::build(&vox.coords)?;
-        let out = self.model.forward(&geom, &vox.feature_matrix(), false)?;
-        Ok(slice_to_points(&out.probs, &vox.point_to_voxel))
+        let f =
+            crate::cli::predict::float_forward(&self.model, scan.points, &self.pre, self.voxel)?;
+        Ok(f.probs)
     }
 
     fn threshold(&self) -> f32 {
@@ -201,17 +190,7 @@ impl Engine for Int8Engine {
         let mut model = self.model.model(&convs);
         model.threshold_u8 = self.threshold_u8;
         let r = crate::cli::compare::run_int8(&model, scan.points, &self.pre, self.voxel)?;
-        Ok(r.probs
-            .iter()
-            .zip(&r.labels)
-            .map(|(&p, &l)| {
-                if l == trav_core::engine::LABEL_DROPPED {
-                    f32::NAN
-                } else {
-                    f32::from(p) / 255.0
-                }
-            })
-            .collect())
+        Ok(crate::cli::predict::int8_probs(&r.probs, &r.labels))
     }
 
     fn threshold(&self) -> f32 {

@@ -8,14 +8,18 @@
 //! - [`ply`], [`pcd`]: readers (and writers) for users' own clouds;
 //! - [`labels`]: dataset label ids -> traversable / not / ignored, from `data/labels/*.toml`;
 //! - [`dataset`]: every scan of a dataset folder, with its labels;
-//! - [`npy`]: NumPy arrays for fixtures and outputs.
+//! - [`npy`]: NumPy arrays for fixtures and outputs;
+//! - [`bag`], [`ros2`]: ROS 2 bags (MCAP) and the CDR messages in them (`PointCloud2`,
+//!   `OccupancyGrid`).
 
+pub mod bag;
 pub mod dataset;
 pub mod labels;
 pub mod npy;
 pub mod occupancy;
 pub mod pcd;
 pub mod ply;
+pub mod ros2;
 mod scalar;
 pub mod scan;
 

@@ -1,0 +1,249 @@
+//! One scan's traversability with a loaded network, shared by `trav infer` (one scan or a
+//! bag) and the Python package: the int8 core or the float reference, loaded once, run per
+//! scan, giving what `trav infer` writes (probabilities with NaN for dropped points, labels
+//! 1 / 0 / 255).
+
+use crate::cli::compare::run_int8_with;
+use crate::cli::features::preprocess;
+use crate::cli::infer::{LABEL_DROPPED, LABEL_NOT_TRAVERSABLE, LABEL_TRAVERSABLE, Resolved};
+use crate::reference::{FloatModel, Geometry, slice_to_points, voxelize_owned};
+use anyhow::{Result, anyhow, bail};
+use std::path::Path;
+use trav_core::Point;
+use trav_core::exec::Executor;
+use trav_core::model::MinkUNetConfig;
+use trav_core::preprocess::{PreprocessConfig, PreprocessStats};
+use trav_weights_gen::quantize::HostModel;
+
+/// Quantises `model` with the calibration beside it (the int8 engine of `trav infer`);
+/// `threshold` replaces the model's own.
+///
+/// # Errors
+/// Unreadable model or calibration, or a plan error.
+pub fn load_int8(model: &Path, threshold: Option<f32>) -> Result<HostModel> {
+    let mut plan = trav_weights_gen::quantize::load_plan(model)?;
+    if let Some(t) = threshold {
+        plan.threshold = f64::from(t);
+        plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
+    }
+    Ok(HostModel::new(plan))
+}
+
+/// Loads the float reference network of a checkpoint (`arch`: an architecture name, or
+/// detected from the keys).
+///
+/// # Errors
+/// Unreadable checkpoint, unknown architecture, weights that do not fit it.
+pub fn load_float(model: &Path, arch: Option<&str>) -> Result<(FloatModel, MinkUNetConfig)> {
+    let ck = trav_weights_gen::load(model)?;
+    let config = match arch {
+        Some(name) => {
+            MinkUNetConfig::by_name(name).ok_or_else(|| anyhow!("unknown architecture `{name}`"))?
+        }
+        None => {
+            trav_weights_gen::detect_architecture(&ck)
+                .ok_or_else(|| anyhow!("cannot detect the architecture of {}", model.display()))?
+                .1
+        }
+    };
+    Ok((FloatModel::from_checkpoint(config, &ck)?, config))
+}
+
+/// The float network's forward pass over one scan.
+#[derive(Debug)]
+pub struct FloatForward {
+    /// Per-point probability, NaN for dropped points.
+    pub probs: Vec<f32>,
+    /// Preprocessing counts.
+    pub stats: PreprocessStats,
+    /// Level-0 voxels.
+    pub voxels: usize,
+    /// The sparse geometry (for MAC counts).
+    pub geom: Geometry,
+}
+
+/// Runs the float reference network on `points`.
+///
+/// # Errors
+/// Preprocessing, voxelisation or network errors.
+pub fn float_forward(
+    model: &FloatModel,
+    points: &[Point],
+    pre: &PreprocessConfig,
+    voxel: f64,
+) -> Result<FloatForward> {
+    let (features, stats, _) = preprocess(points, pre)?;
+    let vox = voxelize_owned(points, &features, voxel)?;
+    let geom = Geometry::build(&vox.coords)?;
+    let probs = if vox.coords.is_empty() {
+        // Nothing kept: no network to run.
+        vec![f32::NAN; points.len()]
+    } else {
+        let out = model.forward(&geom, &vox.feature_matrix(), false)?;
+        slice_to_points(&out.probs, &vox.point_to_voxel)
+    };
+    Ok(FloatForward {
+        probs,
+        stats,
+        voxels: vox.coords.len(),
+        geom,
+    })
+}
+
+/// Labels of float probabilities: traversable at or above `threshold`, 255 for NaN.
+pub fn float_labels(probs: &[f32], threshold: f32) -> Vec<u8> {
+    probs
+        .iter()
+        .map(|&p| {
+            if p.is_nan() {
+                LABEL_DROPPED
+            } else if p >= threshold {
+                LABEL_TRAVERSABLE
+            } else {
+                LABEL_NOT_TRAVERSABLE
+            }
+        })
+        .collect()
+}
+
+/// The int8 engine's probabilities as `trav infer` writes them: `u8 / 255`, NaN for
+/// dropped points.
+pub fn int8_probs(probs: &[u8], labels: &[u8]) -> Vec<f32> {
+    probs
+        .iter()
+        .zip(labels)
+        .map(|(&p, &l)| {
+            if l == trav_core::engine::LABEL_DROPPED {
+                f32::NAN
+            } else {
+                f32::from(p) / 255.0
+            }
+        })
+        .collect()
+}
+
+/// A loaded network, either engine.
+#[allow(clippy::large_enum_variant)]
+pub enum Network {
+    /// The int8 core with a quantised model.
+    Int8(HostModel),
+    /// The float reference network and its threshold.
+    Float(FloatModel, MinkUNetConfig, f32),
+}
+
+/// One scan's result, the same whichever engine made it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Prediction {
+    /// Per-point probability, NaN for dropped points (what `trav infer` writes to `.npy`).
+    pub probs: Vec<f32>,
+    /// Per-point u8 probability (the int8 engine's; `round(255 p)` for the float one), 0 for
+    /// dropped points: the occupancy grid's input.
+    pub probs_u8: Vec<u8>,
+    /// 1 traversable, 0 not, 255 dropped.
+    pub labels: Vec<u8>,
+    /// Level-0 voxels.
+    pub voxels: usize,
+}
+
+impl Network {
+    /// Loads `engine` (`int8` or `float`) from `model`; `threshold` replaces the model's own
+    /// (for the float engine it is required: the card's when the user gave none).
+    ///
+    /// # Errors
+    /// Unknown engine, or the loaders' errors.
+    pub fn load(
+        engine: &str,
+        model: &Path,
+        arch: Option<&str>,
+        threshold: Option<f32>,
+    ) -> Result<Self> {
+        match engine {
+            "int8" => Ok(Self::Int8(load_int8(model, threshold)?)),
+            "float" => {
+                let (m, c) = load_float(model, arch)?;
+                let t = match threshold {
+                    Some(t) => t,
+                    None => crate::model_card::ModelCard::beside(model)?
+                        .map_or(0.5, |c| c.threshold as f32),
+                };
+                Ok(Self::Float(m, c, t))
+            }
+            other => {
+                bail!("engine `{other}` is not available; use `--engine int8` or `--engine float`")
+            }
+        }
+    }
+
+    /// Loads `engine` for a resolved run, with the threshold as `trav infer` applies it (the
+    /// int8 engine keeps the calibrated model's own unless the user gave one).
+    ///
+    /// # Errors
+    /// As [`Self::load`].
+    pub fn for_run(engine: &str, run: &Resolved, arch: Option<&str>) -> Result<Self> {
+        let t = (run.user_threshold || engine == "float").then_some(run.threshold);
+        Self::load(engine, &run.model, arch, t)
+    }
+
+    /// Engine name.
+    pub fn engine(&self) -> &'static str {
+        match self {
+            Self::Int8(_) => "int8",
+            Self::Float(..) => "float",
+        }
+    }
+
+    /// The probability threshold applied.
+    pub fn threshold(&self) -> f32 {
+        match self {
+            Self::Int8(hm) => hm.plan.threshold as f32,
+            Self::Float(_, _, t) => *t,
+        }
+    }
+
+    /// Runs on one scan.
+    ///
+    /// # Errors
+    /// The engine's errors.
+    pub fn predict(
+        &self,
+        points: &[Point],
+        pre: &PreprocessConfig,
+        voxel: f64,
+        exec: &dyn Executor,
+    ) -> Result<Prediction> {
+        match self {
+            Self::Int8(hm) => {
+                let convs = hm.convs();
+                let model = hm.model(&convs);
+                let r = run_int8_with(&model, points, pre, voxel, exec)?;
+                Ok(Prediction {
+                    probs: int8_probs(&r.probs, &r.labels),
+                    probs_u8: r.probs,
+                    labels: r.labels,
+                    voxels: r.voxels as usize,
+                })
+            }
+            Self::Float(m, _, t) => {
+                let f = float_forward(m, points, pre, voxel)?;
+                let labels = float_labels(&f.probs, *t);
+                let probs_u8 = f
+                    .probs
+                    .iter()
+                    .map(|&p| {
+                        if p.is_nan() {
+                            0
+                        } else {
+                            (p * 255.0).round() as u8
+                        }
+                    })
+                    .collect();
+                Ok(Prediction {
+                    probs: f.probs,
+                    probs_u8,
+                    labels,
+                    voxels: f.voxels,
+                })
+            }
+        }
+    }
+}

@@ -2,7 +2,8 @@
 # The README's test command: every Rust test (unit, integration against the committed
 # MinkowskiEngine / Open3D golden fixtures, C ABI semantics, header freshness), the core's
 # feature combinations, and the C programs against the static and shared libraries under
-# valgrind. Runs on a fresh machine with the Rust toolchain; installs valgrind if missing.
+# valgrind, the installed C package through pkg-config, and the Python package's tests. Runs on
+# a fresh machine with the Rust toolchain and Python 3; installs valgrind if missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=never
@@ -15,3 +16,5 @@ echo "== C ABI: no_std gate, no-panic link check, C programs under valgrind"
 bash scripts/ffi-check.sh
 echo "== firmware packaging: static + shared library, trav.h, pkg-config, CMake into a prefix"
 bash scripts/package.sh "${CARGO_TARGET_DIR:-target}/package-prefix" --check
+echo "== Python package: pip install ./python, pytest against the CLI"
+bash scripts/python-check.sh

@@ -1,0 +1,157 @@
+"""The Python package against the `trav` CLI on the bundled scans: bit-for-bit equal outputs.
+
+The CLI is `$TRAV_BIN`, else `cargo run --release -p trav-host --bin trav` in the repository
+(already built when scripts/test.sh runs this). Scans are cropped to keep the suite quick.
+"""
+
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import trav
+
+REPO = Path(__file__).resolve().parents[2]
+KITTI = REPO / "data/semantickitti/sequences/00/velodyne/000000.bin"
+RELLIS = REPO / "data/rellis3d/00000/os1_cloud_node_kitti_bin/000104.bin"
+
+
+def cli(*args):
+    if os.environ.get("TRAV_BIN"):
+        cmd = [os.environ["TRAV_BIN"]]
+    else:
+        cmd = ["cargo", "run", "-q", "--release", "-p", "trav-host", "--bin", "trav", "--"]
+    r = subprocess.run(cmd + [str(a) for a in args], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
+def crop(path, n, tmp_path):
+    """The first n points of a .bin scan, as an (n, 4) array and as a .bin file."""
+    rows = np.fromfile(path, dtype="<f4").reshape(-1, 4)[:n].copy()
+    f = tmp_path / f"crop_{path.stem}_{n}.bin"
+    rows.tofile(f)
+    return rows, f
+
+
+def same_bits(a, b):
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return trav.Model()
+
+
+def test_infer_equals_cli_int8(model, tmp_path):
+    for path in (KITTI, RELLIS):
+        rows, f = crop(path, 20000, tmp_path)
+        probs, labels = model.infer(rows)  # (N, 4): x, y, z, intensity
+        cli("infer", f, "--out", tmp_path / "ref")
+        ref = np.load(tmp_path / "ref.npy")
+        assert same_bits(probs, ref), path
+        assert labels.dtype == np.uint8 and labels.shape == (20000,)
+        assert np.array_equal(labels == 255, np.isnan(probs))
+        kept = labels != 255
+        assert kept.sum() > 10000
+        # Labels follow the threshold: every traversable point above every other one.
+        p1, p0 = probs[labels == 1], probs[labels == 0]
+        assert len(p1) and len(p0) and p1.min() > p0.max()
+        assert p1.min() >= model.threshold - 1 / 255
+
+
+def test_model_properties():
+    m = trav.Model(threshold=0.25)
+    assert m.engine == "int8" and m.voxel == pytest.approx(0.2) and m.threshold == 0.25
+    assert "minkunet34c" in repr(m)
+    with pytest.raises(RuntimeError, match="engine `fp16` is not available"):
+        trav.Model(engine="fp16")
+    with pytest.raises(ValueError, match=r"shape \(N, >= 3\)"):
+        m.infer(np.zeros((5, 2), dtype=np.float32))
+
+
+def test_infer_equals_cli_float(tmp_path):
+    rows, f = crop(KITTI, 4000, tmp_path)
+    m = trav.Model(engine="float")
+    assert m.engine == "float"
+    probs, labels = m.infer(rows[:, :3].copy())
+    cli("infer", f, "--engine", "float", "--out", tmp_path / "ref")
+    assert same_bits(probs, np.load(tmp_path / "ref.npy"))
+    assert np.array_equal(labels == 255, np.isnan(probs))
+    assert np.array_equal(labels[labels != 255], (probs[labels != 255] >= m.threshold))
+
+
+def test_features_equal_cli(tmp_path):
+    rows, f = crop(RELLIS, 30000, tmp_path)
+    feats = trav.features(rows)
+    cli("features", f, "--out", tmp_path / "f.npy")
+    assert same_bits(feats, np.load(tmp_path / "f.npy"))
+    assert feats.shape == (30000, 2)
+
+
+def test_read_scan():
+    s = trav.read_scan(KITTI)
+    raw = np.fromfile(KITTI, dtype="<f4").reshape(-1, 4)
+    assert same_bits(s["points"], raw[:, :3].copy())
+    assert same_bits(s["intensity"], raw[:, 3].copy())
+    assert s["labels"].dtype == np.uint32 and len(s["labels"]) == len(raw)
+    with pytest.raises(RuntimeError, match="unknown scan format"):
+        trav.read_scan(REPO / "README.md")
+
+
+def test_occupancy_grid_equals_cli_map(model, tmp_path):
+    rows, f = crop(KITTI, 20000, tmp_path)
+    probs, labels = model.infer(rows)
+    grid = trav.occupancy_grid(rows, probs, labels)
+    assert grid.shape == (460, 460) and grid.dtype == np.int8
+    cli("infer", f, "--out", tmp_path / "ref", "--grid", tmp_path / "map")
+    pgm = (tmp_path / "map.pgm").read_bytes()
+    payload = np.frombuffer(pgm[-460 * 460:], dtype=np.uint8).reshape(460, 460)
+    # map_server's PGM: top row = largest y, grey 254 (free) .. 0 (occupied), 205 unknown.
+    o = grid.astype(np.int32)
+    grey = np.where(o == -1, 205, (254 * (100 - np.clip(o, 0, 100)) + 50) // 100)
+    assert np.array_equal(grey[::-1].astype(np.uint8), payload)
+    assert (grid != -1).sum() > 100
+
+
+def test_threads_share_a_model(model, tmp_path):
+    rows, _ = crop(RELLIS, 8000, tmp_path)
+    want = model.infer(rows)
+    got = [None, None]
+
+    def run(i):
+        got[i] = model.infer(rows)
+
+    ts = [threading.Thread(target=run, args=(i,)) for i in range(2)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    for g in got:
+        assert same_bits(g[0], want[0]) and same_bits(g[1], want[1])
+
+
+def test_infer_releases_the_gil(model, tmp_path):
+    # While another thread is inside infer, this thread keeps running Python code. With a
+    # 1 us switch interval the threads alternate every few bytecodes whenever both want the
+    # GIL, so if infer held it, this loop could only run for the few slices around the call
+    # (hundreds of spins); with the GIL released it runs for the whole call (millions).
+    rows, _ = crop(KITTI, 30000, tmp_path)
+    started, done = threading.Event(), []
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    try:
+        t = threading.Thread(target=lambda: (started.set(), done.append(model.infer(rows))))
+        t.start()
+        started.wait()
+        spins = 0
+        while t.is_alive():
+            spins += 1
+        t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert done and spins > 20000, spins

@@ -138,7 +138,6 @@ pub(crate) fn run(args: &Args, res: &Resolved) -> Result<()> {
             .with_context(|| format!("writing {}", npy_path.display()))?;
         cloud.add_field("traversability", Values::F32(&p.probs), 0)?;
         cloud.add_field("label", Values::U8(&p.labels), 0)?;
-        cloud.is_dense = cloud.is_dense && p.probs.iter().all(|v| !v.is_nan());
         out.write(cloud_ch, m.log_time, m.publish_time, &cloud.to_cdr(false))?;
         trav_core::grid::occupancy(&points[..], &p.probs_u8, &p.labels, &gc, &mut grid)
             .map_err(|e| anyhow!("occupancy grid of {}: {e}", what()))?;

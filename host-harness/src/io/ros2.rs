@@ -210,10 +210,11 @@ impl PointCloud2 {
 
     /// Checks that the data holds every record the header describes.
     fn check_size(&self) -> Result<()> {
-        let rows = self.height as usize;
-        let row_bytes = self.width as usize * self.point_step as usize;
+        // u64 products of u32s cannot overflow; their sum is checked.
+        let rows = u64::from(self.height);
+        let row_bytes = u64::from(self.width) * u64::from(self.point_step);
         ensure!(
-            self.row_step as usize >= row_bytes,
+            u64::from(self.row_step) >= row_bytes,
             "row_step {} is below width {} x point_step {}",
             self.row_step,
             self.width,
@@ -222,10 +223,12 @@ impl PointCloud2 {
         let need = if rows == 0 {
             0
         } else {
-            (rows - 1) * self.row_step as usize + row_bytes
+            ((rows - 1) * u64::from(self.row_step))
+                .checked_add(row_bytes)
+                .context("PointCloud2 size overflows")?
         };
         ensure!(
-            self.data.len() >= need,
+            self.data.len() as u64 >= need,
             "data holds {} bytes, {} rows of {} bytes need {need}",
             self.data.len(),
             rows,
@@ -343,8 +346,14 @@ impl PointCloud2 {
         self.check_size()?;
         let datatype = values.datatype();
         let size = datatype_size(datatype).unwrap_or(1) as u32;
-        let offset = (self.point_step + gap).next_multiple_of(size);
-        let step = offset + size;
+        let too_big = || anyhow::anyhow!("field `{name}`: records would exceed u32 bytes");
+        let offset = self
+            .point_step
+            .checked_add(gap)
+            .and_then(|o| o.checked_next_multiple_of(size))
+            .ok_or_else(too_big)?;
+        let step = offset.checked_add(size).ok_or_else(too_big)?;
+        let row_step = self.width.checked_mul(step).ok_or_else(too_big)?;
         let mut data = Vec::with_capacity(self.len() * step as usize);
         for i in 0..self.len() {
             data.extend_from_slice(self.record(i));
@@ -358,7 +367,7 @@ impl PointCloud2 {
             count: 1,
         });
         self.point_step = step;
-        self.row_step = self.width * step;
+        self.row_step = row_step;
         self.data = data;
         Ok(())
     }
@@ -372,7 +381,11 @@ impl PointCloud2 {
         ensure!(point_step >= self.point_step, "cannot shrink records");
         self.check_size()?;
         let w = self.width as usize;
-        let row_step = self.width * point_step + row_padding;
+        let row_step = self
+            .width
+            .checked_mul(point_step)
+            .and_then(|r| r.checked_add(row_padding))
+            .context("rows would exceed u32 bytes")?;
         let mut data = Vec::with_capacity(self.height as usize * row_step as usize);
         for i in 0..self.len() {
             data.extend_from_slice(self.record(i));
@@ -693,6 +706,10 @@ mod tests {
         let mut c = cloud(false);
         c.row_step = 10;
         assert!(c.points().is_err());
+        let mut c = cloud(false);
+        (c.height, c.width, c.point_step, c.row_step) = (u32::MAX, u32::MAX, u32::MAX, u32::MAX);
+        assert!(c.points().is_err());
+        assert!(PointCloud2::from_cdr(&c.to_cdr(false)).is_err());
     }
 
     #[test]

@@ -299,6 +299,7 @@ fn bag_probabilities_equal_single_scan_inference_for_every_layout() {
         assert_eq!(c[4], f.points.len().to_string());
         assert!(c[11].parse::<f64>().unwrap() > 0.0);
     }
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -347,4 +348,60 @@ fn missing_topic_names_the_pointcloud2_topics() {
     let o = trav(&["infer", b, "--out", out.to_str().unwrap()]);
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("give --topic"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn float_engine_bag_equals_float_infer() {
+    let dir = tmp("float");
+    let (k, kw) = crop("data/semantickitti/sequences/00/velodyne/000002.bin");
+    let (k, kw) = (&k[..4000], &kw[..4000]);
+    let f = Frame {
+        cloud: big_endian_padded(k, kw),
+        points: k.to_vec(),
+        cdr_big: true,
+    };
+    let bag_path = dir.join("f.mcap");
+    write_bag(&bag_path, std::slice::from_ref(&f));
+    let (b, out) = (bag_path.to_str().unwrap(), dir.join("out"));
+    let o = trav(&[
+        "infer",
+        b,
+        "--topic",
+        "/points",
+        "--engine",
+        "float",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let scan = dir.join("scan.bin");
+    std::fs::write(&scan, bin_bytes(&f.points, None)).unwrap();
+    let single = dir.join("single");
+    let s = trav(&[
+        "infer",
+        scan.to_str().unwrap(),
+        "--engine",
+        "float",
+        "--out",
+        single.to_str().unwrap(),
+    ]);
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    assert_eq!(
+        std::fs::read(out.join("000000.npy")).unwrap(),
+        std::fs::read(single.with_extension("npy")).unwrap()
+    );
+    // A bag's grids go to labels.mcap, not to a --grid map.
+    let o = trav(&[
+        "infer",
+        b,
+        "--topic",
+        "/points",
+        "--grid",
+        "m",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("labels.mcap"));
+    std::fs::remove_dir_all(&dir).unwrap();
 }

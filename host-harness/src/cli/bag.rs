@@ -77,6 +77,12 @@ fn check_topic<'a>(bag: &Path, topics: &'a [Topic], topic: Option<&str>) -> Resu
 /// # Errors
 /// A missing or wrong topic, a malformed bag or message, engine errors, unwritable outputs.
 pub(crate) fn run(args: &Args, res: &Resolved) -> Result<()> {
+    if args.grid.is_some() {
+        bail!(
+            "--grid writes the map of one scan; a bag's occupancy grids are in DIR/labels.mcap \
+             (set them up with --grid-resolution, --grid-cells, --grid-max-z)"
+        );
+    }
     let topics = bag::topics(&args.scan)?;
     let t = check_topic(&args.scan, &topics, args.topic.as_deref())?;
     let topic = t.name.as_str();

@@ -20,7 +20,8 @@
 #
 # Usage: scripts/package.sh PREFIX [--check]
 #   --check  also compile the example through `pkg-config --cflags --libs` against PREFIX
-#            (static and shared) and run both, and the CMake config when cmake is present.
+#            (static and shared) and run both, then through the CMake config (cmake is
+#            installed with apt-get when missing and running as root; skipped otherwise).
 # Honours CARGO_TARGET_DIR (default: target) and CC (default: cc).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -171,6 +172,12 @@ export PKG_CONFIG_PATH="$PREFIX/lib/pkgconfig"
     fi
 )
 
+if ! command -v cmake >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    # Not in the base image: a fresh machine installs it (CI runs as root), as for valgrind.
+    echo "cmake missing: installing it with apt-get"
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq cmake >/dev/null) ||
+        echo "cmake could not be installed"
+fi
 if command -v cmake >/dev/null 2>&1; then
     step "check: the example through find_package(trav) (cmake)"
     mkdir -p "$WORK/cmake"

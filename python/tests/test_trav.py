@@ -155,3 +155,78 @@ def test_infer_releases_the_gil(model, tmp_path):
     finally:
         sys.setswitchinterval(old)
     assert done and spins > 20000, spins
+
+
+def _mcap_pointcloud2_bag(path, topic, clouds):
+    """A minimal MCAP written independently of the Rust code: no chunks, no summary (as a
+    recorder killed before closing leaves it), one PointCloud2 (x, y, z, intensity float32
+    little-endian, big-endian CDR) per array of `clouds`."""
+    import struct
+
+    def s(b):
+        b = b.encode() if isinstance(b, str) else b
+        return struct.pack("<I", len(b)) + b
+
+    def rec(op, body):
+        return struct.pack("<BQ", op, len(body)) + body
+
+    def cdr_cloud(i, pts):
+        # Big-endian CDR: each primitive aligned to its size from the end of the 4-byte header.
+        out = bytearray()
+
+        def al(n):
+            out.extend(b"\0" * (-len(out) % n))
+
+        def u32(v):
+            al(4)
+            out.extend(struct.pack(">I", v))
+
+        def st(t):
+            u32(len(t) + 1)
+            out.extend(t.encode() + b"\0")
+
+        u32(100 + i), u32(7), st("lidar")  # stamp, frame_id
+        u32(1), u32(len(pts))  # height, width
+        u32(4)
+        for k, name in enumerate("x y z intensity".split()):
+            st(name), u32(4 * k), out.append(7), u32(1)
+        out.append(0)  # is_bigendian
+        u32(16), u32(16 * len(pts))
+        data = np.ascontiguousarray(pts, dtype="<f4").tobytes()
+        u32(len(data))
+        out.extend(data)
+        out.append(0)  # is_dense
+        return b"\0\0\0\0" + bytes(out)
+
+    b = b"\x89MCAP0\r\n"
+    b += rec(0x01, s("ros2") + s("pytest"))
+    b += rec(0x03, struct.pack("<H", 1) + s("sensor_msgs/msg/PointCloud2") + s("ros2msg") + s("x"))
+    b += rec(0x04, struct.pack("<HH", 1, 1) + s(topic) + s("cdr") + struct.pack("<I", 0))
+    for i, pts in enumerate(clouds):
+        t = 10**9 * (i + 1)
+        b += rec(0x05, struct.pack("<HIQQ", 1, i, t, t) + cdr_cloud(i, pts))
+    b += rec(0x0F, struct.pack("<I", 0))
+    b += rec(0x02, struct.pack("<QQI", 0, 0, 0))
+    b += b"\x89MCAP0\r\n"
+    path.write_bytes(b)
+
+
+def test_bag_without_summary_read_and_inferred_as_arrays(model, tmp_path):
+    a, _ = crop(KITTI, 6000, tmp_path)
+    r, _ = crop(RELLIS, 5000, tmp_path)
+    a[::9, :3] = np.nan  # NaN points: dropped, kept in the output rows
+    bag = tmp_path / "b.mcap"
+    _mcap_pointcloud2_bag(bag, "/velodyne_points", [a, r])
+    msgs = trav.read_bag(bag, "/velodyne_points")
+    assert [m["frame_id"] for m in msgs] == ["lidar", "lidar"]
+    stamps = [(m["sec"], m["nanosec"], m["log_time"]) for m in msgs]
+    assert stamps == [(100, 7, 10**9), (101, 7, 2 * 10**9)]
+    for m, want in zip(msgs, (a, r)):
+        assert same_bits(m["points"], want[:, :3].copy())
+    out = tmp_path / "out"
+    cli("infer", bag, "--topic", "/velodyne_points", "--out", out)
+    for i, want in enumerate((a, r)):
+        probs, _ = model.infer(want)
+        assert same_bits(np.load(out / f"{i:06d}.npy"), probs)
+    assert np.isnan(np.load(out / "000000.npy")[::9]).all()
+    assert not (out / "000002.npy").exists()

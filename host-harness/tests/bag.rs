@@ -75,7 +75,7 @@ fn big_endian_padded(p: &[Point], w: &[f32]) -> PointCloud2 {
     c.add_field("ring", Values::U16(&ring), 0).unwrap();
     let t: Vec<u32> = (0..n).map(|i| i as u32 * 10).collect();
     c.add_field("t", Values::U32(&t), 2).unwrap();
-    assert!(n % 2 == 0);
+    assert!(n.is_multiple_of(2));
     (c.height, c.width, c.row_step) = (2, (n / 2) as u32, (n / 2) as u32 * c.point_step);
     c.pad(48, 8).unwrap();
     c

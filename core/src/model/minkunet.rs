@@ -74,8 +74,22 @@ impl<'m, 'a> Cursor<'m, 'a> {
     }
 }
 
-/// Output rows below which a layer is not split across workers.
+/// Output rows below which an add or a concatenation is not split across workers.
 const MIN_ROWS_PER_TASK: usize = 256;
+
+/// Nominal multiply-accumulates (rows x kernel volume x channels in x out) below which a
+/// convolution task is not worth handing to another worker: the deep 256-channel layers,
+/// with a few hundred rows, carry most of the work at coarse voxel sizes and must split too.
+const MIN_MACS_PER_TASK: usize = 4 << 20;
+
+/// Fewest rows of a convolution task.
+fn conv_min_rows(q: &QConv<'_>) -> usize {
+    let per_row = (q.k as usize)
+        .saturating_mul(usize::from(q.c_in))
+        .saturating_mul(usize::from(q.c_out))
+        .max(1);
+    (MIN_MACS_PER_TASK / per_row).clamp(16, MIN_ROWS_PER_TASK)
+}
 
 /// Output rows `o0..o0 + n` of a convolution (`n = output.len() / c_out`): the sparse map's
 /// rows `o0..` against the whole input, or, for a 1x1 (no map), input rows `o0..` as well.
@@ -148,13 +162,13 @@ fn conv(
     if map.is_none() && n_in != n_out {
         return Err(Error::ShapeMismatch);
     }
-    par_rows(exec, output, n_out, c_out, |o0, out| {
+    par_rows(exec, output, n_out, c_out, conv_min_rows(q), |o0, out| {
         conv_rows(kern, q, map, n_in, o0, input, out)
     })
 }
 
 /// Splits the `n` rows of `width` elements in `output` into at most `exec.workers()` chunks
-/// of at least [`MIN_ROWS_PER_TASK`] rows and runs `f(first_row, chunk)` for each through
+/// of at least `min_rows` rows and runs `f(first_row, chunk)` for each through
 /// `exec` (serially when one chunk). Every row is written by `f` from its index alone, so the
 /// result does not depend on the split.
 fn par_rows<F>(
@@ -162,6 +176,7 @@ fn par_rows<F>(
     output: &mut [i8],
     n: usize,
     width: usize,
+    min_rows: usize,
     f: F,
 ) -> Result<(), Error>
 where
@@ -173,7 +188,7 @@ where
     let w = exec
         .workers()
         .clamp(1, MAX_WORKERS)
-        .min(n / MIN_ROWS_PER_TASK)
+        .min(n.checked_div(min_rows).unwrap_or(n))
         .max(1);
     if w == 1 || width == 0 {
         return f(0, output);
@@ -367,13 +382,20 @@ impl Stage<'_, '_, '_> {
             let m = mul(n, c_mid)?;
             let (ya, yb, out) = triple(s, b, res, a)?;
             let (ya, yb) = (part(ya, m)?, part(yb, m)?);
-            par_rows(self.exec, part_mut(out, m)?, n, c_mid, |r0, out| {
-                let span = mul(r0, c_mid)?..mul(r0, c_mid)? + out.len();
-                let (Some(a), Some(b)) = (ya.get(span.clone()), yb.get(span)) else {
-                    return Err(Error::ShapeMismatch);
-                };
-                add_s8(self.kern, p, a, b, out)
-            })?;
+            par_rows(
+                self.exec,
+                part_mut(out, m)?,
+                n,
+                c_mid,
+                MIN_ROWS_PER_TASK,
+                |r0, out| {
+                    let span = mul(r0, c_mid)?..mul(r0, c_mid)? + out.len();
+                    let (Some(a), Some(b)) = (ya.get(span.clone()), yb.get(span)) else {
+                        return Err(Error::ShapeMismatch);
+                    };
+                    add_s8(self.kern, p, a, b, out)
+                },
+            )?;
             x = a;
         }
         Ok(x)
@@ -627,6 +649,7 @@ pub(crate) fn forward(
                 part_mut(dst, mul(nf, width)?)?,
                 nf,
                 width,
+                MIN_ROWS_PER_TASK,
                 |r0, out| {
                     let rows = out.len() / width.max(1);
                     let (Some(ra), Some(rb)) = (

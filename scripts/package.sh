@@ -13,9 +13,10 @@
 #
 # The libraries are built exactly as scripts/ffi-check.sh builds them (same command, same
 # flags, same target dir: running both costs one build): release, `panic = "abort"`, for
-# baseline x86-64-v2 unless TRAV_RUSTFLAGS says otherwise, e.g.
+# baseline x86-64 (the int8 kernels pick AVX2 / AVX-VNNI / AVX-512 VNNI with cpuid at run
+# time) unless TRAV_RUSTFLAGS says otherwise, e.g. a firmware build for one CPU:
 #   TRAV_RUSTFLAGS="-C target-cpu=native" bash scripts/package.sh /opt/trav
-# (the AVX-512 VNNI kernels for the build machine's CPU; outputs are bit-identical either way).
+# (outputs are bit-identical either way).
 # A model other than the shipped one is compiled in with TRAV_MODEL=/path/m.safetensors.
 #
 # Usage: scripts/package.sh PREFIX [--check]
@@ -34,7 +35,7 @@ mkdir -p "$1"
 PREFIX=$(cd "$1" && pwd)
 CHECK=${2:-}
 TARGET=${CARGO_TARGET_DIR:-$ROOT/target}
-RUSTFLAGS_PKG=${TRAV_RUSTFLAGS:-"-C target-cpu=x86-64-v2"}
+RUSTFLAGS_PKG=${TRAV_RUSTFLAGS:-}
 if [ -n "${TRAV_RUSTFLAGS:-}" ]; then
     BUILD_DIR=$TARGET/package-build      # other flags: do not thrash ffi-check's build
 else
@@ -48,8 +49,10 @@ ABI_MAJOR=$((16#$ABI >> 16))
 ABI_MINOR=$((16#$ABI & 0xffff))
 step() { printf '\n== package: %s\n' "$*"; }
 
-step "build libtrav_ffi.a / libtrav_ffi.so (release, panic=abort, RUSTFLAGS=$RUSTFLAGS_PKG)"
-env RUSTFLAGS="$RUSTFLAGS_PKG" CARGO_TARGET_DIR="$BUILD_DIR" \
+step "build libtrav_ffi.a / libtrav_ffi.so (release, panic=abort, RUSTFLAGS=${RUSTFLAGS_PKG:-none})"
+FLAGS_ENV=()
+[ -n "$RUSTFLAGS_PKG" ] && FLAGS_ENV=(RUSTFLAGS="$RUSTFLAGS_PKG")
+env "${FLAGS_ENV[@]}" CARGO_TARGET_DIR="$BUILD_DIR" \
     cargo rustc -p trav-ffi --release --lib --crate-type staticlib,cdylib \
     --config 'profile.release.panic="abort"'
 

@@ -6,8 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${1:-7}; shift || true
-VOXELS=("${@:-0.2 0.5}")
-[ $# -gt 0 ] || VOXELS=(0.2 0.5)
+if [ $# -gt 0 ]; then VOXELS=("$@"); else VOXELS=(0.2 0.5); fi
 cargo build --release -q -p trav-host --bin trav
 SCAN=data/semantickitti/sequences/00/velodyne/000000.bin
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT

@@ -157,7 +157,10 @@ export PKG_CONFIG_PATH="$PREFIX/lib/pkgconfig"
         -o hello_shared
     ./hello_static
     # The shared build must really load the installed .so (no rpath: the loader path says where).
-    LD_LIBRARY_PATH="$PREFIX/lib" ldd ./hello_shared | grep -q "$PREFIX/lib/libtrav_ffi.so"
+    # (ldd's output captured first: `ldd | grep -q` can fail under pipefail when grep exits
+    # before ldd has written everything, SIGPIPE: a flaky CI failure seen once)
+    libs=$(LD_LIBRARY_PATH="$PREFIX/lib" ldd ./hello_shared)
+    grep -q "$PREFIX/lib/libtrav_ffi.so" <<<"$libs"
     LD_LIBRARY_PATH="$PREFIX/lib" ./hello_shared >hello_shared.log
     ./hello_static >hello_static.log
     cmp hello_static.log hello_shared.log

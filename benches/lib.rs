@@ -33,3 +33,24 @@ pub fn kitti_points_in_crop() -> std::io::Result<Vec<Point>> {
         })
         .collect())
 }
+
+/// The kernel paths a bench runs: every one this CPU supports (the others named on stderr),
+/// limited to the comma-separated names in `TRAV_BENCH_ISA` when it is set.
+pub fn bench_kernels() -> Vec<trav_core::kernels::Kernels> {
+    use trav_core::kernels::{Isa, Kernels};
+    let only = std::env::var("TRAV_BENCH_ISA").ok();
+    let mut out = Vec::new();
+    for (isa, k) in Kernels::each() {
+        if only
+            .as_deref()
+            .is_some_and(|o| !o.split(',').any(|n| Isa::from_name(n) == Some(isa)))
+        {
+            continue;
+        }
+        match k {
+            Some(k) => out.push(k),
+            None => eprintln!("skipped: {isa} (not supported by this CPU)"),
+        }
+    }
+    out
+}

@@ -40,18 +40,10 @@ fn bench(c: &mut Criterion) {
     // Every supported instruction set at 1 thread, and the best one at the machine's core
     // count, side by side in one run. TRAV_BENCH_ISA=avx2,portable limits the paths.
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let only = std::env::var("TRAV_BENCH_ISA").ok();
-    let mut runs = Vec::new();
-    for (isa, k) in trav_core::kernels::Kernels::each() {
-        let wanted = only
-            .as_deref()
-            .is_none_or(|o| o.split(',').any(|n| n == isa.name()));
-        match k {
-            Some(k) if wanted => runs.push((k, 1)),
-            None => eprintln!("skipped: {isa} (not supported by this CPU)"),
-            _ => {}
-        }
-    }
+    let mut runs: Vec<_> = trav_benches::bench_kernels()
+        .into_iter()
+        .map(|k| (k, 1))
+        .collect();
     if let Some(&(best, _)) = runs.last()
         && cores > 1
     {

@@ -23,7 +23,7 @@ use std::hint::black_box;
 use std::time::Duration;
 use trav_core::kernels::reference::{conv1x1_s8_ref, conv1x1_s8_s32_ref, sparse_conv_s8_ref};
 use trav_core::kernels::{
-    ConvDims, ConvParams, Isa, Kernels, NONE, PerChannelQuant, conv1x1_s8, conv1x1_s8_s32,
+    ConvDims, ConvParams, Kernels, NONE, PerChannelQuant, conv1x1_s8, conv1x1_s8_s32,
     pack_conv_weights, packed_conv_len, sparse_conv_s8,
 };
 use trav_core::model::config::{ConvKind, LayerId, MinkUNetConfig};
@@ -151,25 +151,6 @@ fn problem(kind: ConvKind, c_in: usize, c_out: usize, n_out: usize, seed: u64) -
     }
 }
 
-/// The supported paths, filtered by `TRAV_BENCH_ISA` (comma-separated names) when set.
-fn kernels() -> Vec<Kernels> {
-    let only = std::env::var("TRAV_BENCH_ISA").ok();
-    let mut out = Vec::new();
-    for (isa, k) in Kernels::each() {
-        if only
-            .as_deref()
-            .is_some_and(|o| !o.split(',').any(|n| Isa::from_name(n) == Some(isa)))
-        {
-            continue;
-        }
-        match k {
-            Some(k) => out.push(k),
-            None => eprintln!("skipped: {isa} (not supported by this CPU)"),
-        }
-    }
-    out
-}
-
 fn bench_layers(c: &mut Criterion) {
     let with_ref = std::env::var_os("TRAV_BENCH_NO_REF").is_none();
     let p = ConvParams {
@@ -202,7 +183,7 @@ fn bench_layers(c: &mut Criterion) {
         g.sample_size(10).warm_up_time(Duration::from_millis(500));
         g.measurement_time(Duration::from_secs(2));
         let k = l.kind.kernel_volume();
-        let mut runs: Vec<(&str, Option<Kernels>, usize)> = kernels()
+        let mut runs: Vec<(&str, Option<Kernels>, usize)> = trav_benches::bench_kernels()
             .into_iter()
             .map(|k| (k.isa().name(), Some(k), n))
             .collect();

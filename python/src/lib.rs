@@ -175,17 +175,8 @@ fn occupancy_grid<'py>(
 ) -> PyResult<Bound<'py, PyArray2<i8>>> {
     let pts = points_of(&points)?;
     // infer's probabilities are u8 / 255 (int8) or the float network's: back to u8.
-    let p8: Vec<u8> = probs
-        .as_array()
-        .iter()
-        .map(|&p| {
-            if p.is_nan() {
-                0
-            } else {
-                (p * 255.0).round() as u8
-            }
-        })
-        .collect();
+    let p8 =
+        trav_host::cli::predict::probs_to_u8(&probs.as_array().iter().copied().collect::<Vec<_>>());
     let labels = labels.as_array().to_vec();
     let c = trav_core::grid::GridConfig {
         max_z,

@@ -160,6 +160,14 @@ pub fn packed_weights_symmetric(packed: &[i8], c_in: usize) -> bool {
     !minus_128
 }
 
+/// `kern`, or the portable path when `kern` needs symmetric weights and `packed` holds a
+/// -128 (the scan runs only for such a path).
+fn kernels_for(kern: Kernels, packed: &[i8], c_in: usize) -> Kernels {
+    kern.for_weights(
+        !kern.isa().needs_symmetric_weights() || packed_weights_symmetric(packed, c_in),
+    )
+}
+
 /// Tile driver shared by all convolutions: `rows(o, j)` gives the input row of output `o`
 /// through offset `j` (or `None`), `epi(o, cb, acc)` stores one block of accumulators.
 #[inline(always)]
@@ -294,9 +302,7 @@ pub fn sparse_conv_s8(
         Some(packed_conv_len(d.k, d.c_in, d.c_out)),
     )?;
     let (k, c_in, c_out) = (d.k, d.c_in, d.c_out);
-    let kern = kern.for_weights(
-        !kern.isa().needs_symmetric_weights() || packed_weights_symmetric(packed, c_in),
-    );
+    let kern = kernels_for(kern, packed, c_in);
     let index = |o: usize, j: usize| {
         let idx = *nbr.get(o * k + j)?;
         (idx != NONE).then_some(idx as usize)
@@ -354,9 +360,7 @@ pub fn conv1x1_s8(
         Some(packed_conv_len(1, d.c_in, d.c_out)),
     )?;
     let (c_in, c_out) = (d.c_in, d.c_out);
-    let kern = kern.for_weights(
-        !kern.isa().needs_symmetric_weights() || packed_weights_symmetric(packed, c_in),
-    );
+    let kern = kernels_for(kern, packed, c_in);
     if let Some(e) = super::tiled::S8Epilogue::new(kern, p, q, bias, c_out) {
         let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
         if super::tiled::run(kern, d, packed, p.input_offset, input, |o, _| Some(o), epi) {

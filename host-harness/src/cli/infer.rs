@@ -228,23 +228,23 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
     // the run-time quantiser, tests/int8_vs_float.rs): no quantisation at start-up.
     let hm = predict::int8_model(&res.model, args.threshold.map(|_| res.threshold))?;
     let compiled = hm.is_none();
-    let convs = hm.as_ref().map(|h| h.convs());
-    let owned = hm.as_ref().zip(convs.as_ref()).map(|(h, c)| h.model(c));
-    let model = owned.as_ref().unwrap_or(&trav_core::weights::MODEL);
     let points = read_points(&args.scan)?;
     let t0 = Instant::now();
     let exec = args.threads.map_or_else(
         crate::threads::Threads::all_cores,
         crate::threads::Threads::new,
     );
-    let r = crate::cli::compare::run_int8_with(
-        model,
-        &points,
-        &args.pre.config(),
-        res.voxel,
-        &exec,
-        kern,
-    )?;
+    let (r, threshold_u8) = predict::with_int8_model(hm.as_ref(), |model| {
+        let r = crate::cli::compare::run_int8_with(
+            model,
+            &points,
+            &args.pre.config(),
+            res.voxel,
+            &exec,
+            kern,
+        )?;
+        anyhow::Ok((r, model.threshold_u8))
+    })?;
     let dt = t0.elapsed();
     let probs = predict::int8_probs(&r.probs, &r.labels);
     let npy_path = if args.out.extension().is_some_and(|e| e == "npy") {
@@ -308,7 +308,7 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
         } else {
             0.0
         },
-        model.threshold_u8,
+        threshold_u8,
         res.threshold,
         res.source,
         dt.as_secs_f64() * 1e3,

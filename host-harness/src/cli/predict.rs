@@ -135,6 +135,36 @@ pub fn int8_model(model: &Path, threshold: Option<f32>) -> Result<Option<HostMod
     load_int8(model, threshold).map(Some)
 }
 
+/// Runs `f` on the int8 model `hm` describes (`None`: the compiled-in
+/// `trav_core::weights::MODEL`, see [`int8_model`]).
+pub fn with_int8_model<R>(
+    hm: Option<&HostModel>,
+    f: impl FnOnce(&trav_core::model::quantized::QuantizedModel<'_>) -> R,
+) -> R {
+    match hm {
+        Some(h) => {
+            let convs = h.convs();
+            f(&h.model(&convs))
+        }
+        None => f(&trav_core::weights::MODEL),
+    }
+}
+
+/// Probabilities in `[0, 1]` (NaN: dropped) as the u8 the int8 engine and the occupancy
+/// grid use: `round(255 p)`, 0 for NaN.
+pub fn probs_to_u8(probs: &[f32]) -> Vec<u8> {
+    probs
+        .iter()
+        .map(|&p| {
+            if p.is_nan() {
+                0
+            } else {
+                (p * 255.0).round() as u8
+            }
+        })
+        .collect()
+}
+
 /// A loaded network, either engine.
 #[allow(clippy::large_enum_variant)]
 pub enum Network {
@@ -239,10 +269,9 @@ impl Network {
     ) -> Result<Prediction> {
         match self {
             Self::Int8(hm, kern) => {
-                let convs = hm.as_ref().map(|h| h.convs());
-                let owned = hm.as_ref().zip(convs.as_ref()).map(|(h, c)| h.model(c));
-                let model = owned.as_ref().unwrap_or(&trav_core::weights::MODEL);
-                let r = run_int8_with(model, points, pre, voxel, exec, *kern)?;
+                let r = with_int8_model(hm.as_ref(), |model| {
+                    run_int8_with(model, points, pre, voxel, exec, *kern)
+                })?;
                 Ok(Prediction {
                     probs: int8_probs(&r.probs, &r.labels),
                     probs_u8: r.probs,
@@ -253,17 +282,7 @@ impl Network {
             Self::Float(m, _, t) => {
                 let f = float_forward(m, points, pre, voxel)?;
                 let labels = float_labels(&f.probs, *t);
-                let probs_u8 = f
-                    .probs
-                    .iter()
-                    .map(|&p| {
-                        if p.is_nan() {
-                            0
-                        } else {
-                            (p * 255.0).round() as u8
-                        }
-                    })
-                    .collect();
+                let probs_u8 = probs_to_u8(&f.probs);
                 Ok(Prediction {
                     probs: f.probs,
                     probs_u8,

@@ -71,6 +71,17 @@ def features(scan, crop=45.0):
     return np.load(out)
 
 
+def sequence_of(scan):
+    """The sequence (drive) a scan belongs to: the folder above velodyne/ (or RELLIS-3D's
+    os1_cloud_node_kitti_bin/)."""
+    return os.path.abspath(scan).split(os.sep)[-3]
+
+
+def scan_name(scan, dataset):
+    """dataset/sequence/frame, independent of where the dataset lies."""
+    return f"{dataset}/{sequence_of(scan)}/{os.path.splitext(os.path.basename(scan))[0]}"
+
+
 class Scan:
     """One labelled scan, kept points only: xyz (float32), feats (float32), target (int8:
     1 traversable, 0 not, -1 ignored)."""
@@ -81,8 +92,10 @@ class Scan:
         keep = ~np.isnan(f[:, 0])
         lab = np.fromfile(label, dtype="<u4") & 0xFFFF
         assert lab.shape[0] == raw.shape[0], (scan, label)
-        self.name = os.path.relpath(scan, REPO)
+        self.name = scan_name(scan, dataset)
+        self.path = os.path.relpath(scan, REPO)
         self.dataset = dataset
+        self.group = f"{dataset}/{sequence_of(scan)}"
         self.xyz = raw[keep, :3].copy()
         self.feats = f[keep].astype(np.float32)
         self.target = label_map(dataset)[lab[keep]]

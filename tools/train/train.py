@@ -115,8 +115,42 @@ def evaluate(model, scans):
             per.append((prob[valid], s.target[valid]))
     thr = float(np.mean(thrs))
     ms = [metrics(p, t, thr) for p, t in per]
-    mean = {k: float(np.mean([m[k] for m in ms])) for k in ("precision", "recall", "f1", "accuracy", "iou_traversable", "miou")}
+    mean = mean_metrics(ms)
+    groups = {}
+    for s, m in zip(scans, ms):
+        groups.setdefault(getattr(s, "group", s.dataset), []).append(m)
+    mean["per_sequence"] = {g: {**mean_metrics(v), "scans": len(v)} for g, v in sorted(groups.items())}
+    mean["per_scan"] = {s.name: {k: round(m[k], 6) for k in ("precision", "recall", "f1")} for s, m in zip(scans, ms)}
     return thr, mean, thrs
+
+
+METRIC_KEYS = ("precision", "recall", "f1", "accuracy", "iou_traversable", "miou")
+
+
+def mean_metrics(ms):
+    return {k: float(np.mean([m[k] for m in ms])) for k in METRIC_KEYS}
+
+
+def sha256_file(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def load_weights(net, path):
+    """Weights from an exported .safetensors (MinkowskiEngine keys, any float dtype) or a
+    .pt written by this tool (best.pt / last.pt). Every parameter and buffer of the network
+    but BatchNorm's num_batches_tracked must be present, with its shape."""
+    if path.endswith(".safetensors"):
+        from safetensors.torch import load_file
+        sd = load_file(path)
+    else:
+        sd = torch.load(path, weights_only=False)["model"]
+    own = net.state_dict()
+    missing = [k for k in own if k not in sd and not k.endswith("num_batches_tracked")]
+    extra = [k for k in sd if k not in own]
+    if missing or extra:
+        sys.exit(f"{path}: weights do not match the architecture (missing {missing[:5]}, unexpected {extra[:5]})")
+    net.load_state_dict({k: (sd[k].to(own[k].dtype) if k in sd else own[k]) for k in own})
 
 
 def export(model, path_base, card):
@@ -132,11 +166,26 @@ def export(model, path_base, card):
         f.write("\n")
 
 
+def cpu_name():
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--train-root", action="append", default=[], help="ROOT:DATASET (SemanticKITTI layout)")
     ap.add_argument("--val-scan", action="append", default=[], help="scan .bin held out for validation")
     ap.add_argument("--sequences", default=None, help="comma-separated sequence filter")
+    ap.add_argument("--val-sequences", default=None,
+                    help="comma-separated sequences held out whole for validation (every scan of them)")
+    ap.add_argument("--init", default=None,
+                    help="start from these weights (.safetensors or a .pt of this tool) when --out has no last.pt")
     ap.add_argument("--arch", default="MinkUNet34C", choices=sorted(ARCHS))
     ap.add_argument("--backend", default="torch", choices=["torch", "me"])
     ap.add_argument("--voxel", type=float, default=0.2)
@@ -160,11 +209,15 @@ def main(argv=None):
 
     val_paths = {os.path.abspath(p) for p in a.val_scan}
     seqs = set(a.sequences.split(",")) if a.sequences else None
+    val_seqs = set(a.val_sequences.split(",")) if a.val_sequences else set()
+    if seqs is not None:
+        seqs |= val_seqs
     train_entries, val_entries = [], []
     for spec in a.train_root:
         root, ds = spec.rsplit(":", 1)
         for e in data.find_scans(root, ds, seqs):
-            (val_entries if os.path.abspath(e[0]) in val_paths else train_entries).append(e)
+            held = os.path.abspath(e[0]) in val_paths or data.sequence_of(e[0]) in val_seqs
+            (val_entries if held else train_entries).append(e)
     if not train_entries or not val_entries:
         sys.exit(f"need training and validation scans (train {len(train_entries)}, val {len(val_entries)})")
     train = [data.Scan(*e) for e in train_entries]
@@ -181,6 +234,15 @@ def main(argv=None):
         model.net.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"])
         state = ck["state"]; rng = ck["rng"]
         print(f"resumed at epoch {state['epoch']}", flush=True)
+    elif a.init:
+        load_weights(model.net, a.init)
+        state["init"] = {"path": os.path.relpath(a.init, data.REPO) if os.path.isabs(a.init) else a.init,
+                         "sha256": sha256_file(a.init)}
+        thr0, m0, _ = evaluate(model, val)
+        state["init"]["val"] = {k: m0[k] for k in (*METRIC_KEYS, "per_sequence")}
+        state["init"]["threshold"] = thr0
+        print(f"initialised from {a.init}: val F1 {m0['f1']:.4f} P {m0['precision']:.4f} "
+              f"R {m0['recall']:.4f} thr {thr0:.3f}", flush=True)
 
     from tqdm import tqdm
     iters = a.iters_per_epoch or max(1, len(train) // a.batch + (len(train) % a.batch > 0))
@@ -212,8 +274,9 @@ def main(argv=None):
         state["elapsed"] = time.time() - t_start
         ep_s = time.time() - t_epoch
         left = (a.epochs - epoch - 1) * ep_s
+        seq = " ".join(f"{g} {v['f1']:.4f}" for g, v in m["per_sequence"].items())
         print(f"epoch {epoch + 1}: val F1 {m['f1']:.4f} P {m['precision']:.4f} R {m['recall']:.4f} "
-              f"thr {thr:.3f} ({ep_s:.0f} s/epoch, ~{left / 60:.0f} min left)", flush=True)
+              f"thr {thr:.3f} [{seq}] ({ep_s:.0f} s/epoch, ~{left / 60:.0f} min left)", flush=True)
         state["history"].append({"epoch": epoch, "val": m, "threshold": thr, "epoch_s": ep_s})
         if m["f1"] > state["best_f1"]:
             state["best_f1"] = m["f1"]
@@ -238,12 +301,17 @@ def main(argv=None):
                               "normal_max_nn": 40, "features": ["n_z", "Z"]},
             "training_data": [s.name for s in train],
             "validation_data": [s.name for s in val],
+            "validation_sequences": sorted(val_seqs),
+            "validation_paths": [s.path for s in val],
             "validation": {**b["val"], "epoch": b["epoch"], "per_scan_thresholds": b["per_scan_thresholds"],
                            "protocol": "per-scan metrics averaged over validation scans at the mean of the per-scan F1-optimal thresholds"},
             "training": {"backend": a.backend, "optimizer": "SGD", "lr": a.lr, "momentum": a.momentum,
                          "batch": a.batch, "epochs_run": state["epoch"], "iters_per_epoch": iters,
                          "seed": a.seed, "threads": a.threads, "max_points": a.max_points, "box_m": a.box,
                          "median_iter_s": float(np.median(its)) if its else None,
+                         "iterations_run": len(its), "best_iteration": b["epoch"] * iters,
+                         "wall_time_s": round(state["elapsed"], 1),
+                         "init": state.get("init"), "cpu": cpu_name(),
                          "augmentations": ["rotation_z", "mirror_xy", "scale_0.95_1.05", "dropout_0.1", "jitter_0.01m"],
                          "loss": "BCEWithLogits per point after slicing"},
             "storage": "float16 safetensors, MinkowskiEngine state-dict keys",

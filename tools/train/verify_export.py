@@ -29,6 +29,8 @@ def main():
     ap.add_argument("base")
     ap.add_argument("--backend", default="me", choices=["me", "torch"])
     ap.add_argument("--every", type=int, default=8)
+    ap.add_argument("--fixture-scan", default="data/semantickitti/sequences/00/velodyne/000002.bin",
+                    help="bundled scan (in data/, so CI has it) for the Rust float-path fixture")
     a = ap.parse_args()
     card_path = a.base + ".json"
     card = json.load(open(card_path))
@@ -38,7 +40,7 @@ def main():
     missing, unexpected = m.net.load_state_dict(sd, strict=False)
     assert all(k.endswith("num_batches_tracked") for k in missing) and not unexpected, (missing, unexpected)
     scans = []
-    for rel in card["validation_data"]:
+    for rel in card.get("validation_paths", card["validation_data"]):
         path = os.path.join(data.REPO, rel)
         ds = "rellis3d" if "rellis" in rel else "semantickitti"
         lbl = (path.replace("/velodyne/", "/labels/")
@@ -53,16 +55,17 @@ def main():
     }
     json.dump(card, open(card_path, "w"), indent=2)
     open(card_path, "a").write("\n")
-    s = scans[0]
+    fx = os.path.join(data.REPO, a.fixture_scan)
+    s = data.Scan(fx, fx.replace("/velodyne/", "/labels/")[:-4] + ".label", "semantickitti")
     m.net.eval()
     with torch.no_grad():
         prob = torch.sigmoid(m.point_logits([(s.xyz, s.feats)])).numpy().astype(np.float32)
-    feats = data.features(os.path.join(data.REPO, s.name))
+    feats = data.features(fx)
     kept = np.nonzero(~np.isnan(feats[:, 0]))[0]
     sel = np.arange(0, kept.shape[0], a.every)
     out = os.path.join(data.REPO, "tests", "fixtures", "model")
     os.makedirs(out, exist_ok=True)
-    stem = os.path.basename(a.base) + "_" + s.name.replace("/", "_").replace(".bin", "")
+    stem = os.path.basename(a.base) + "_" + a.fixture_scan.replace("/", "_").replace(".bin", "")
     np.save(os.path.join(out, stem + "_index.npy"), kept[sel].astype(np.int32))
     np.save(os.path.join(out, stem + "_prob.npy"), prob[sel])
     print(json.dumps(card["validation_f16"], indent=2))

@@ -134,7 +134,60 @@ impl Histogram {
         let lo = (-tail(&self.neg)).max(self.min.min(0.0));
         (lo, hi)
     }
+
+    /// The expected squared error per value of quantising this tensor to 256 codes over
+    /// `[lo, hi]` (`lo <= 0 <= hi`): values inside round to the nearest code (error
+    /// `min(v^2, step^2 / 12)`: a value nearer zero than half a step lands on the exact zero
+    /// code), values outside saturate (error `(|v| - bound)^2`). Each bin counts at its
+    /// centre.
+    pub fn quantisation_mse(&self, lo: f64, hi: f64) -> f64 {
+        if self.count == 0 || self.width == 0.0 {
+            return 0.0;
+        }
+        let step = (hi - lo) / 255.0;
+        let rounding = step * step / 12.0;
+        let side = |h: &[u64], bound: f64| -> f64 {
+            let mut e = 0.0;
+            for (i, &n) in h.iter().enumerate() {
+                if n == 0 {
+                    continue;
+                }
+                let v = (i as f64 + 0.5) * self.width;
+                let err = if v > bound {
+                    (v - bound) * (v - bound)
+                } else {
+                    (v * v).min(rounding)
+                };
+                e += n as f64 * err;
+            }
+            e
+        };
+        (side(&self.pos, hi) + side(&self.neg, -lo)) / self.count as f64
+    }
+
+    /// The range of least [`Histogram::quantisation_mse`] among the observed `[min, max]`
+    /// scaled by `MSE_STEPS` factors from 1 down to 1/64 (log-spaced), both tails scaled
+    /// together so the zero point stays put.
+    pub fn mse_range(&self) -> (f64, f64) {
+        let (lo0, hi0) = (self.min.min(0.0), self.max.max(0.0));
+        if self.count == 0 || hi0 - lo0 <= 0.0 {
+            return (lo0, hi0);
+        }
+        let mut best = (f64::INFINITY, lo0, hi0);
+        for k in 0..MSE_STEPS {
+            let a = libm::exp2(-6.0 * k as f64 / (MSE_STEPS - 1) as f64);
+            let (lo, hi) = (lo0 * a, hi0 * a);
+            let e = self.quantisation_mse(lo, hi);
+            if e < best.0 {
+                best = (e, lo, hi);
+            }
+        }
+        (best.1, best.2)
+    }
 }
+
+/// Candidate scalings of the observed range in [`Histogram::mse_range`].
+pub const MSE_STEPS: usize = 241;
 
 /// One tensor's calibration result.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -177,6 +230,20 @@ pub enum Method {
     Percentile(f64),
     /// Observed min and max.
     MinMax,
+    /// Least expected quantisation error per tensor ([`Histogram::mse_range`]).
+    Mse,
+}
+
+impl Method {
+    /// The method's name in the calibration file and on the command line, and its
+    /// percentile (`100` where none applies).
+    pub fn describe(self) -> (&'static str, f64) {
+        match self {
+            Method::Percentile(p) => ("percentile", p),
+            Method::MinMax => ("minmax", 100.0),
+            Method::Mse => ("mse", 100.0),
+        }
+    }
 }
 
 /// Collects histograms by tensor name.
@@ -196,10 +263,7 @@ impl Collector {
 
     /// The calibration file.
     pub fn finish(&self, method: Method, voxel_size: f64) -> Calibration {
-        let (name, pct) = match method {
-            Method::Percentile(p) => ("percentile", p),
-            Method::MinMax => ("minmax", 100.0),
-        };
+        let (name, pct) = method.describe();
         let tensors = self
             .hists
             .iter()
@@ -207,6 +271,7 @@ impl Collector {
                 let (lo, hi) = match method {
                     Method::Percentile(p) => h.percentile_range(p),
                     Method::MinMax => (h.min.min(0.0), h.max.max(0.0)),
+                    Method::Mse => h.mse_range(),
                 };
                 (
                     k.clone(),
@@ -224,14 +289,25 @@ impl Collector {
             format: "trav-calibration-1".into(),
             method: name.into(),
             percentile: pct,
-            rationale: "per-tensor percentile clipping of each tail: min-max is set by rare \
-                        outliers (crop-edge voxels, isolated far returns) and wastes codes; \
-                        entropy calibration clips the real long tails of sparse far-range \
-                        LiDAR features"
-                .into(),
+            rationale: rationale(method).into(),
             voxel_size,
             scans: self.scans.clone(),
             tensors,
+        }
+    }
+}
+
+fn rationale(method: Method) -> &'static str {
+    match method {
+        Method::Percentile(_) => {
+            "per-tensor percentile clipping of each tail: min-max is set by rare outliers \
+             (crop-edge voxels, isolated far returns) and wastes codes; entropy calibration \
+             clips the real long tails of sparse far-range LiDAR features"
+        }
+        Method::MinMax => "observed min and max: nothing saturates, the step is widest",
+        Method::Mse => {
+            "per-tensor range of least expected squared quantisation error (rounding inside, \
+             saturation outside), searched over scalings of the observed range"
         }
     }
 }
@@ -262,6 +338,27 @@ mod tests {
         assert_eq!(r.max, 500.0);
         let m = c.finish(Method::MinMax, 0.1);
         assert_eq!(m.tensors["t"].hi, 500.0);
+    }
+
+    #[test]
+    fn mse_clips_a_long_tail_and_keeps_a_uniform_range() {
+        // Exponential values (a post-ReLU-like long tail): the least-error range clips the
+        // sparse tail, and is no worse than min-max by its own measure.
+        let mut h = Histogram::new();
+        let v: Vec<f32> = (1..100_000)
+            .map(|i| -(i as f32 / 100_000.0).ln())
+            .collect();
+        h.add(&v);
+        let (lo, hi) = h.mse_range();
+        assert_eq!(lo, 0.0);
+        assert!(hi < h.max && hi > 8.0, "hi {hi} max {}", h.max);
+        assert!(h.quantisation_mse(lo, hi) < h.quantisation_mse(0.0, h.max));
+        // Uniform values: clipping any of them costs more than the finer step saves.
+        let mut u = Histogram::new();
+        u.add(&(0..10_000).map(|i| i as f32 / 10_000.0).collect::<Vec<_>>());
+        let (_, hi) = u.mse_range();
+        assert!(hi > 0.97, "hi {hi}");
+        assert!(u.quantisation_mse(0.0, hi) <= u.quantisation_mse(0.0, 0.5));
     }
 
     #[test]

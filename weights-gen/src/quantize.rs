@@ -201,6 +201,19 @@ mod tests {
     }
 
     #[test]
+    fn the_clamped_logit_range_keeps_both_saturated_output_codes() {
+        // The widest logit range the plan allows, and a lopsided one clamped at one end.
+        for (lo, hi) in [(-plan::LOGIT_CLAMP, plan::LOGIT_CLAMP), (-plan::LOGIT_CLAMP, 2.0)] {
+            let t = TensorQuant::signed(Range { lo, hi });
+            let lut = plan::sigmoid_lut(t.scale, t.zero_point);
+            assert_eq!(lut[0], 0, "range {lo}..{hi}");
+            if hi == plan::LOGIT_CLAMP {
+                assert_eq!(lut[255], 255);
+            }
+        }
+    }
+
+    #[test]
     fn relu_and_signed_tensor_quant() {
         let r = TensorQuant::relu(Range { lo: 0.0, hi: 2.55 });
         assert_eq!(r.zero_point, -128);

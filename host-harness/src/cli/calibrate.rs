@@ -14,7 +14,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use trav_core::model::{LayerId, MinkUNetConfig};
 use trav_weights_gen::calibrate::{Calibration, Collector, DEFAULT_PERCENTILE, Method};
-use trav_weights_gen::quantize::{config_from_checkpoint, relu_after, sidecars};
+use crate::cli::compare::compare_scan;
+use trav_weights_gen::quantize::{
+    HostModel, card_threshold, config_from_checkpoint, plan, relu_after, sidecars,
+};
 
 /// Arguments of `trav calibrate`.
 #[derive(clap::Args, Debug)]
@@ -34,6 +37,13 @@ pub struct Args {
     /// Percentile per tail; `100` is min-max.
     #[arg(long, default_value_t = DEFAULT_PERCENTILE)]
     pub percentile: f64,
+    /// Range choice per tensor: `percentile` (clip each tail at `--percentile`), `mse`
+    /// (least expected quantisation error), or `search`: every candidate of
+    /// [`SEARCH_CANDIDATES`] is quantised and run by the int8 engine on the calibration
+    /// scans, and the one whose labels agree best with the float network's is kept (the
+    /// scores of all are stored in the file).
+    #[arg(long, default_value = "percentile", value_parser = ["percentile", "mse", "search"])]
+    pub method: String,
     /// Preprocessing options.
     #[command(flatten)]
     pub pre: PreprocessArgs,
@@ -149,9 +159,22 @@ pub fn calibrate(
     model_path: &Path,
     scans: &[PathBuf],
     voxel: f64,
-    percentile: f64,
+    method: Method,
     pre: &PreprocessArgs,
 ) -> Result<Calibration> {
+    Ok(collect(model_path, scans, voxel, pre)?.finish(method, voxel))
+}
+
+/// The histograms of every quantisation point of `model_path` over `scans`.
+///
+/// # Errors
+/// Unreadable model or scans, forward errors.
+pub fn collect(
+    model_path: &Path,
+    scans: &[PathBuf],
+    voxel: f64,
+    pre: &PreprocessArgs,
+) -> Result<Collector> {
     let ck = trav_weights_gen::load(model_path)?;
     let config: MinkUNetConfig = config_from_checkpoint(&ck).map_err(|e| anyhow!("{e}"))?;
     let model = FloatModel::from_checkpoint(config, &ck)?;
@@ -160,12 +183,101 @@ pub fn calibrate(
         collect_scan(&model, s, voxel, pre, &mut col)
             .with_context(|| format!("calibrating on {}", s.display()))?;
     }
-    let method = if percentile >= 100.0 {
-        Method::MinMax
-    } else {
-        Method::Percentile(percentile)
-    };
-    Ok(col.finish(method, voxel))
+    Ok(col)
+}
+
+/// The methods `--method search` tries.
+pub const SEARCH_CANDIDATES: [Method; 6] = [
+    Method::Percentile(99.9),
+    Method::Percentile(99.99),
+    Method::Percentile(99.999),
+    Method::Percentile(99.9999),
+    Method::MinMax,
+    Method::Mse,
+];
+
+/// One candidate's measured score in `--method search`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SearchScore {
+    /// Method name.
+    pub method: String,
+    /// Its percentile (100 where none applies).
+    pub percentile: f64,
+    /// Mean over the calibration scans of the int8-float label agreement.
+    pub agreement_mean: f64,
+    /// Smallest per-scan agreement.
+    pub agreement_min: f64,
+    /// Mean |p_int8 - p_float|.
+    pub mean_abs_prob_diff: f64,
+}
+
+/// Scores every [`SEARCH_CANDIDATES`] entry on `scans` with the int8 engine against the
+/// float network and returns the best calibration (highest mean agreement, then lowest
+/// mean |dp|) with all scores.
+///
+/// # Errors
+/// Unreadable model or scans, quantisation or engine errors.
+pub fn search(
+    model_path: &Path,
+    col: &Collector,
+    scans: &[PathBuf],
+    voxel: f64,
+    pre: &PreprocessArgs,
+) -> Result<(Calibration, Vec<SearchScore>)> {
+    let ck = trav_weights_gen::load(model_path)?;
+    let config: MinkUNetConfig = config_from_checkpoint(&ck).map_err(|e| anyhow!("{e}"))?;
+    let float = FloatModel::from_checkpoint(config, &ck)?;
+    let card: Option<serde_json::Value> = std::fs::read(sidecars(model_path).1)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    let threshold = card_threshold(card.as_ref());
+    let mut best: Option<(Calibration, (f64, f64))> = None;
+    let mut scores = Vec::new();
+    for m in SEARCH_CANDIDATES {
+        let cal = col.finish(m, voxel);
+        let plan = plan(&ck, &config, &cal.ranges(), threshold).map_err(|e| anyhow!("{e}"))?;
+        let hm = HostModel::new(plan);
+        let convs = hm.convs();
+        let model = hm.model(&convs);
+        let (mut sum, mut min, mut dp) = (0.0f64, 1.0f64, 0.0f64);
+        for s in scans {
+            let c = compare_scan(&float, threshold, &model, s, voxel, pre)?;
+            sum += c.agreement;
+            min = min.min(c.agreement);
+            dp += c.mean_abs_prob_diff;
+        }
+        let n = scans.len().max(1) as f64;
+        let (name, pct) = m.describe();
+        let score = SearchScore {
+            method: name.into(),
+            percentile: pct,
+            agreement_mean: sum / n,
+            agreement_min: min,
+            mean_abs_prob_diff: dp / n,
+        };
+        println!(
+            "  {name:>10} {pct:>9}: agreement mean {:.3} % min {:.3} %, mean|dp| {:.5}",
+            100.0 * score.agreement_mean,
+            100.0 * score.agreement_min,
+            score.mean_abs_prob_diff
+        );
+        let key = (score.agreement_mean, -score.mean_abs_prob_diff);
+        if best.as_ref().is_none_or(|(_, k)| key > *k) {
+            best = Some((cal, key));
+        }
+        scores.push(score);
+    }
+    let (cal, _) = best.ok_or_else(|| anyhow!("no candidates"))?;
+    Ok((cal, scores))
+}
+
+/// The method named on the command line (`percentile` at 100 is min-max).
+pub fn method_of(name: &str, percentile: f64) -> Method {
+    match name {
+        "mse" => Method::Mse,
+        _ if percentile >= 100.0 => Method::MinMax,
+        _ => Method::Percentile(percentile),
+    }
 }
 
 /// Runs `trav calibrate`.
@@ -173,15 +285,27 @@ pub fn calibrate(
 /// # Errors
 /// See [`calibrate`]; an unwritable output.
 pub fn run(args: &Args) -> Result<()> {
-    let cal = calibrate(
-        &args.model,
-        &args.scans,
-        args.voxel,
-        args.percentile,
-        &args.pre,
-    )?;
+    let (cal, scores) = if args.method == "search" {
+        let col = collect(&args.model, &args.scans, args.voxel, &args.pre)?;
+        println!("searching {} candidates:", SEARCH_CANDIDATES.len());
+        let (cal, scores) = search(&args.model, &col, &args.scans, args.voxel, &args.pre)?;
+        (cal, Some(scores))
+    } else {
+        let m = method_of(&args.method, args.percentile);
+        (calibrate(&args.model, &args.scans, args.voxel, m, &args.pre)?, None)
+    };
     let out = args.out.clone().unwrap_or_else(|| sidecars(&args.model).0);
-    std::fs::write(&out, serde_json::to_vec_pretty(&cal)?)
+    let mut doc = serde_json::to_value(&cal)?;
+    if let (Some(scores), Some(obj)) = (scores, doc.as_object_mut()) {
+        obj.insert(
+            "search".into(),
+            serde_json::json!({
+                "criterion": "mean int8-float label agreement on the calibration scans",
+                "scores": scores,
+            }),
+        );
+    }
+    std::fs::write(&out, serde_json::to_vec_pretty(&doc)?)
         .with_context(|| format!("writing {}", out.display()))?;
     println!(
         "{}: {} tensors over {} scans ({} {}), wrote {}",

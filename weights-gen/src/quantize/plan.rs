@@ -29,10 +29,13 @@ pub const BN_EPS: f64 = 1e-5;
 pub const PACK_NR: usize = 16;
 /// Pre-shift of residual additions (CMSIS-NN's value).
 pub const ADD_LEFT_SHIFT: u8 = 20;
-/// Logit ranges are clamped to `[-LOGIT_CLAMP, LOGIT_CLAMP]`: beyond it the u8 sigmoid is
-/// saturated anyway (255 * sigmoid(8) rounds to 255), and a narrower range keeps resolution
-/// near the decision threshold.
-pub const LOGIT_CLAMP: f64 = 8.0;
+/// Logit ranges are clamped to `[-LOGIT_CLAMP, LOGIT_CLAMP]`: just past `±ln(511)`, where
+/// the u8 probability saturates (`255 * sigmoid(-ln 511) = 0.498` rounds to 0, `255 *
+/// sigmoid(ln 511) = 254.502` to 255), with room for half a step of zero-point rounding.
+/// No output code is lost, and all 256 logit codes fall where the u8 output can still tell
+/// values apart, the finest step near the decision threshold (the clamp was 8 before:
+/// a 15 % coarser step for the shipped model). A test checks both ends of the table.
+pub const LOGIT_CLAMP: f64 = 6.3;
 
 /// A calibrated real range of one tensor.
 #[derive(Clone, Copy, Debug, PartialEq)]

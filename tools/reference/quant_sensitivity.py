@@ -1,0 +1,165 @@
+#!/usr/bin/env python3
+"""Per-layer int8 sensitivity of a trav model: which quantisation point carries the error.
+
+Simulates trav's int8 number formats in float (fake quantisation, MinkowskiEngine network)
+and measures, against the unquantised network, the share of points whose label flips and
+the mean |probability difference|, for:
+  - `all`: every point quantised as the int8 engine does (weights per output channel in
+    [-127, 127]; activations to 256 codes over the calibrated range: post-ReLU [0, hi],
+    signed tensors asymmetric; the logit to 256 codes then the sigmoid table; the output
+    probability to u8);
+  - `only:<point>`: one point quantised, the rest float: its own contribution;
+  - `all-but:<point>`: every point but one: what keeping that point wider would buy.
+Point names are those of `<model>.calib.json` (trav_weights_gen::quantize::point_names),
+plus `weights` (all weights) and `output_u8` (the u8 probability).
+
+This is a guide for choosing precision, not the oracle: `trav compare` measures the real
+integer engine. It uses the features `trav features` computes (tools/train/data.py).
+
+  .venv-ref/bin/python tools/reference/quant_sensitivity.py models/minkunet34c_v0.2 \\
+      SCAN.bin... [--calib C.json] [--points all,only,all-but] [--json OUT.json]
+"""
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "train"))
+import data  # noqa: E402
+import train  # noqa: E402
+
+
+LOGIT_CLAMP = 6.3  # trav_weights_gen::quantize::plan::LOGIT_CLAMP
+
+
+def fq(t, lo, hi):
+    """Quantise-dequantise to 256 codes over [lo, hi] (lo <= 0 <= hi), zero exact."""
+    lo, hi = min(lo, 0.0), max(hi, 0.0)
+    if hi - lo <= 0:
+        return torch.zeros_like(t)
+    s = (hi - lo) / 255.0
+    zp = float(np.clip(np.round(-128.0 - lo / s), -128, 127))
+    q = torch.clamp(torch.round(t / s) + zp, -128, 127)
+    return (q - zp) * s
+
+
+def fq_weights(w):
+    """Per output channel symmetric [-127, 127]; ME kernels are [k, c_in, c_out]."""
+    m = w.abs().amax(dim=tuple(range(w.dim() - 1)), keepdim=True).clamp_min(1e-12)
+    s = m / 127.0
+    return torch.clamp(torch.round(w / s), -127, 127) * s
+
+
+class FakeQuant:
+    """Forward hooks on the MinkowskiEngine network at trav's quantisation points."""
+
+    def __init__(self, net, ranges):
+        self.net, self.ranges, self.active = net, ranges, set()
+        self.handles = []
+        for name, mod in self.point_modules():
+            self.handles.append(mod.register_forward_hook(self.hook(name)))
+
+    def point_modules(self):
+        n = self.net
+        out = [("conv0p1s1", n.bn0), ("conv1p1s2", n.bn1), ("conv2p2s2", n.bn2),
+               ("conv3p4s2", n.bn3), ("conv4p8s2", n.bn4), ("convtr4p16s2", n.bntr4),
+               ("convtr5p8s2", n.bntr5), ("convtr6p4s2", n.bntr6), ("convtr7p2s2", n.bntr7),
+               ("final", n.final)]
+        for s in range(1, 9):
+            for b, blk in enumerate(getattr(n, f"block{s}")):
+                p = f"block{s}.{b}"
+                out += [(p + ".conv1", blk.norm1), (p + ".conv2", blk.norm2), (p, blk)]
+                if blk.downsample is not None:
+                    out.append((p + ".downsample.0", blk.downsample))
+        return out
+
+    def hook(self, name):
+        def f(_mod, _inp, out):
+            if name not in self.active or name not in self.ranges:
+                return None
+            import MinkowskiEngine as ME
+            lo, hi = self.ranges[name]
+            return ME.SparseTensor(fq(out.F, lo, hi), coordinate_map_key=out.coordinate_map_key,
+                                   coordinate_manager=out.coordinate_manager)
+        return f
+
+
+def run(model, fqm, scan, active, weights_q, float_sd, thr):
+    fqm.active = {a for a in active if a not in ("weights", "output_u8", "input")}
+    if weights_q:
+        model.net.load_state_dict({k: (fq_weights(v) if k.endswith("kernel") else v)
+                                   for k, v in float_sd.items()})
+    feats = scan.feats
+    if "input" in active:
+        r0, r1 = fqm.ranges["input.0"], fqm.ranges["input.1"]
+        feats = np.stack([fq(torch.from_numpy(feats[:, 0]), *r0).numpy(),
+                          fq(torch.from_numpy(feats[:, 1]), *r1).numpy()], 1).astype(np.float32)
+    with torch.no_grad():
+        p = torch.sigmoid(model.point_logits([(scan.xyz, feats)])).numpy()
+    if weights_q:
+        model.net.load_state_dict(float_sd)
+    if "output_u8" in active:
+        p = np.round(p * 255.0) / 255.0
+    return p
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("base", help="model path without extension (.safetensors, .json, .calib.json beside)")
+    ap.add_argument("scans", nargs="+")
+    ap.add_argument("--calib", default=None)
+    ap.add_argument("--points", default="all,only", help="all, only, all-but (comma-separated)")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    card = json.load(open(a.base + ".json"))
+    cal = json.load(open(a.calib or a.base + ".calib.json"))
+    ranges = {k: (v["lo"], v["hi"]) for k, v in cal["tensors"].items()}
+    if "final" in ranges:  # the plan clamps the logit range (weights-gen LOGIT_CLAMP)
+        lo, hi = ranges["final"]
+        ranges["final"] = (max(lo, -LOGIT_CLAMP), min(hi, LOGIT_CLAMP))
+    m = train.Model(card["architecture"], "me", card["voxel_size"])
+    train.load_weights(m.net, a.base + ".safetensors")
+    m.net.eval()
+    float_sd = {k: v.clone() for k, v in m.net.state_dict().items()}
+    fqm = FakeQuant(m.net, ranges)
+    thr = card["threshold"]
+    scans = []
+    for p in a.scans:
+        lbl = p.replace("/velodyne/", "/labels/").replace(
+            "/os1_cloud_node_kitti_bin/", "/os1_cloud_node_semantickitti_label_id/")[:-4] + ".label"
+        scans.append(data.Scan(p, lbl, "rellis3d" if "rellis" in p else "semantickitti"))
+    points = ["input", "weights", "output_u8"] + [n for n, _ in fqm.point_modules()]
+    every = set(points)
+    configs = []
+    modes = a.points.split(",")
+    if "all" in modes:
+        configs.append(("all", every))
+    if "only" in modes:
+        configs += [(f"only:{p}", {p}) for p in points]
+    if "all-but" in modes:
+        configs += [(f"all-but:{p}", every - {p}) for p in points]
+    ref = [run(m, fqm, s, set(), False, float_sd, thr) for s in scans]
+    rows = []
+    for name, active in configs:
+        flips, dps = [], []
+        for s, r in zip(scans, ref):
+            p = run(m, fqm, s, active, "weights" in active, float_sd, thr)
+            flips.append(float(np.mean((p >= thr) != (r >= thr))))
+            dps.append(float(np.mean(np.abs(p - r))))
+        row = {"config": name, "flip_pct": 100 * float(np.mean(flips)), "mean_abs_dp": float(np.mean(dps))}
+        rows.append(row)
+        print(f"{name:32s} flips {row['flip_pct']:.4f} %  mean|dp| {row['mean_abs_dp']:.5f}", flush=True)
+    if a.json:
+        json.dump({"model": a.base, "calibration": a.calib or a.base + ".calib.json",
+                   "scans": a.scans, "rows": rows}, open(a.json, "w"), indent=1)
+
+
+if __name__ == "__main__":
+    main()

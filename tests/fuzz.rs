@@ -7,9 +7,9 @@
 
 use trav_core::Point;
 use trav_core::engine::{Engine, LABEL_DROPPED};
-use trav_core::preprocess::Capacity as PreCapacity;
+use trav_core::preprocess::PreprocessCapacity;
 use trav_core::preprocess::config::{NonFinitePolicy, NormalSearch, PreprocessConfig};
-use trav_core::workspace::Capacity;
+use trav_core::workspace::NetworkCapacity;
 use trav_host::cli::compare::HostWorkspace;
 use trav_host::cli::features::HostPreprocess;
 
@@ -93,12 +93,15 @@ pub fn core_pipeline(data: &[u8]) {
     let model = &trav_core::weights::MODEL;
     let engine = Engine::new(model).unwrap();
     let voxel = trav_core::weights::VOXEL_SIZE;
-    let cap = Capacity::new(
+    let cap = NetworkCapacity::new(
         u32::try_from(cap_points.max(1)).unwrap(),
         u32::try_from((cap_points / squeeze).max(1)).unwrap(),
     );
     let mut ws_host = HostWorkspace::new(model.config, cap);
-    let mut pre = HostPreprocess::new(PreCapacity::new(cap_points.max(1), cap_points.max(1)));
+    let mut pre = HostPreprocess::new(PreprocessCapacity::new(
+        cap_points.max(1),
+        cap_points.max(1),
+    ));
     let mut probs = vec![7u8; n];
     let mut labels = vec![7u8; n];
     let mut ws = ws_host.workspace().unwrap();

@@ -11,7 +11,7 @@ use std::hint::black_box;
 use std::time::Duration;
 use trav_core::engine::Engine;
 use trav_core::preprocess::config::PreprocessConfig;
-use trav_core::workspace::Capacity;
+use trav_core::workspace::NetworkCapacity;
 use trav_host::cli::compare::HostWorkspace;
 use trav_host::reference::{Geometry, macs, voxelize_owned};
 use trav_host::threads::Threads;
@@ -27,7 +27,7 @@ fn bench(c: &mut Criterion) {
     let gmacs = macs(&model.config, &geom) as f64 / 1e9;
     let n0 = vox.coords.len();
     println!("int8 forward at {voxel} m: {n0} voxels, {gmacs:.3} GMACs");
-    let cap = Capacity::new(
+    let cap = NetworkCapacity::new(
         u32::try_from(pts.len()).unwrap(),
         u32::try_from(n0).unwrap(),
     );

@@ -45,6 +45,7 @@
 #![forbid(unsafe_code)]
 #![deny(clippy::indexing_slicing)]
 
+pub mod arena;
 pub mod engine;
 pub mod error;
 pub mod exec;

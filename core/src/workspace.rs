@@ -7,6 +7,15 @@
 //! cannot be reinterpreted from bytes safely; [`workspace_bytes`] still gives the total a C
 //! caller reserves. Everything is checked against the capacities; nothing here allocates,
 //! and an overflow is an [`Error`], never a truncation.
+//!
+//! Memory plan (planned here by `const fn`s, as TensorFlow Lite Micro plans its arena
+//! ahead of time): every level is sized for its own voxel capacity
+//! ([`NetworkCapacity::max_voxels`]), and buffers whose lifetimes do not overlap share bytes.
+//! The stem's 5x5x5 kernel map is read by the stem convolution only, and the four
+//! activation scratch buffers are first written after it, so both live in one region at the
+//! end of the index arena ([`shared_words`]), seen as `u32` for the map and as `i8` (a safe
+//! `bytemuck` view) for the scratch. The skip tensors, the other kernel maps and the levels
+//! live for the whole pass and have their own space.
 
 use crate::Error;
 use crate::model::MinkUNetConfig;
@@ -14,23 +23,51 @@ use crate::sparse::LEVELS;
 use crate::voxel::map::slots_for;
 use crate::voxel::{Slot, VoxelCoord};
 
-/// Capacities of a workspace.
+/// Capacities of a network workspace: points of a scan and voxels at each tensor stride.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(trav_defmt, derive(defmt::Format))]
-pub struct Capacity {
+pub struct NetworkCapacity {
     /// Most input points of a scan.
     pub max_points: u32,
     /// Most voxels per level (stride 1, 2, 4, 8, 16).
     pub max_voxels: [u32; LEVELS],
 }
 
-impl Capacity {
+/// The old name of [`NetworkCapacity`], kept only until `ffi/src/tests.rs` (being split on
+/// another branch) imports the new one; new code must not use it.
+#[doc(hidden)]
+pub type Capacity = NetworkCapacity;
+
+impl NetworkCapacity {
     /// `max_points` points and `max_voxels` voxels at every level (always enough for the
     /// coarser levels, which never hold more voxels than level 0).
     pub const fn new(max_points: u32, max_voxels: u32) -> Self {
         Self {
             max_points,
             max_voxels: [max_voxels; LEVELS],
+        }
+    }
+
+    /// `max_points` points and `max_voxels[l]` voxels at level `l`, where a 0 means "the
+    /// conservative default": `max_points` for level 0 (one voxel per point) and the finer
+    /// level's capacity for a coarser level (a coarse voxel holds at least one fine voxel,
+    /// so a level never has more voxels than the one below it).
+    pub const fn per_level(max_points: u32, max_voxels: [u32; LEVELS]) -> Self {
+        let mut out = [0u32; LEVELS];
+        let mut prev = max_points;
+        let mut l = 0;
+        while l < LEVELS {
+            out[l] = if max_voxels[l] == 0 {
+                prev
+            } else {
+                max_voxels[l]
+            };
+            prev = out[l];
+            l += 1;
+        }
+        Self {
+            max_points,
+            max_voxels: out,
         }
     }
 
@@ -123,7 +160,7 @@ impl Lengths {
 }
 
 /// Size of one scratch activation buffer: `max_l max_voxels[l] * level_channels(l)`.
-pub const fn scratch_len(c: &MinkUNetConfig, cap: &Capacity) -> usize {
+pub const fn scratch_len(c: &MinkUNetConfig, cap: &NetworkCapacity) -> usize {
     let mut m = 0;
     let mut l = 0;
     while l < LEVELS {
@@ -133,21 +170,48 @@ pub const fn scratch_len(c: &MinkUNetConfig, cap: &Capacity) -> usize {
     m
 }
 
-/// Arena lengths for `config` at `cap`.
-pub const fn lengths(c: &MinkUNetConfig, cap: &Capacity) -> Lengths {
-    let mut slots = 0usize;
-    let mut coords = 0usize;
-    let mut maps = cap.v(0).saturating_mul(125);
-    let mut skips = 0usize;
+/// Words of the region shared by the stem's kernel map (`125` entries per level-0 voxel) and
+/// the four activation scratch buffers ([`scratch_len`] bytes each), see the module docs.
+pub const fn shared_words(c: &MinkUNetConfig, cap: &NetworkCapacity) -> usize {
+    max(
+        cap.v(0).saturating_mul(STEM_K),
+        scratch_len(c, cap).saturating_mul(SCRATCH).div_ceil(4),
+    )
+}
+
+/// Kernel volume of the stem (5x5x5).
+const STEM_K: usize = 125;
+
+/// Activation scratch buffers of a forward pass.
+pub(crate) const SCRATCH: usize = 4;
+
+/// Words of the kernel maps that live for the whole pass: 3x3x3 at every level, 2x2x2 down
+/// and up between consecutive levels.
+pub const fn other_map_words(cap: &NetworkCapacity) -> usize {
+    let mut maps = 0usize;
     let mut l = 0;
     while l < LEVELS {
-        slots = slots.saturating_add(slots_for(cap.v(l) as u32));
-        coords = coords.saturating_add(cap.v(l));
         maps = maps.saturating_add(cap.v(l).saturating_mul(27));
         if l + 1 < LEVELS {
             // down (l -> l+1) and up (l+1 -> l) maps.
             maps = maps.saturating_add(cap.v(l + 1).saturating_mul(8));
             maps = maps.saturating_add(cap.v(l).saturating_mul(8));
+        }
+        l += 1;
+    }
+    maps
+}
+
+/// Arena lengths for `config` at `cap`.
+pub const fn lengths(c: &MinkUNetConfig, cap: &NetworkCapacity) -> Lengths {
+    let mut slots = 0usize;
+    let mut coords = 0usize;
+    let mut skips = 0usize;
+    let mut l = 0;
+    while l < LEVELS {
+        slots = slots.saturating_add(slots_for(cap.v(l) as u32));
+        coords = coords.saturating_add(cap.v(l));
+        if l + 1 < LEVELS {
             skips = skips.saturating_add(cap.v(l).saturating_mul(skip_channels(c, l)));
         }
         l += 1;
@@ -157,13 +221,13 @@ pub const fn lengths(c: &MinkUNetConfig, cap: &Capacity) -> Lengths {
     Lengths {
         slots,
         coords,
-        // maps + voxel counts + point -> voxel
-        index: maps.saturating_add(n0).saturating_add(p),
-        // input + skips + 4 scratch + i8 logits
-        act: (2 * n0)
-            .saturating_add(skips)
-            .saturating_add(scratch_len(c, cap).saturating_mul(4))
-            .saturating_add(n0),
+        // voxel counts + point -> voxel + lasting maps + (stem map | scratch)
+        index: n0
+            .saturating_add(p)
+            .saturating_add(other_map_words(cap))
+            .saturating_add(shared_words(c, cap)),
+        // input + skips + i8 logits
+        act: (2 * n0).saturating_add(skips).saturating_add(n0),
         wide: n0.saturating_mul(c.out_channels as usize),
         feats: p.saturating_add(n0),
         probs: n0,
@@ -171,7 +235,7 @@ pub const fn lengths(c: &MinkUNetConfig, cap: &Capacity) -> Lengths {
 }
 
 /// Bytes of a workspace for `config` at `cap` (what a C caller reserves).
-pub const fn workspace_bytes(c: &MinkUNetConfig, cap: &Capacity) -> usize {
+pub const fn workspace_bytes(c: &MinkUNetConfig, cap: &NetworkCapacity) -> usize {
     let l = lengths(c, cap);
     l.slots
         .saturating_mul(core::mem::size_of::<Slot>())
@@ -186,7 +250,7 @@ pub const fn workspace_bytes(c: &MinkUNetConfig, cap: &Capacity) -> usize {
 /// Buffers of one forward pass, lent by the caller; lengths from [`lengths`].
 #[derive(Debug)]
 pub struct Workspace<'a> {
-    pub(crate) cap: Capacity,
+    pub(crate) cap: NetworkCapacity,
     pub(crate) slots: &'a mut [Slot],
     pub(crate) coords: &'a mut [VoxelCoord],
     pub(crate) index: &'a mut [u32],
@@ -215,7 +279,7 @@ impl<'a> Workspace<'a> {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         config: &MinkUNetConfig,
-        cap: Capacity,
+        cap: NetworkCapacity,
         slots: &'a mut [Slot],
         coords: &'a mut [VoxelCoord],
         index: &'a mut [u32],
@@ -245,7 +309,7 @@ impl<'a> Workspace<'a> {
     }
 
     /// The capacities.
-    pub fn capacity(&self) -> Capacity {
+    pub fn capacity(&self) -> NetworkCapacity {
         self.cap
     }
 }
@@ -303,7 +367,7 @@ impl<
     pub fn workspace(
         &mut self,
         config: &MinkUNetConfig,
-        cap: Capacity,
+        cap: NetworkCapacity,
     ) -> Result<Workspace<'_>, Error> {
         Workspace::new(
             config,

@@ -17,8 +17,8 @@ use crate::engine;
 use crate::grid::{trav_grid_settings, trav_grid_stats};
 use crate::status::{self, trav_status};
 use crate::types::{
-    TRAV_WORKSPACE_ALIGN, trav_capacities, trav_engine, trav_model_info, trav_points,
-    trav_run_stats, trav_settings,
+    TRAV_WORKSPACE_ALIGN, trav_capacities, trav_engine, trav_level_capacities, trav_model_info,
+    trav_overflow, trav_points, trav_run_stats, trav_settings,
 };
 use crate::workspace::{self, HEADER_BYTES};
 
@@ -157,22 +157,57 @@ pub extern "C" fn trav_settings_default() -> trav_settings {
 }
 
 /// Bytes of workspace `trav_engine_init` needs for `capacities` (a multiple of
-/// `TRAV_WORKSPACE_ALIGN`). Returns 0 when `capacities` is NULL, when a capacity is 0 or above
-/// `TRAV_MAX_CAPACITY` (`UINT32_MAX - 4`), or when the size does not fit in `size_t` (`PTRDIFF_MAX`).
+/// `TRAV_WORKSPACE_ALIGN`), every coarse level sized like level 0: the same as
+/// `trav_workspace_size_levels(capacities, NULL)`. Returns 0 when `capacities` is NULL, when a
+/// capacity is 0 or above `TRAV_MAX_CAPACITY` (`UINT32_MAX - 4`), or when the size does not
+/// fit in `size_t` (`PTRDIFF_MAX`).
 ///
 /// # Safety
 /// A non-NULL `capacities` points to a readable `trav_capacities`.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn trav_workspace_size(capacities: *const trav_capacities) -> usize {
+    // SAFETY: forwarded contract of this function; NULL levels are the default.
+    unsafe { trav_workspace_size_levels(capacities, core::ptr::null()) }
+}
+
+/// Bytes of workspace `trav_engine_init_levels` needs for `capacities` and the coarse levels'
+/// voxel capacities `levels` (NULL: every coarse level sized like the finer one). Returns 0
+/// as `trav_workspace_size` does, and when a `levels` capacity is above `TRAV_MAX_CAPACITY`
+/// or its `reserved` is not zero. (ABI 2.2.)
+///
+/// # Safety
+/// A non-NULL `capacities` points to a readable `trav_capacities`, a non-NULL `levels` to a
+/// readable `trav_level_capacities`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_workspace_size_levels(
+    capacities: *const trav_capacities,
+    levels: *const trav_level_capacities,
+) -> usize {
     // SAFETY: forwarded contract of this function.
-    match unsafe { read_in(capacities) } {
-        Ok(caps) => workspace::bytes(&caps).unwrap_or(0),
-        Err(_) => 0,
+    let (caps, levels) = match unsafe { (read_in(capacities), read_levels(levels)) } {
+        (Ok(c), Ok(l)) => (c, l),
+        _ => return 0,
+    };
+    workspace::bytes_levels(&caps, &levels).unwrap_or(0)
+}
+
+/// `*levels`, or the default for NULL.
+///
+/// # Safety
+/// A non-NULL `levels` points to a readable `trav_level_capacities`.
+unsafe fn read_levels(
+    levels: *const trav_level_capacities,
+) -> Result<trav_level_capacities, trav_status> {
+    if levels.is_null() {
+        return Ok(trav_level_capacities::DERIVED);
     }
+    // SAFETY: forwarded contract of this function.
+    unsafe { read_in(levels) }
 }
 
 /// Initialises an engine in the caller's workspace `mem` of `mem_len` bytes and writes its
-/// handle (equal to `mem`) to `*engine_out`.
+/// handle (equal to `mem`) to `*engine_out`; every coarse level is sized like level 0 (the
+/// same as `trav_engine_init_levels` with NULL `levels`).
 ///
 /// `mem` must be aligned to `TRAV_WORKSPACE_ALIGN` and at least
 /// `trav_workspace_size(capacities)` bytes long; that many bytes are zeroed and then owned by
@@ -194,24 +229,58 @@ pub unsafe extern "C" fn trav_engine_init(
     settings: *const trav_settings,
     engine_out: *mut *mut trav_engine,
 ) -> trav_status {
+    // SAFETY: forwarded contract of this function; NULL levels are the default.
+    unsafe {
+        trav_engine_init_levels(
+            mem,
+            mem_len,
+            capacities,
+            core::ptr::null(),
+            settings,
+            engine_out,
+        )
+    }
+}
+
+/// `trav_engine_init` with the coarse levels' voxel capacities `levels` (NULL: every coarse
+/// level sized like the finer one); `mem_len` must be at least
+/// `trav_workspace_size_levels(capacities, levels)`. A scan with more voxels at a level than
+/// `levels` allows fails `trav_engine_run` with `ERR_CAPACITY` (and
+/// `trav_engine_last_overflow` names the level). (ABI 2.2.)
+///
+/// Errors as `trav_engine_init`'s; `ERR_INVALID_ARGUMENT` also for a `levels` capacity above
+/// `TRAV_MAX_CAPACITY` or a non-zero `reserved`.
+///
+/// # Safety
+/// As `trav_engine_init`; a non-NULL `levels` points to a readable `trav_level_capacities`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_engine_init_levels(
+    mem: *mut c_void,
+    mem_len: usize,
+    capacities: *const trav_capacities,
+    levels: *const trav_level_capacities,
+    settings: *const trav_settings,
+    engine_out: *mut *mut trav_engine,
+) -> trav_status {
     if mem.is_null() || engine_out.is_null() {
         return trav_status::ErrNull;
     }
     // SAFETY: forwarded contract of this function.
-    let (caps, settings) = match unsafe { (read_in(capacities), read_in(settings)) } {
-        (Ok(c), Ok(s)) => (c, s),
-        _ => return trav_status::ErrNull,
-    };
+    let (caps, levels, settings) =
+        match unsafe { (read_in(capacities), read_levels(levels), read_in(settings)) } {
+            (Ok(c), Ok(l), Ok(s)) => (c, l, s),
+            _ => return trav_status::ErrNull,
+        };
     if mem.align_offset(TRAV_WORKSPACE_ALIGN) != 0 {
         return trav_status::ErrWorkspaceMisaligned;
     }
-    if caps.validate().is_err() || settings.to_config().is_err() {
+    if caps.validate().is_err() || levels.validate().is_err() || settings.to_config().is_err() {
         return trav_status::ErrInvalidArgument;
     }
     if let Err(e) = settings.kernels() {
         return e;
     }
-    let Some(needed) = workspace::bytes(&caps) else {
+    let Some(needed) = workspace::bytes_levels(&caps, &levels) else {
         return trav_status::ErrInvalidArgument;
     };
     if mem_len < needed {
@@ -223,7 +292,7 @@ pub unsafe extern "C" fn trav_engine_init(
     unsafe { core::ptr::write_bytes(base, 0, needed) };
     // SAFETY: as above; the bytes are initialised and not otherwise borrowed during this call.
     let arena = unsafe { core::slice::from_raw_parts_mut(base, needed) };
-    if let Err(e) = engine::write_header(arena, &caps, &settings, needed) {
+    if let Err(e) = engine::write_header(arena, &caps, &levels, &settings, needed) {
         return e;
     }
     // SAFETY: `engine_out` is non-NULL and writable (contract); unaligned writes are fine.
@@ -348,6 +417,34 @@ pub unsafe extern "C" fn trav_engine_run(
     };
     // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
     unsafe { finish(engine::run(arena, bytes, &layout, probs, labels), stats_out) }
+}
+
+/// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed: after a
+/// call that returned `TRAV_STATUS_ERR_CAPACITY`, `out->what` names the capacity
+/// (`TRAV_OVERFLOW_POINTS`, `_CELLS`, `_VOXELS` with `out->level`, `_HASH_TABLE`) and
+/// `out->capacity` its value; after any other result `TRAV_OVERFLOW_NONE`. (ABI 2.2.)
+///
+/// Errors: `ERR_NULL` (`engine` or `out` NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an
+/// initialised engine); nothing is written on error.
+///
+/// # Safety
+/// `engine` came from `trav_engine_init` and its workspace is valid; a non-NULL `out` points
+/// to a writable `trav_overflow`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_engine_last_overflow(
+    engine: *mut trav_engine,
+    out: *mut trav_overflow,
+) -> trav_status {
+    if engine.is_null() || out.is_null() {
+        return trav_status::ErrNull;
+    }
+    // SAFETY: forwarded contract of this function.
+    let arena = match unsafe { arena(engine) } {
+        Ok(a) => a,
+        Err(e) => return e,
+    };
+    // SAFETY: forwarded contract of this function (`out` is non-NULL and writable).
+    unsafe { finish(engine::last_overflow(arena), out) }
 }
 
 /// Describes the compiled-in model: name, architecture, voxel size, threshold and a hash of

@@ -13,14 +13,76 @@ use trav_core::model::QuantizedModel;
 use trav_core::point::PointSource;
 use trav_core::preprocess::preprocess;
 use trav_core::sparse::Level;
+use trav_core::voxel::map::slots_for;
 use trav_core::voxel::{Slot, VoxelCoord, voxelize};
-use trav_core::workspace::{Capacity, Workspace};
+use trav_core::workspace::{NetworkCapacity, Workspace};
 
 use crate::status::trav_status;
 use crate::types::{
-    TRAV_LEVELS, trav_capacities, trav_model_info, trav_points, trav_run_stats, trav_settings,
+    TRAV_LEVELS, trav_capacities, trav_level_capacities, trav_model_info, trav_overflow,
+    trav_points, trav_run_stats, trav_settings,
 };
 use crate::workspace::{self, HEADER_BYTES, HEADER_WORDS, Lens, MAGIC, word};
+
+/// Why a run failed: a status of this crate's own checks, or a core error (which may be a
+/// capacity overflow to record).
+pub enum Failure {
+    /// A status.
+    Status(trav_status),
+    /// A core error.
+    Core(trav_core::Error),
+}
+
+impl From<trav_status> for Failure {
+    fn from(s: trav_status) -> Self {
+        Self::Status(s)
+    }
+}
+
+impl From<trav_core::Error> for Failure {
+    fn from(e: trav_core::Error) -> Self {
+        Self::Core(e)
+    }
+}
+
+/// The status of a run's result, after recording in `arena`'s header what it overflowed
+/// (`trav_overflow::NONE` unless it failed with a capacity error).
+fn settle<T>(arena: &mut [u8], r: Result<T, Failure>) -> Result<T, trav_status> {
+    let (result, overflow) = match r {
+        Ok(v) => (Ok(v), trav_overflow::NONE),
+        Err(Failure::Core(e)) => (
+            Err(trav_status::from(e)),
+            trav_overflow::of(&e).unwrap_or(trav_overflow::NONE),
+        ),
+        Err(Failure::Status(s)) => (Err(s), trav_overflow::NONE),
+    };
+    // A header that fails its checks is left alone (the call already failed on it).
+    if arena_len(arena).is_ok()
+        && let Some(head) = arena.get_mut(..HEADER_BYTES)
+        && let Ok(w) = bytemuck::try_cast_slice_mut::<u8, u64>(head)
+    {
+        for (&i, v) in word::OVERFLOW.iter().zip(overflow.to_words()) {
+            if let Some(d) = w.get_mut(i) {
+                *d = v;
+            }
+        }
+    }
+    result
+}
+
+/// What the last run of the engine in `arena` overflowed.
+///
+/// # Errors
+/// `ERR_INVALID_ARGUMENT` when `arena` is not an initialised engine.
+pub fn last_overflow(arena: &[u8]) -> Result<trav_overflow, trav_status> {
+    arena_len(arena)?;
+    let w = header(arena)?;
+    let [a, b] = word::OVERFLOW;
+    match (w.get(a), w.get(b)) {
+        (Some(&x), Some(&y)) => Ok(trav_overflow::from_words([x, y])),
+        _ => Err(trav_status::ErrInvalidArgument),
+    }
+}
 
 /// The header words of `arena` (its first [`HEADER_BYTES`]).
 fn header(arena: &[u8]) -> Result<&[u64], trav_status> {
@@ -35,6 +97,7 @@ fn header(arena: &[u8]) -> Result<&[u64], trav_status> {
 pub fn write_header(
     arena: &mut [u8],
     caps: &trav_capacities,
+    levels: &trav_level_capacities,
     settings: &trav_settings,
     len: usize,
 ) -> Result<(), trav_status> {
@@ -59,6 +122,11 @@ pub fn write_header(
     words[word::NON_FINITE] = u64::from(settings.non_finite_policy);
     words[word::THRESHOLD] = u64::from(settings.threshold_override.to_bits());
     words[word::ISA] = u64::from(settings.isa);
+    for (&i, &v) in word::COARSE_VOXELS.iter().zip(levels.max_voxels.iter()) {
+        if let Some(d) = words.get_mut(i) {
+            *d = u64::from(v);
+        }
+    }
     w.copy_from_slice(&words);
     Ok(())
 }
@@ -93,9 +161,26 @@ fn f64_word(w: &[u64], i: usize) -> Result<f64, trav_status> {
         .ok_or(trav_status::ErrInvalidArgument)
 }
 
+/// What an engine was initialised with, read back from its header.
+pub struct Header {
+    /// The capacities.
+    pub caps: trav_capacities,
+    /// The coarse levels' voxel capacities.
+    pub levels: trav_level_capacities,
+    /// The settings.
+    pub settings: trav_settings,
+}
+
+impl Header {
+    /// The buffer lengths of this engine's arena.
+    pub const fn lens(&self) -> Lens {
+        Lens::with_levels(&self.caps, &self.levels)
+    }
+}
+
 /// Capacities and settings back from the header (re-validated: a corrupted header is an
 /// invalid argument, not undefined behaviour).
-pub fn read_header(arena: &[u8]) -> Result<(trav_capacities, trav_settings), trav_status> {
+pub fn read_header(arena: &[u8]) -> Result<Header, trav_status> {
     let len = arena_len(arena)?;
     let w = header(arena)?;
     let caps = trav_capacities {
@@ -116,10 +201,18 @@ pub fn read_header(arena: &[u8]) -> Result<(trav_capacities, trav_settings), tra
         isa: u32_word(w, word::ISA)?,
         reserved: [0; 3],
     };
-    if workspace::bytes(&caps) != Some(len) || arena.len() < len {
+    let mut levels = trav_level_capacities::DERIVED;
+    for (&i, v) in word::COARSE_VOXELS.iter().zip(levels.max_voxels.iter_mut()) {
+        *v = u32_word(w, i)?;
+    }
+    if workspace::bytes_levels(&caps, &levels) != Some(len) || arena.len() < len {
         return Err(trav_status::ErrInvalidArgument);
     }
-    Ok((caps, settings))
+    Ok(Header {
+        caps,
+        levels,
+        settings,
+    })
 }
 
 /// One preprocessing + voxelisation run over the engine in `arena` (the whole arena, header
@@ -134,21 +227,35 @@ pub fn features(
     layout: &trav_points,
     out: &mut [f32],
 ) -> Result<trav_run_stats, trav_status> {
-    let (caps, settings) = read_header(arena)?;
+    let r = features_in(arena, bytes, layout, out);
+    settle(arena, r)
+}
+
+fn features_in(
+    arena: &mut [u8],
+    bytes: &[u8],
+    layout: &trav_points,
+    out: &mut [f32],
+) -> Result<trav_run_stats, Failure> {
+    let h = read_header(arena)?;
+    let (caps, settings) = (h.caps, h.settings);
     let config = settings.to_config()?;
     let n = layout.count;
     if n > caps.max_points as usize {
-        return Err(trav_status::ErrCapacity);
+        return Err(trav_core::Error::TooManyPoints {
+            max: caps.max_points,
+        }
+        .into());
     }
     let needed = n.checked_mul(2).ok_or(trav_status::ErrBufferTooSmall)?;
     if out.len() < needed {
-        return Err(trav_status::ErrBufferTooSmall);
+        return Err(trav_status::ErrBufferTooSmall.into());
     }
     let source = layout.source(bytes)?;
     let body = arena
         .get_mut(HEADER_BYTES..)
         .ok_or(trav_status::ErrInternal)?;
-    let (mut pre, rest) = workspace::carve(body, &Lens::new(&caps))?.split();
+    let (mut pre, rest) = workspace::carve(body, &h.lens())?.split();
     let feats = rest.features.get_mut(..n).ok_or(trav_status::ErrInternal)?;
     let ps = preprocess(&source, &config, &mut pre, feats)?;
 
@@ -162,7 +269,7 @@ pub fn features(
     let p2v_len = rest.voxels.point_to_voxel.len();
     let vs = voxelize(pts, feats, settings.voxel_size, rest.voxels)?;
     if p2v_len < n || vs.voxelised != ps.kept {
-        return Err(trav_status::ErrInternal);
+        return Err(trav_status::ErrInternal.into());
     }
 
     let mut voxels = [0u32; TRAV_LEVELS];
@@ -202,27 +309,31 @@ pub fn threshold_u8(settings: &trav_settings) -> u8 {
 }
 
 /// Voxels of levels 1..5 rebuilt from the `n0` level-0 coordinates in `coords0`, using
-/// `slots0` for level 0 and `slots` / `coords` (each holding 4 chunks of `slot_len` /
-/// `voxel_cap`) for the coarser ones: the same coarsening the network ran.
+/// `slots0` for level 0 and consecutive pieces of `slots` / `coords` sized for each coarser
+/// level's capacity in `cap`: the same coarsening the network ran.
 fn level_counts(
     coords0: &[VoxelCoord],
     slots0: &mut [Slot],
     mut slots: &mut [Slot],
     mut coords: &mut [VoxelCoord],
-    slot_len: usize,
-    voxel_cap: usize,
+    cap: &NetworkCapacity,
 ) -> Result<[u32; TRAV_LEVELS], trav_status> {
     let mut out = [0u32; TRAV_LEVELS];
     let mut fine = Level::new(coords0, 1, slots0)?;
     if let Some(o) = out.first_mut() {
         *o = fine.len();
     }
-    for (l, o) in out.iter_mut().enumerate().skip(1) {
+    for ((l, o), &v) in out
+        .iter_mut()
+        .enumerate()
+        .zip(cap.max_voxels.iter())
+        .skip(1)
+    {
         let (s, srest) = core::mem::take(&mut slots)
-            .split_at_mut_checked(slot_len)
+            .split_at_mut_checked(slots_for(v))
             .ok_or(trav_status::ErrInternal)?;
         let (c, crest) = core::mem::take(&mut coords)
-            .split_at_mut_checked(voxel_cap)
+            .split_at_mut_checked(v as usize)
             .ok_or(trav_status::ErrInternal)?;
         slots = srest;
         coords = crest;
@@ -250,21 +361,36 @@ pub fn run(
     probs_out: Option<&mut [u8]>,
     labels_out: Option<&mut [u8]>,
 ) -> Result<trav_run_stats, trav_status> {
-    let (caps, settings) = read_header(arena)?;
+    let r = run_in(arena, bytes, layout, probs_out, labels_out);
+    settle(arena, r)
+}
+
+fn run_in(
+    arena: &mut [u8],
+    bytes: &[u8],
+    layout: &trav_points,
+    probs_out: Option<&mut [u8]>,
+    labels_out: Option<&mut [u8]>,
+) -> Result<trav_run_stats, Failure> {
+    let h = read_header(arena)?;
+    let (caps, settings) = (h.caps, h.settings);
     let config = settings.to_config()?;
     if !caps.has_network() {
-        return Err(trav_status::ErrNoNetwork);
+        return Err(trav_status::ErrNoNetwork.into());
     }
     if settings.voxel_size != MODEL_VOXEL_SIZE {
-        return Err(trav_status::ErrInvalidArgument);
+        return Err(trav_status::ErrInvalidArgument.into());
     }
     let n = layout.count;
     if n > caps.max_points as usize {
-        return Err(trav_status::ErrCapacity);
+        return Err(trav_core::Error::TooManyPoints {
+            max: caps.max_points,
+        }
+        .into());
     }
     let short = |o: &Option<&mut [u8]>| o.as_ref().is_some_and(|b| b.len() < n);
     if short(&probs_out) || short(&labels_out) {
-        return Err(trav_status::ErrBufferTooSmall);
+        return Err(trav_status::ErrBufferTooSmall.into());
     }
     let thr = threshold_u8(&settings);
     let model = QuantizedModel {
@@ -279,7 +405,7 @@ pub fn run(
     let body = arena
         .get_mut(HEADER_BYTES..)
         .ok_or(trav_status::ErrInternal)?;
-    let (mut pre, rest) = workspace::carve(body, &Lens::new(&caps))?.split();
+    let (mut pre, rest) = workspace::carve(body, &h.lens())?.split();
     let pts = rest.points.get_mut(..n).ok_or(trav_status::ErrInternal)?;
     for (i, p) in pts.iter_mut().enumerate() {
         // A missing point cannot happen (i < len); NaN makes it a dropped point.
@@ -288,7 +414,7 @@ pub fn run(
             .unwrap_or(Point::new(f32::NAN, f32::NAN, f32::NAN));
     }
     let net = rest.net;
-    let cap = Capacity::new(caps.max_points, caps.max_voxels);
+    let cap = h.levels.network(&caps);
     let probs = net.run_probs.get_mut(..n).ok_or(trav_status::ErrInternal)?;
     let labels = net
         .run_labels
@@ -319,25 +445,16 @@ pub fn run(
     // Level-0 coordinates are the first `n0` of the network's coordinates; rebuild the coarser
     // levels in the (now free) voxelisation and network buffers to count them.
     let n0 = rs.voxels.voxels as usize;
-    let v = caps.max_voxels as usize;
     let coords0 = rest
         .voxels
         .coords
         .get_mut(..n0)
         .ok_or(trav_status::ErrInternal)?;
     coords0.copy_from_slice(net.coords.get(..n0).ok_or(trav_status::ErrInternal)?);
-    let slot_len = trav_core::voxel::map::slots_for(caps.max_voxels);
-    let voxels = level_counts(
-        coords0,
-        rest.voxels.slots,
-        net.slots,
-        net.coords,
-        slot_len,
-        v,
-    )?;
+    let voxels = level_counts(coords0, rest.voxels.slots, net.slots, net.coords, &cap)?;
     let ps = rs.preprocess;
     if voxels[0] != rs.voxels.voxels || rs.voxels.voxelised != ps.kept {
-        return Err(trav_status::ErrInternal);
+        return Err(trav_status::ErrInternal.into());
     }
     let stats = trav_run_stats {
         points_in: ps.input,

@@ -61,7 +61,7 @@ pub const TRAV_MAX_CAPACITY: u32 = 0xFFFF_FFFB;
 const _: () = assert!(TRAV_MAX_CAPACITY == trav_core::preprocess::status::MAX_CELLS_LIMIT - 1);
 
 /// `trav_capacities.flags`: size the workspace for `trav_engine_features` only (no network
-/// buffers: a full KITTI scan needs about 25 MB instead of 430 MB). `trav_engine_run` on such
+/// buffers: a full KITTI scan needs about 25 MB instead of the network's). `trav_engine_run` on such
 /// an engine returns `TRAV_STATUS_ERR_NO_NETWORK`.
 pub const TRAV_CAPACITY_FEATURES_ONLY: u32 = 1;
 
@@ -102,6 +102,127 @@ impl trav_capacities {
     /// Whether the workspace holds the network's buffers (`trav_engine_run` can run).
     pub const fn has_network(&self) -> bool {
         self.flags & TRAV_CAPACITY_FEATURES_ONLY == 0
+    }
+}
+
+/// Length of `trav_level_capacities.max_voxels`: the levels coarser than level 0 (tensor
+/// strides 2, 4, 8 and 16).
+pub const TRAV_COARSE_LEVELS: usize = 4;
+
+/// Voxel capacities of the levels coarser than level 0 (ABI 2.2), for
+/// `trav_workspace_size_levels` and `trav_engine_init_levels`. A scan voxelised at 0.2 m
+/// holds far fewer voxels at the coarse strides than at stride 1 (an HDL-64 scan: 29,506 /
+/// 12,637 / 4,826 / 1,677 / 507), so sizing each level for its own count (`trav capacity`
+/// measures them) shrinks the workspace several times. A zero-initialised struct, or NULL,
+/// gives the conservative default: every coarse level sized like the one below it (a
+/// coarse voxel holds at least one fine voxel, so that always suffices). A scan with more
+/// voxels at a level than its capacity fails with `TRAV_STATUS_ERR_CAPACITY`, never
+/// truncates.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct trav_level_capacities {
+    /// Most voxels at tensor stride 2, 4, 8 and 16; 0 means "the finer level's capacity".
+    pub max_voxels: [u32; TRAV_COARSE_LEVELS],
+    /// Must be zero (room for capacities added later without changing the struct's size).
+    pub reserved: [u32; 4],
+}
+
+impl trav_level_capacities {
+    /// Every coarse level sized like the finer one (what NULL means).
+    pub const DERIVED: Self = Self {
+        max_voxels: [0; TRAV_COARSE_LEVELS],
+        reserved: [0; 4],
+    };
+
+    /// Checks every capacity is at most `TRAV_MAX_CAPACITY` and `reserved` is zero.
+    pub fn validate(&self) -> Result<(), trav_status> {
+        if self.max_voxels.iter().all(|&v| v <= TRAV_MAX_CAPACITY) && self.reserved == [0; 4] {
+            Ok(())
+        } else {
+            Err(trav_status::ErrInvalidArgument)
+        }
+    }
+
+    /// The network capacities of an engine with `caps` and these coarse capacities (zeros
+    /// resolved to the finer level's).
+    pub const fn network(&self, caps: &trav_capacities) -> trav_core::workspace::NetworkCapacity {
+        let [a, b, c, d] = self.max_voxels;
+        trav_core::workspace::NetworkCapacity::per_level(
+            caps.max_points,
+            [caps.max_voxels, a, b, c, d],
+        )
+    }
+}
+
+/// `trav_overflow.what`: the last run did not fail with `TRAV_STATUS_ERR_CAPACITY`.
+pub const TRAV_OVERFLOW_NONE: u32 = 0;
+/// `trav_overflow.what`: more points than `max_points`.
+pub const TRAV_OVERFLOW_POINTS: u32 = 1;
+/// `trav_overflow.what`: more 3 cm cells than `max_cells`.
+pub const TRAV_OVERFLOW_CELLS: u32 = 2;
+/// `trav_overflow.what`: more voxels at level `trav_overflow.level` than its capacity.
+pub const TRAV_OVERFLOW_VOXELS: u32 = 3;
+/// `trav_overflow.what`: an internal hash table reached its load cap.
+pub const TRAV_OVERFLOW_HASH_TABLE: u32 = 4;
+
+/// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed when it
+/// returned `TRAV_STATUS_ERR_CAPACITY` (`trav_engine_last_overflow`, ABI 2.2).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct trav_overflow {
+    /// One of the `TRAV_OVERFLOW_*` codes.
+    pub what: u32,
+    /// For `TRAV_OVERFLOW_VOXELS`: the level (0 = stride 1, ..., 4 = stride 16); else 0.
+    pub level: u32,
+    /// The capacity that was exceeded (0 for `TRAV_OVERFLOW_HASH_TABLE` and `NONE`).
+    pub capacity: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+
+impl trav_overflow {
+    /// No overflow.
+    pub const NONE: Self = Self {
+        what: TRAV_OVERFLOW_NONE,
+        level: 0,
+        capacity: 0,
+        reserved: 0,
+    };
+
+    /// The overflow a core error reports, if it is one.
+    pub fn of(e: &trav_core::Error) -> Option<Self> {
+        use trav_core::Error;
+        let (what, level, capacity) = match *e {
+            Error::TooManyPoints { max } => (TRAV_OVERFLOW_POINTS, 0, max),
+            Error::TooManyCells { max } => (TRAV_OVERFLOW_CELLS, 0, max),
+            Error::TooManyVoxels { level, max } => (TRAV_OVERFLOW_VOXELS, u32::from(level), max),
+            Error::HashTableFull => (TRAV_OVERFLOW_HASH_TABLE, 0, 0),
+            _ => return None,
+        };
+        Some(Self {
+            what,
+            level,
+            capacity,
+            reserved: 0,
+        })
+    }
+
+    /// Packed into two header words.
+    pub(crate) const fn to_words(self) -> [u64; 2] {
+        [
+            self.what as u64 | (self.level as u64) << 32,
+            self.capacity as u64,
+        ]
+    }
+
+    /// Unpacked from two header words.
+    pub(crate) const fn from_words(w: [u64; 2]) -> Self {
+        Self {
+            what: w[0] as u32,
+            level: (w[0] >> 32) as u32,
+            capacity: w[1] as u32,
+            reserved: 0,
+        }
     }
 }
 

@@ -1,10 +1,10 @@
 //! The caller's byte arena and its carving into the core's typed buffers.
 //!
-//! Layout: a 128-byte header of sixteen `u64` words (`word` names them), then each buffer in the
-//! order of `arena_layout!`, each starting at its type's alignment. The base is aligned to
-//! `TRAV_WORKSPACE_ALIGN` (16), which is at least every buffer's alignment, so the offsets
-//! depend on the capacities only: [`bytes`] (what `trav_workspace_size` returns) and
-//! [`carve`] walk the same list and cannot disagree.
+//! Layout: a 176-byte header of 22 `u64` words (`word` names them), then each buffer of
+//! `trav_core::engine_arena_list!` in order, each starting at its type's alignment. The base
+//! is aligned to `TRAV_WORKSPACE_ALIGN` (16), which is at least every buffer's alignment, so
+//! the offsets depend on the capacities only: [`bytes`] (what `trav_workspace_size` returns,
+//! `trav_core::arena::arena_bytes`) and [`carve`] walk the same list and cannot disagree.
 //!
 //! Carving is safe code: `bytemuck::try_cast_slice_mut` for plain-old-data buffers, and
 //! `crate::abi::cast_plain` (the one `unsafe` cast, in `abi.rs`) for the core's `repr(C)`
@@ -15,78 +15,47 @@
 use core::mem::{align_of, size_of};
 
 use trav_core::Point;
-use trav_core::preprocess::config::MAX_NEIGHBOURS;
-use trav_core::preprocess::{Neighbour, PreprocessBuffers};
+use trav_core::arena::{ArenaLens, ENGINE_HEADER_WORDS, arena_bytes};
+use trav_core::preprocess::PreprocessBuffers;
 use trav_core::voxel::{Slot, VoxelBuffers, VoxelCoord};
-use trav_core::weights::CONFIG;
-use trav_core::workspace::{Capacity, Lengths, lengths};
 
 use crate::abi::{Plain, cast_plain};
 use crate::status::trav_status;
-use crate::types::{TRAV_WORKSPACE_ALIGN, trav_capacities};
+use crate::types::{TRAV_WORKSPACE_ALIGN, trav_capacities, trav_level_capacities};
 
 /// Words of the engine header.
-pub(crate) const HEADER_WORDS: usize = 16;
+pub(crate) const HEADER_WORDS: usize = ENGINE_HEADER_WORDS;
 /// Bytes of the engine header (a multiple of `TRAV_WORKSPACE_ALIGN`).
 pub(crate) const HEADER_BYTES: usize = HEADER_WORDS * 8;
 
 const _: () = assert!(HEADER_BYTES.is_multiple_of(TRAV_WORKSPACE_ALIGN));
-const _: () = assert!(TRAV_WORKSPACE_ALIGN.is_power_of_two());
+const _: () = assert!(TRAV_WORKSPACE_ALIGN == trav_core::arena::ARENA_ALIGN);
 
-/// Buffer lengths, in elements, implied by a set of capacities.
+/// Buffer lengths, in elements, implied by a set of capacities (the core's
+/// [`ArenaLens`], built from the C structs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Lens {
-    /// Points.
-    pub points: usize,
-    /// 3 cm cells.
-    pub cells: usize,
-    /// Hash-table slots of the preprocessing (two per cell).
-    pub table: usize,
-    /// Neighbour scratch (enough for every valid `max_nn`).
-    pub neighbours: usize,
-    /// Level-0 voxels.
-    pub voxels: usize,
-    /// Voxel hash slots (a power of two, at least twice the voxels).
-    pub voxel_slots: usize,
-    /// The network's workspace (`trav_core::workspace::lengths` of the compiled-in model at
-    /// `max_points` points and `max_voxels` voxels at every level); all zero for a
-    /// features-only engine.
-    pub net: Lengths,
-    /// Per-point results of `trav_engine_run` (`max_points`, or 0 for features only).
-    pub run: usize,
-}
+pub struct Lens(pub ArenaLens);
 
 impl Lens {
-    /// Lengths for `caps` (validated by the caller).
+    /// Lengths for `caps` with every coarse level sized like level 0 (validated by the
+    /// caller).
     pub const fn new(caps: &trav_capacities) -> Self {
-        let cells = caps.max_cells as usize;
-        Self {
-            points: caps.max_points as usize,
-            cells,
-            table: cells.saturating_mul(2),
-            neighbours: MAX_NEIGHBOURS as usize,
-            voxels: caps.max_voxels as usize,
-            voxel_slots: VoxelBuffers::slots_len(caps.max_voxels),
-            net: if caps.has_network() {
-                lengths(&CONFIG, &Capacity::new(caps.max_points, caps.max_voxels))
-            } else {
-                Lengths::EMPTY
-            },
-            run: if caps.has_network() {
-                caps.max_points as usize
-            } else {
-                0
-            },
-        }
+        Self::with_levels(caps, &trav_level_capacities::DERIVED)
+    }
+
+    /// Lengths for `caps` and the coarse levels' `levels` (validated by the caller).
+    pub const fn with_levels(caps: &trav_capacities, levels: &trav_level_capacities) -> Self {
+        Self(ArenaLens::new(
+            caps.max_cells,
+            &levels.network(caps),
+            caps.has_network(),
+        ))
     }
 }
 
-const fn round_up(x: usize, a: usize) -> Option<usize> {
-    // `a` is a power of two.
-    match x.checked_add(a - 1) {
-        Some(y) => Some(y & !(a - 1)),
-        None => None,
-    }
+/// Bytes of the whole arena (header included) for `lens`: the core's [`arena_bytes`].
+pub const fn bytes_for(lens: &Lens) -> Option<usize> {
+    arena_bytes(&lens.0)
 }
 
 /// Hands out consecutive, aligned, typed pieces of a byte slice.
@@ -122,35 +91,12 @@ impl<'a> Carver<'a> {
     }
 }
 
-/// Defines the buffer list once: the [`Buffers`] struct, [`bytes`] and [`carve`].
+/// Defines, from the core's buffer list, the [`Buffers`] struct and [`carve`].
 macro_rules! arena_layout {
     ($( $(#[$doc:meta])* $name:ident : $kind:ident [$ty:ty] = $($len:ident).+ ),* $(,)?) => {
         /// The typed buffers carved from the arena (after the header).
         pub struct Buffers<'a> {
             $( $(#[$doc])* pub $name: &'a mut [$ty], )*
-        }
-
-        /// Bytes of the whole arena (header included) for `lens`, rounded up to
-        /// `TRAV_WORKSPACE_ALIGN`; `None` on overflow.
-        pub const fn bytes_for(lens: &Lens) -> Option<usize> {
-            let mut off = HEADER_BYTES;
-            $(
-                off = match round_up(off, align_of::<$ty>()) {
-                    Some(o) => o,
-                    None => return None,
-                };
-                off = match size_of::<$ty>().checked_mul(lens.$($len).+) {
-                    Some(b) => match off.checked_add(b) {
-                        Some(o) => o,
-                        None => return None,
-                    },
-                    None => return None,
-                };
-            )*
-            match round_up(off, TRAV_WORKSPACE_ALIGN) {
-                Some(total) if total <= isize::MAX as usize => Some(total),
-                _ => None,
-            }
         }
 
         /// Carves `body` (the arena after the header, starting `TRAV_WORKSPACE_ALIGN`-aligned)
@@ -164,67 +110,13 @@ macro_rules! arena_layout {
                 return Err(trav_status::ErrInternal);
             }
             let mut c = Carver { rest: body };
-            Ok(Buffers { $( $name: c.$kind::<$ty>(lens.$($len).+)?, )* })
+            let l = &lens.0;
+            Ok(Buffers { $( $name: c.$kind::<$ty>(l.$($len).+)?, )* })
         }
     };
 }
 
-arena_layout! {
-    /// Preprocessing: per-point trace.
-    trace: pod[u32] = points,
-    /// Preprocessing: per-cell mean position.
-    cell_pos: pod[[f64; 3]] = cells,
-    /// Preprocessing: per-cell member count.
-    cell_count: pod[u32] = cells,
-    /// Preprocessing: per-cell `n_z`.
-    cell_nz: pod[f32] = cells,
-    /// Preprocessing: hash keys.
-    table_keys: pod[u64] = table,
-    /// Preprocessing: hash values.
-    table_vals: pod[u32] = table,
-    /// Preprocessing: bucket of each cell.
-    bucket_of_cell: pod[u32] = cells,
-    /// Preprocessing: bucket starts.
-    bucket_start: pod[u32] = cells,
-    /// Preprocessing: cells sorted by bucket.
-    sorted_cell: pod[u32] = cells,
-    /// Preprocessing: positions sorted by bucket.
-    sorted_pos: pod[[f64; 3]] = cells,
-    /// Preprocessing: neighbour scratch.
-    neighbours: plain[Neighbour] = neighbours,
-    /// Per-point features, copied to the caller only on success.
-    features: pod[[f32; 2]] = points,
-    /// The scan as `Point`s for the voxelisation (which takes `&[Point]`).
-    points: plain[Point] = points,
-    /// Voxelisation: hash slots.
-    voxel_slots: plain[Slot] = voxel_slots,
-    /// Voxelisation: coordinates.
-    voxel_coords: plain[VoxelCoord] = voxels,
-    /// Voxelisation: averaged features.
-    voxel_features: pod[[f32; 2]] = voxels,
-    /// Voxelisation: points per voxel.
-    voxel_counts: pod[u32] = voxels,
-    /// Voxelisation: voxel of every point.
-    point_to_voxel: pod[u32] = points,
-    /// Network: hash slots of the five levels.
-    net_slots: plain[Slot] = net.slots,
-    /// Network: coordinates of the five levels.
-    net_coords: plain[VoxelCoord] = net.coords,
-    /// Network: kernel maps, voxel counts, point -> voxel.
-    net_index: pod[u32] = net.index,
-    /// Network: int8 activations.
-    net_act: pod[i8] = net.act,
-    /// Network: int32 logits.
-    net_wide: pod[i32] = net.wide,
-    /// Network: point and voxel features.
-    net_feats: pod[[f32; 2]] = net.feats,
-    /// Network: u8 voxel probabilities.
-    net_probs: pod[u8] = net.probs,
-    /// Per-point u8 probabilities, copied to the caller only on success.
-    run_probs: pod[u8] = run,
-    /// Per-point labels, copied to the caller only on success.
-    run_labels: pod[u8] = run,
-}
+trav_core::engine_arena_list!(arena_layout);
 
 impl<'a> Buffers<'a> {
     /// The preprocessing's share, and the rest.
@@ -309,8 +201,15 @@ pub struct Net<'a> {
 /// Bytes of the arena for `caps`, or `None` when a capacity is out of range or the size
 /// overflows `size_t` / exceeds `PTRDIFF_MAX`.
 pub fn bytes(caps: &trav_capacities) -> Option<usize> {
+    bytes_levels(caps, &trav_level_capacities::DERIVED)
+}
+
+/// Bytes of the arena for `caps` and the coarse levels' `levels`, or `None` as for
+/// [`bytes`] (or when `levels` is out of range).
+pub fn bytes_levels(caps: &trav_capacities, levels: &trav_level_capacities) -> Option<usize> {
     caps.validate().ok()?;
-    bytes_for(&Lens::new(caps))
+    levels.validate().ok()?;
+    bytes_for(&Lens::with_levels(caps, levels))
 }
 
 /// Magic number in header word 0 ("TRAVENG1").
@@ -350,6 +249,11 @@ pub(crate) mod word {
     pub(crate) const FLAGS: usize = 14;
     /// `trav_settings.isa`.
     pub(crate) const ISA: usize = 15;
+    /// `trav_level_capacities.max_voxels` (as given: 0 = the finer level's), strides 2..16.
+    pub(crate) const COARSE_VOXELS: [usize; 4] = [16, 17, 18, 19];
+    /// `trav_overflow` of the last run (`what | level << 32`, then `capacity`); the only
+    /// words a run writes.
+    pub(crate) const OVERFLOW: [usize; 2] = [20, 21];
 }
 
 #[cfg(test)]
@@ -375,10 +279,13 @@ mod tests {
         assert!(bytes(&caps(100, 101, 100)).unwrap() > base);
         assert!(bytes(&caps(100, 100, 200)).unwrap() > base);
         // At least the core's own estimates.
-        let core = trav_core::preprocess::Capacity::new(100, 100).bytes()
+        let core = trav_core::preprocess::PreprocessCapacity::new(100, 100).bytes()
             + VoxelBuffers::bytes(100, 100)
             + 100 * (8 + 12)
-            + trav_core::workspace::workspace_bytes(&CONFIG, &Capacity::new(100, 100))
+            + trav_core::workspace::workspace_bytes(
+                &trav_core::weights::CONFIG,
+                &trav_core::workspace::NetworkCapacity::new(100, 100),
+            )
             + 2 * 100;
         assert!(base >= core, "{base} < {core}");
         assert!(

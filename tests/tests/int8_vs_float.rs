@@ -186,7 +186,7 @@ fn preprocessing_bits_do_not_depend_on_threads() {
     let cfg = pre().config();
     let run = |exec: &dyn trav_core::exec::Executor| {
         let mut hp = trav_host::cli::features::HostPreprocess::new(
-            trav_core::preprocess::Capacity::for_points(pts.len()),
+            trav_core::preprocess::PreprocessCapacity::for_points(pts.len()),
         );
         let mut out = vec![[0.0f32; 2]; pts.len()];
         let st = hp

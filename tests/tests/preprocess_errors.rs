@@ -3,8 +3,8 @@
 
 use trav_core::preprocess::status::{TRACE_NO_RETURN, TRACE_NON_FINITE, TRACE_OUTSIDE_CROP};
 use trav_core::preprocess::{
-    Capacity, NonFinitePolicy, NormalSearch, PointStatus, PreprocessConfig, PreprocessStats,
-    preprocess,
+    NonFinitePolicy, NormalSearch, PointStatus, PreprocessCapacity, PreprocessConfig,
+    PreprocessStats, preprocess,
 };
 use trav_core::{Error, Point};
 use trav_host::cli::features::HostPreprocess;
@@ -175,7 +175,7 @@ fn neighbourhoods_of_fewer_than_three_are_counted() {
 #[test]
 fn more_points_than_capacity() {
     let pts = ground();
-    let mut host = HostPreprocess::new(Capacity::new(399, 1000));
+    let mut host = HostPreprocess::new(PreprocessCapacity::new(399, 1000));
     let mut out = vec![[0.0f32; 2]; pts.len()];
     let e = preprocess(
         &pts[..],
@@ -189,7 +189,7 @@ fn more_points_than_capacity() {
 #[test]
 fn more_cells_than_capacity() {
     let pts = ground();
-    let mut host = HostPreprocess::new(Capacity::new(400, 399));
+    let mut host = HostPreprocess::new(PreprocessCapacity::new(400, 399));
     let mut out = vec![[0.0f32; 2]; pts.len()];
     let e = preprocess(
         &pts[..],
@@ -198,7 +198,7 @@ fn more_cells_than_capacity() {
         &mut out,
     );
     assert_eq!(e.unwrap_err(), Error::TooManyCells { max: 399 });
-    let mut host = HostPreprocess::new(Capacity::new(400, 400));
+    let mut host = HostPreprocess::new(PreprocessCapacity::new(400, 400));
     assert!(
         preprocess(
             &pts[..],

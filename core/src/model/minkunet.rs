@@ -22,15 +22,16 @@ use crate::quant::requant_clamp;
 use crate::sparse::{self, KernelMap, LEVELS, Level};
 use crate::voxel::map::slots_for;
 use crate::voxel::{Slot, VoxelCoord};
-use crate::workspace::{Capacity, scratch_len, skip_channels};
+use crate::workspace::{NetworkCapacity, SCRATCH, scratch_len, shared_words, skip_channels};
 
 /// The buffers of one forward pass (split off a workspace by the engine).
 pub(crate) struct Parts<'x> {
-    pub cap: Capacity,
+    pub cap: NetworkCapacity,
     pub slots: &'x mut [Slot],
     /// Level-0 coordinates in the first `n0` entries, then room for levels 1..5.
     pub coords: &'x mut [VoxelCoord],
-    /// Kernel-map tables.
+    /// Kernel-map tables, then the region the stem's map shares with the activation
+    /// scratch (`crate::workspace::shared_words`).
     pub maps: &'x mut [u32],
     pub act: &'x mut [i8],
     pub wide: &'x mut [i32],
@@ -508,7 +509,7 @@ pub(crate) fn forward(
     // Kernel maps: the stem's 5x5x5 map and all the others as two tasks of `exec` (each
     // writes only its own part of the index buffer, so the split does not change them).
     let mut maps = p.maps;
-    let k5_buf = take(&mut maps, mul(n(0)?, 125)?, "workspace index")?;
+    let shared = take(&mut maps, shared_words(cfg, &cap), "workspace index")?;
     const NOT_BUILT: Error = Error::InvalidConfig {
         what: "executor: a task was not run",
     };
@@ -516,7 +517,7 @@ pub(crate) fn forward(
     let mut rest_res: Result<OtherMaps<'_>, Error> = Err(NOT_BUILT);
     {
         let lv = &lv;
-        let (mut k5_buf, mut rest_buf) = (Some(k5_buf), Some(maps));
+        let (mut k5_buf, mut rest_buf) = (Some(&mut *shared), Some(maps));
         let (r5, rr) = (&mut k5_res, &mut rest_res);
         let mut t5 = move || {
             if let Some(b) = k5_buf.take() {
@@ -532,7 +533,7 @@ pub(crate) fn forward(
     }
     let k5 = k5_res?;
     let (k3, dn, up) = rest_res?;
-    // Activations.
+    // Activations that live for the whole pass (the scratch comes after the stem).
     let mut act = p.act;
     let input = take(&mut act, 2 * capv(0), "workspace act")?;
     let mut skips: [&mut [i8]; 4] = [&mut [], &mut [], &mut [], &mut []];
@@ -542,11 +543,6 @@ pub(crate) fn forward(
             mul(capv(l), skip_channels(cfg, l))?,
             "workspace act",
         )?;
-    }
-    let sl = scratch_len(cfg, &cap);
-    let mut scratch: [&mut [i8]; 4] = [&mut [], &mut [], &mut [], &mut []];
-    for sc in scratch.iter_mut() {
-        *sc = take(&mut act, sl, "workspace act")?;
     }
     let logit8 = take(&mut act, capv(0), "workspace act")?;
 
@@ -581,6 +577,14 @@ pub(crate) fn forward(
             part(input, mul(n0, 2)?)?,
             part_mut(s0, mul(n0, usize::from(ls.c_out))?)?,
         )?;
+    }
+    // The stem's map is dead: its words become the activation scratch.
+    let mut scratch_bytes: &mut [i8] =
+        bytemuck::try_cast_slice_mut(shared).map_err(|_| Error::ShapeMismatch)?;
+    let sl = scratch_len(cfg, &cap);
+    let mut scratch: [&mut [i8]; SCRATCH] = [&mut [], &mut [], &mut [], &mut []];
+    for sc in scratch.iter_mut() {
+        *sc = take(&mut scratch_bytes, sl, "workspace index (scratch)")?;
     }
     // Encoder.
     let mut x = 0usize;

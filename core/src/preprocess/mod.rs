@@ -25,7 +25,7 @@
 //! point (the trace) and, per 3 cm cell, its mean, member count, `n_z`, two hash-table slots
 //! (reused by the down-sample and then by the neighbour grid), its bucket, a bucket start, and
 //! a bucket-sorted copy of its index and position; plus a neighbour scratch of `max_nn` (or
-//! `k`) entries. [`Capacity`] gives the lengths; [`StaticPreprocess`] owns arrays of them for
+//! `k`) entries. [`PreprocessCapacity`] gives the lengths; [`StaticPreprocess`] owns arrays of them for
 //! firmware, which places it in a `static` (it is several megabytes for a 64-beam scan, too
 //! big for a stack; its all-zero initial value lets the linker put it in `.bss`). Hosts lend
 //! `Vec`s. More points or cells than the capacity is an error, never a truncation.
@@ -116,10 +116,11 @@ impl PreprocessStats {
     }
 }
 
-/// Capacities of a set of buffers.
+/// Capacities of a set of preprocessing buffers: points, 3 cm cells, neighbour scratch
+/// (the network's are [`crate::workspace::NetworkCapacity`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(trav_defmt, derive(defmt::Format))]
-pub struct Capacity {
+pub struct PreprocessCapacity {
     /// Most input points.
     pub max_points: usize,
     /// Most 3 cm cells (at most `max_points` are ever needed).
@@ -128,7 +129,12 @@ pub struct Capacity {
     pub max_neighbours: usize,
 }
 
-impl Capacity {
+/// The old name of [`PreprocessCapacity`], kept only until `ffi/src/tests.rs` (being split on
+/// another branch) imports the new one; new code must not use it.
+#[doc(hidden)]
+pub type Capacity = PreprocessCapacity;
+
+impl PreprocessCapacity {
     /// Capacity for `max_points` points and `max_cells` cells, with a neighbour scratch of
     /// [`MAX_NEIGHBOURS`] (enough for any valid configuration).
     pub const fn new(max_points: usize, max_cells: usize) -> Self {
@@ -182,7 +188,7 @@ impl Capacity {
 }
 
 /// The memory of one preprocessing run, lent by the caller (see the module doc). Lengths are
-/// given by [`Capacity`]; [`PreprocessBuffers::capacity`] reads them back.
+/// given by [`PreprocessCapacity`]; [`PreprocessBuffers::capacity`] reads them back.
 pub struct PreprocessBuffers<'a> {
     /// Per point: cell index or drop reason ([`PointStatus::from_trace`]). An output.
     pub trace: &'a mut [u32],
@@ -303,7 +309,7 @@ impl<'a> PreprocessBuffers<'a> {
     /// The capacity these buffers provide: points from `trace`, cells from the shortest
     /// per-cell slice (and half the table), neighbours from `neighbours`. Clamped to what the
     /// trace encoding can index.
-    pub fn capacity(&self) -> Capacity {
+    pub fn capacity(&self) -> PreprocessCapacity {
         let cells = self
             .cell_pos
             .len()
@@ -316,7 +322,7 @@ impl<'a> PreprocessBuffers<'a> {
             .min(self.sorted_cell.len())
             .min(self.sorted_pos.len())
             .min(MAX_CELLS_LIMIT as usize);
-        Capacity {
+        PreprocessCapacity {
             max_points: self.trace.len().min(MAX_CELLS_LIMIT as usize),
             max_cells: cells,
             max_neighbours: self.neighbours.len(),
@@ -324,7 +330,7 @@ impl<'a> PreprocessBuffers<'a> {
     }
 
     /// Checks every buffer against the capacity the longest-lived one (`cell_pos`) implies.
-    fn check(&self, config: &PreprocessConfig) -> Result<Capacity, Error> {
+    fn check(&self, config: &PreprocessConfig) -> Result<PreprocessCapacity, Error> {
         config.validate()?;
         let cells = self.cell_pos.len().min(MAX_CELLS_LIMIT as usize);
         for (what, len) in [
@@ -353,7 +359,7 @@ impl<'a> PreprocessBuffers<'a> {
         Ok(self.capacity())
     }
 
-    fn check_points(&self, n: usize, cap: &Capacity) -> Result<(), Error> {
+    fn check_points(&self, n: usize, cap: &PreprocessCapacity) -> Result<(), Error> {
         if n > cap.max_points {
             return Err(Error::TooManyPoints {
                 max: cap.max_points as u32,
@@ -609,7 +615,7 @@ pub fn preprocess<S: PointSource + ?Sized>(
 
 /// Owning buffers for `MAX_POINTS` points and `MAX_CELLS` cells, for firmware: declare it in
 /// a `static` (e.g. through `static_cell::StaticCell`) and lend it with
-/// [`StaticPreprocess::buffers`]. About `Capacity::new(P, C).bytes()` bytes; never build a big
+/// [`StaticPreprocess::buffers`]. About `PreprocessCapacity::new(P, C).bytes()` bytes; never build a big
 /// one on a stack (hosts lend `Vec`s to [`PreprocessBuffers`] instead).
 pub struct StaticPreprocess<const MAX_POINTS: usize, const MAX_CELLS: usize> {
     trace: [u32; MAX_POINTS],
@@ -650,8 +656,8 @@ impl<const P: usize, const C: usize> StaticPreprocess<P, C> {
     }
 
     /// The capacity of these buffers.
-    pub const fn capacity() -> Capacity {
-        Capacity::new(P, C)
+    pub const fn capacity() -> PreprocessCapacity {
+        PreprocessCapacity::new(P, C)
     }
 
     /// Lends the arrays as [`PreprocessBuffers`].
@@ -793,6 +799,6 @@ mod tests {
             StaticPreprocess::<256, 256>::capacity(),
             st.buffers().capacity()
         );
-        assert!(Capacity::for_points(1000).bytes() > 1000 * 70);
+        assert!(PreprocessCapacity::for_points(1000).bytes() > 1000 * 70);
     }
 }

@@ -13,16 +13,16 @@ use std::path::{Path, PathBuf};
 use trav_core::Point;
 use trav_core::engine::{Engine, LABEL_DROPPED};
 use trav_core::model::{MinkUNetConfig, QuantizedModel};
-use trav_core::preprocess::{Capacity as PreCapacity, PreprocessConfig};
+use trav_core::preprocess::{PreprocessCapacity, PreprocessConfig};
 use trav_core::voxel::{Slot, VoxelCoord};
-use trav_core::workspace::{Capacity, Workspace, lengths};
+use trav_core::workspace::{NetworkCapacity, Workspace, lengths};
 use trav_weights_gen::quantize::{HostModel, load_plan_with};
 
 /// The int8 engine's buffers as `Vec`s.
 #[derive(Debug)]
 pub struct HostWorkspace {
     config: MinkUNetConfig,
-    cap: Capacity,
+    cap: NetworkCapacity,
     slots: Vec<Slot>,
     coords: Vec<VoxelCoord>,
     index: Vec<u32>,
@@ -34,7 +34,7 @@ pub struct HostWorkspace {
 
 impl HostWorkspace {
     /// Buffers for `config` at `cap`.
-    pub fn new(config: MinkUNetConfig, cap: Capacity) -> Self {
+    pub fn new(config: MinkUNetConfig, cap: NetworkCapacity) -> Self {
         let l = lengths(&config, &cap);
         Self {
             config,
@@ -124,8 +124,8 @@ pub fn run_int8_with(
     // avoids running the preprocessing twice).
     let n0 = distinct_voxels(points, voxel).max(1);
     let np = u32::try_from(points.len())?;
-    let mut ws = HostWorkspace::new(model.config, Capacity::new(np, u32::try_from(n0)?));
-    let mut hp = HostPreprocess::new(PreCapacity::for_points(points.len()));
+    let mut ws = HostWorkspace::new(model.config, NetworkCapacity::new(np, u32::try_from(n0)?));
+    let mut hp = HostPreprocess::new(PreprocessCapacity::for_points(points.len()));
     let mut probs = vec![0u8; points.len()];
     let mut labels = vec![0u8; points.len()];
     let mut w = ws.workspace()?;

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use trav_core::Point;
 use trav_core::preprocess::{
-    Capacity, Neighbour, NonFinitePolicy, NormalSearch, PreprocessBuffers, PreprocessConfig,
-    PreprocessStats, config,
+    Neighbour, NonFinitePolicy, NormalSearch, PreprocessBuffers, PreprocessCapacity,
+    PreprocessConfig, PreprocessStats, config,
 };
 
 /// Preprocessing options (defaults: the authors' final code).
@@ -76,7 +76,7 @@ pub struct HostPreprocess {
 
 impl HostPreprocess {
     /// Buffers of the given capacity.
-    pub fn new(cap: Capacity) -> Self {
+    pub fn new(cap: PreprocessCapacity) -> Self {
         let c = cap.cell_len();
         Self {
             trace: vec![0; cap.trace_len()],
@@ -95,7 +95,7 @@ impl HostPreprocess {
 
     /// Buffers for `n` points that can never run out of cells.
     pub fn for_points(n: usize) -> Self {
-        Self::new(Capacity::for_points(n))
+        Self::new(PreprocessCapacity::for_points(n))
     }
 
     /// Lends the buffers to the core.

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 pub mod bag;
 pub mod calibrate;
+pub mod capacity;
 pub mod compare;
 pub mod eval;
 pub mod features;
@@ -30,6 +31,8 @@ enum Command {
     Voxelize(voxelize::Args),
     /// Per-point traversability probabilities and labels of a scan.
     Infer(infer::Args),
+    /// The capacities (points, cells, voxels per level) and workspace bytes an engine needs for a set of scans.
+    Capacity(capacity::Args),
     /// Activation ranges of a model over calibration scans (`<model>.calib.json`).
     Calibrate(calibrate::Args),
     /// int8 and float results of scans side by side.
@@ -45,6 +48,7 @@ pub fn main() -> ExitCode {
         Command::Features(a) => features::run(&a),
         Command::Voxelize(a) => voxelize::run(&a),
         Command::Infer(a) => infer::run(&a),
+        Command::Capacity(a) => capacity::run(&a),
         Command::Calibrate(a) => calibrate::run(&a),
         Command::Compare(a) => compare::run(&a),
         Command::Eval(a) => eval::run(&a),

@@ -7,7 +7,8 @@
 #      "undefined reference to `trav_panic_is_reachable'" if any panic path survives;
 #   2. the static and shared libraries (normal panic handler);
 #   3. the C programs of tests/c, `cc -std=c11 -Wall -Wextra -Werror`, against both;
-#   4. run them under `valgrind --error-exitcode=1 --leak-check=full` (trav_run, the network,
+#   4. run them under `valgrind --error-exitcode=1 --leak-check=full` (trav_run and
+#      trav_threads, two engines on two pthreads against serial runs: the network,
 #      only on a 3,000-point crop of the scan: valgrind's emulated CPU reports AVX2 but not
 #      AVX-512 in cpuid, so the library's run-time dispatch picks the AVX2 kernels there by
 #      detection alone), and compare that run's labels with `trav infer`'s on the same crop;
@@ -91,11 +92,11 @@ else
 fi
 
 step "3/6 C programs (static and shared)"
-for prog in trav_features trav_status trav_run; do
+for prog in trav_features trav_status trav_run trav_threads; do
     "$CC" "${CFLAGS[@]}" "tests/c/$prog.c" "$OUT/static/libtrav_ffi.a" -Wl,--gc-sections -lm \
-        -o "$OUT/static/$prog"
+        -lpthread -o "$OUT/static/$prog"
     "$CC" "${CFLAGS[@]}" "tests/c/$prog.c" -L"$OUT/shared" -ltrav_ffi \
-        -Wl,-rpath,"$OUT/shared" -lm -o "$OUT/shared/$prog"
+        -Wl,-rpath,"$OUT/shared" -lm -lpthread -o "$OUT/shared/$prog"
 done
 
 step "4/6 valgrind"
@@ -117,6 +118,10 @@ head -c 48000 "$SCAN" >"$CROP"
 "$OUT/shared/trav_run" "$CROP" "$OUT/labels_crop_c_shared.u8" >/dev/null
 cmp "$OUT/labels_crop_c.u8" "$OUT/labels_crop_c_shared.u8"
 echo "trav_run: valgrind clean on $(($(stat -c %s "$CROP") / 16)) points; static and shared agree"
+# Two engines on two pthreads against serial runs: natively on 8 rotated frames, under
+# valgrind on 2 (the crop's first 3,000 points either way).
+"$OUT/static/trav_threads" "$CROP" 8
+"${VALGRIND[@]}" "$OUT/shared/trav_threads" "$CROP" 2
 # The same crop through `trav infer`: the valgrind-checked run's labels must equal its own.
 "$OUT/static/trav_run" "$CROP" /dev/null >"$OUT/trav_run_crop.log"
 THR_CROP=$(sed -n 's/.*(u8 \([0-9]*\)).*/\1/p' "$OUT/trav_run_crop.log" | head -n 1)

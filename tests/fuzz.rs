@@ -127,3 +127,132 @@ pub fn core_pipeline(data: &[u8]) {
         assert_eq!(trav, st.traversable as usize);
     }
 }
+
+/// `trav_engine_run` itself, through the C ABI, on untrusted bytes. The first 16 bytes
+/// choose the point layout (step, offsets, possibly not fitting), the capacities (points,
+/// cells, voxels per level, possibly too small), the instruction set and the output lengths;
+/// the rest are the records. Checks: a workspace of `trav_workspace_size_levels` bytes
+/// initialises; a failed run writes no output and names an overflow exactly when it is
+/// `ERR_CAPACITY`; a successful run's labels agree with its probabilities and its stats; a
+/// second run gives the same bits.
+#[allow(unsafe_code, clippy::undocumented_unsafe_blocks)]
+pub fn engine_run(data: &[u8]) {
+    use trav_ffi::*;
+    let h = |i: usize| data.get(i).copied().unwrap_or(0);
+    let Some(body) = data.get(16..) else {
+        return;
+    };
+    let step = 4 + usize::from(h(0) % 29);
+    let off = |b: u8| usize::from(b % 32);
+    let (xo, yo, zo) = (off(h(1)), off(h(2)), off(h(3)));
+    let count = (body.len() / step).min(MAX_FUZZ_POINTS);
+    let pts = trav_points {
+        data: body.as_ptr().cast(),
+        count,
+        point_step: step,
+        x_offset: xo,
+        y_offset: yo,
+        z_offset: zo,
+    };
+    let cap = |b: u8, n: usize| -> u32 {
+        // Mostly enough, sometimes short.
+        let n = n.max(1) as u32;
+        if b % 5 == 0 {
+            (n / (1 + u32::from(b % 7))).max(1)
+        } else {
+            n
+        }
+    };
+    let caps = trav_capacities {
+        max_points: cap(h(4), count),
+        max_cells: cap(h(5), count),
+        max_voxels: cap(h(6), count),
+        flags: 0,
+    };
+    let levels = trav_level_capacities {
+        max_voxels: [h(7), h(8), h(9), h(10)].map(|b| if b % 3 == 0 { 0 } else { u32::from(b) }),
+        reserved: [0; 4],
+    };
+    let len = unsafe { trav_workspace_size_levels(&caps, &levels) };
+    assert!(len > 0, "{caps:?} {levels:?}");
+    let mut mem = vec![0u128; len.div_ceil(16)];
+    let settings = trav_settings {
+        isa: if h(11) % 2 == 0 {
+            TRAV_ISA_AUTO
+        } else {
+            TRAV_ISA_PORTABLE
+        },
+        ..trav_settings_default()
+    };
+    let mut e = std::ptr::null_mut();
+    let st = unsafe {
+        trav_engine_init_levels(
+            mem.as_mut_ptr().cast(),
+            len,
+            &caps,
+            &levels,
+            &settings,
+            &mut e,
+        )
+    };
+    assert_eq!(st, trav_status::Ok);
+    let out_len = if h(12) % 8 == 0 {
+        count.saturating_sub(1)
+    } else {
+        count
+    };
+    let run = || {
+        let (mut p, mut l) = (vec![0xEEu8; out_len], vec![0xEEu8; out_len]);
+        let mut stats = trav_run_stats {
+            points_in: 4242,
+            ..trav_run_stats::default()
+        };
+        let st = unsafe {
+            trav_engine_run(
+                e,
+                &pts,
+                p.as_mut_ptr(),
+                out_len,
+                l.as_mut_ptr(),
+                out_len,
+                &mut stats,
+            )
+        };
+        (st, p, l, stats)
+    };
+    let (st, p, l, stats) = run();
+    let mut o = trav_overflow::default();
+    assert_eq!(
+        unsafe { trav_engine_last_overflow(e, &mut o) },
+        trav_status::Ok
+    );
+    assert_eq!(
+        st == trav_status::ErrCapacity,
+        o.what != TRAV_OVERFLOW_NONE,
+        "{st:?} {o:?}"
+    );
+    if st != trav_status::Ok {
+        assert!(
+            p.iter().chain(&l).all(|&b| b == 0xEE),
+            "{st:?} wrote an output"
+        );
+        assert_eq!(stats.points_in, 4242, "{st:?} wrote the stats");
+        return;
+    }
+    let thr = (stats.threshold * 255.0).round() as u8;
+    let mut used = 0;
+    for (&pi, &li) in p.iter().zip(&l) {
+        if li != LABEL_DROPPED {
+            used += 1;
+            assert_eq!(li, u8::from(pi >= thr));
+        }
+    }
+    assert_eq!(used, stats.points_used);
+    assert_eq!(
+        stats.points_traversable as usize,
+        l.iter().filter(|&&x| x == 1).count()
+    );
+    let (st2, p2, l2, _) = run();
+    assert_eq!(st2, trav_status::Ok);
+    assert!(p2 == p && l2 == l, "a second run differs");
+}

@@ -8,7 +8,11 @@
  * ABI 2.0: trav_capacities gained flags (TRAV_CAPACITY_FEATURES_ONLY sizes a workspace for
  * trav_engine_features alone); trav_engine_run() (preprocessing + the compiled-in int8
  * network: per-point u8 probability and label), trav_model_info_get() and
- * trav_occupancy_grid() (a nav_msgs/OccupancyGrid for the planner) were added. */
+ * trav_occupancy_grid() (a nav_msgs/OccupancyGrid for the planner) were added.
+ *
+ * ABI 2.2: trav_level_capacities sizes each coarse voxel level for its own count
+ * (trav_workspace_size_levels(), trav_engine_init_levels(); `trav capacity` measures them);
+ * trav_engine_last_overflow() names what an ERR_CAPACITY run overflowed. */
 
 #ifndef TRAV_H
 #define TRAV_H
@@ -19,7 +23,7 @@
 #include <stddef.h>
 #include <stdint.h>
 /* (major << 16) | minor of the ABI this header describes; compare with trav_abi_version(). */
-#define TRAV_ABI_VERSION 0x00020001u
+#define TRAV_ABI_VERSION 0x00020002u
 
 // Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
 #define TRAV_WORKSPACE_ALIGN 16
@@ -59,9 +63,28 @@
 #define TRAV_MAX_CAPACITY 4294967291
 
 // `trav_capacities.flags`: size the workspace for `trav_engine_features` only (no network
-// buffers: a full KITTI scan needs about 25 MB instead of 430 MB). `trav_engine_run` on such
+// buffers: a full KITTI scan needs about 25 MB instead of the network's). `trav_engine_run` on such
 // an engine returns `TRAV_STATUS_ERR_NO_NETWORK`.
 #define TRAV_CAPACITY_FEATURES_ONLY 1
+
+// Length of `trav_level_capacities.max_voxels`: the levels coarser than level 0 (tensor
+// strides 2, 4, 8 and 16).
+#define TRAV_COARSE_LEVELS 4
+
+// `trav_overflow.what`: the last run did not fail with `TRAV_STATUS_ERR_CAPACITY`.
+#define TRAV_OVERFLOW_NONE 0
+
+// `trav_overflow.what`: more points than `max_points`.
+#define TRAV_OVERFLOW_POINTS 1
+
+// `trav_overflow.what`: more 3 cm cells than `max_cells`.
+#define TRAV_OVERFLOW_CELLS 2
+
+// `trav_overflow.what`: more voxels at level `trav_overflow.level` than its capacity.
+#define TRAV_OVERFLOW_VOXELS 3
+
+// `trav_overflow.what`: an internal hash table reached its load cap.
+#define TRAV_OVERFLOW_HASH_TABLE 4
 
 // Result of every fallible `trav_` call. `TRAV_STATUS_OK` (0) is success; every error is
 // negative. Outputs are written only when a call returns `TRAV_STATUS_OK`.
@@ -168,6 +191,22 @@ typedef struct trav_capacities {
   uint32_t flags;
 } trav_capacities;
 
+// Voxel capacities of the levels coarser than level 0 (ABI 2.2), for
+// `trav_workspace_size_levels` and `trav_engine_init_levels`. A scan voxelised at 0.2 m
+// holds far fewer voxels at the coarse strides than at stride 1 (an HDL-64 scan: 29,506 /
+// 12,637 / 4,826 / 1,677 / 507), so sizing each level for its own count (`trav capacity`
+// measures them) shrinks the workspace several times. A zero-initialised struct, or NULL,
+// gives the conservative default: every coarse level sized like the one below it (a
+// coarse voxel holds at least one fine voxel, so that always suffices). A scan with more
+// voxels at a level than its capacity fails with `TRAV_STATUS_ERR_CAPACITY`, never
+// truncates.
+typedef struct trav_level_capacities {
+  // Most voxels at tensor stride 2, 4, 8 and 16; 0 means "the finer level's capacity".
+  uint32_t max_voxels[TRAV_COARSE_LEVELS];
+  // Must be zero (room for capacities added later without changing the struct's size).
+  uint32_t reserved[4];
+} trav_level_capacities;
+
 // A read-only point buffer in the ROS `sensor_msgs/PointCloud2` layout: `count` records of
 // `point_step` bytes, x, y and z as little-endian `float` at the given byte offsets inside a
 // record. KITTI `.bin` scans are `{ data, n, 16, 0, 4, 8 }`; so is an Ouster cloud exported as
@@ -217,6 +256,21 @@ typedef struct trav_run_stats {
   // Zero (room for statistics added later without changing the struct's size).
   uint32_t reserved[3];
 } trav_run_stats;
+
+// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed when it
+// returned `TRAV_STATUS_ERR_CAPACITY` (`trav_engine_last_overflow`, ABI 2.2).
+typedef struct trav_overflow {
+  // One of the `TRAV_OVERFLOW_*` codes.
+  uint32_t what;
+  // For `TRAV_OVERFLOW_VOXELS`: the level (0 = stride 1, ..., 4 = stride 16); else 0.
+  uint32_t level;
+  // The capacity that was exceeded (0 for `TRAV_OVERFLOW_HASH_TABLE` and `NONE`).
+  uint32_t capacity;
+  // Zero.
+  uint32_t reserved;
+} trav_overflow;
+// No overflow.
+#define trav_overflow_NONE (trav_overflow){ .what = TRAV_OVERFLOW_NONE, .level = 0, .capacity = 0, .reserved = 0 }
 
 // The compiled-in model, as `trav_model_info_get` reports it. The strings are static; never free
 // them.
@@ -303,15 +357,28 @@ uint32_t trav_abi_version(void);
 struct trav_settings trav_settings_default(void);
 
 // Bytes of workspace `trav_engine_init` needs for `capacities` (a multiple of
-// `TRAV_WORKSPACE_ALIGN`). Returns 0 when `capacities` is NULL, when a capacity is 0 or above
-// `TRAV_MAX_CAPACITY` (`UINT32_MAX - 4`), or when the size does not fit in `size_t` (`PTRDIFF_MAX`).
+// `TRAV_WORKSPACE_ALIGN`), every coarse level sized like level 0: the same as
+// `trav_workspace_size_levels(capacities, NULL)`. Returns 0 when `capacities` is NULL, when a
+// capacity is 0 or above `TRAV_MAX_CAPACITY` (`UINT32_MAX - 4`), or when the size does not
+// fit in `size_t` (`PTRDIFF_MAX`).
 //
 // # Safety
 // A non-NULL `capacities` points to a readable `trav_capacities`.
 size_t trav_workspace_size(const struct trav_capacities *capacities);
 
+// Bytes of workspace `trav_engine_init_levels` needs for `capacities` and the coarse levels'
+// voxel capacities `levels` (NULL: every coarse level sized like the finer one). Returns 0
+// as `trav_workspace_size` does, and when a `levels` capacity is above `TRAV_MAX_CAPACITY`
+// or its `reserved` is not zero. (ABI 2.2.)
+//
+// # Safety
+// A non-NULL `capacities` points to a readable `trav_capacities`, a non-NULL `levels` to a
+// readable `trav_level_capacities`.
+size_t trav_workspace_size_levels(const struct trav_capacities *capacities, const struct trav_level_capacities *levels);
+
 // Initialises an engine in the caller's workspace `mem` of `mem_len` bytes and writes its
-// handle (equal to `mem`) to `*engine_out`.
+// handle (equal to `mem`) to `*engine_out`; every coarse level is sized like level 0 (the
+// same as `trav_engine_init_levels` with NULL `levels`).
 //
 // `mem` must be aligned to `TRAV_WORKSPACE_ALIGN` and at least
 // `trav_workspace_size(capacities)` bytes long; that many bytes are zeroed and then owned by
@@ -322,10 +389,28 @@ size_t trav_workspace_size(const struct trav_capacities *capacities);
 // `ERR_NULL` (any pointer NULL), `ERR_WORKSPACE_MISALIGNED`, `ERR_INVALID_ARGUMENT` (a
 // capacity or setting out of range), `ERR_WORKSPACE_TOO_SMALL`.
 //
+// The engine holds no pointer into its workspace: a byte copy of it at another (aligned)
+// address is the same engine. A second `trav_engine_init` over memory that overlaps an
+// engine's header ends that engine: its handle then gets `ERR_INVALID_ARGUMENT` (unless the
+// second engine starts at the same address, when the two handles are the same).
+//
 // # Safety
 // Non-NULL pointers point to valid memory: `mem` to `mem_len` writable bytes, `capacities`
 // and `settings` to readable structs, `engine_out` to a writable pointer.
 trav_status trav_engine_init(void *mem, size_t mem_len, const struct trav_capacities *capacities, const struct trav_settings *settings, struct trav_engine **engine_out);
+
+// `trav_engine_init` with the coarse levels' voxel capacities `levels` (NULL: every coarse
+// level sized like the finer one); `mem_len` must be at least
+// `trav_workspace_size_levels(capacities, levels)`. A scan with more voxels at a level than
+// `levels` allows fails `trav_engine_run` with `ERR_CAPACITY` (and
+// `trav_engine_last_overflow` names the level). (ABI 2.2.)
+//
+// Errors as `trav_engine_init`'s; `ERR_INVALID_ARGUMENT` also for a `levels` capacity above
+// `TRAV_MAX_CAPACITY` or a non-zero `reserved`.
+//
+// # Safety
+// As `trav_engine_init`; a non-NULL `levels` points to a readable `trav_level_capacities`.
+trav_status trav_engine_init_levels(void *mem, size_t mem_len, const struct trav_capacities *capacities, const struct trav_level_capacities *levels, const struct trav_settings *settings, struct trav_engine **engine_out);
 
 // Runs the preprocessing (crop, 3 cm down-sample, normals, features) and the level-0
 // voxelisation on one scan.
@@ -337,7 +422,8 @@ trav_status trav_engine_init(void *mem, size_t mem_len, const struct trav_capaci
 // Errors, in the order checked: `ERR_NULL` (`engine`, `points` or `features_out` NULL),
 // `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, `features_out` is not
 // `float`-aligned), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL),
-// `ERR_INVALID_ARGUMENT` (the point layout), `ERR_CAPACITY` (more than `max_points`),
+// `ERR_INVALID_ARGUMENT` (the point layout; `features_out` or `stats_out` overlapping the
+// points, the workspace or each other), `ERR_CAPACITY` (more than `max_points`),
 // `ERR_BUFFER_TOO_SMALL`, then what the scan yields: `ERR_NON_FINITE` (reject policy),
 // `ERR_NOTHING_IN_CROP`, `ERR_FLAT_SCAN`, `ERR_CAPACITY` (cells, voxels),
 // `ERR_INVALID_ARGUMENT` (a coordinate beyond the voxel key range).
@@ -362,7 +448,8 @@ trav_status trav_engine_features(struct trav_engine *engine, const struct trav_p
 // Errors, in the order checked: `ERR_NULL` (`engine` or `points` NULL, or both outputs
 // NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, a length above
 // `PTRDIFF_MAX`), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT`
-// (the point layout, `trav_settings.voxel_size` other than the model's), `ERR_CAPACITY`
+// (the point layout; an output or `stats_out` overlapping the points, the workspace or
+// another output; `trav_settings.voxel_size` other than the model's), `ERR_CAPACITY`
 // (more than `max_points`), `ERR_BUFFER_TOO_SMALL` (a non-NULL output shorter than
 // `points->count`), `ERR_MODEL_UNAVAILABLE` (the compiled-in model fails validation), then
 // what the scan yields: `ERR_NON_FINITE` (reject policy), `ERR_NOTHING_IN_CROP`,
@@ -376,6 +463,21 @@ trav_status trav_engine_features(struct trav_engine *engine, const struct trav_p
 // `stats_out` points to a writable `trav_run_stats`; none of them overlaps another or the
 // workspace.
 trav_status trav_engine_run(struct trav_engine *engine, const struct trav_points *points, uint8_t *prob_out, size_t prob_len, uint8_t *label_out, size_t label_len, struct trav_run_stats *stats_out);
+
+// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed: after a
+// call that returned `TRAV_STATUS_ERR_CAPACITY`, `out->what` names the capacity
+// (`TRAV_OVERFLOW_POINTS`, `_CELLS`, `_VOXELS` with `out->level`, `_HASH_TABLE`) and
+// `out->capacity` its value; after any other result on this engine (success or another
+// error), `TRAV_OVERFLOW_NONE`. These header words are the only part of an engine's
+// workspace a failed call writes. (ABI 2.2.)
+//
+// Errors: `ERR_NULL` (`engine` or `out` NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an
+// initialised engine); nothing is written on error.
+//
+// # Safety
+// `engine` came from `trav_engine_init` and its workspace is valid; a non-NULL `out` points
+// to a writable `trav_overflow`.
+trav_status trav_engine_last_overflow(struct trav_engine *engine, struct trav_overflow *out);
 
 // Describes the compiled-in model: name, architecture, voxel size, threshold and a hash of
 // its weights (`trav_model_info`). The strings are static. Errors: `ERR_NULL` (`out` NULL;

@@ -108,6 +108,24 @@ unsafe fn finish<T>(result: Result<T, trav_status>, stats_out: *mut T) -> trav_s
     }
 }
 
+/// Whether the byte ranges `[a, a + a_len)` and `[b, b + b_len)` share a byte (addresses
+/// only: nothing is read).
+fn overlaps<A, B>(a: *const A, a_len: usize, b: *const B, b_len: usize) -> bool {
+    let (a, b) = (a as usize, b as usize);
+    a_len != 0 && b_len != 0 && a < b.saturating_add(b_len) && b < a.saturating_add(a_len)
+}
+
+/// Whether any two of the given `(address, bytes)` ranges overlap (NULL ranges skipped).
+fn any_overlap(ranges: &[(usize, usize)]) -> bool {
+    ranges.iter().enumerate().any(|(i, &(a, al))| {
+        a != 0
+            && ranges
+                .iter()
+                .skip(i + 1)
+                .any(|&(b, bl)| b != 0 && overlaps(a as *const u8, al, b as *const u8, bl))
+    })
+}
+
 /// The whole arena of an initialised engine, after checking its header.
 ///
 /// # Safety
@@ -218,6 +236,11 @@ unsafe fn read_levels(
 /// `ERR_NULL` (any pointer NULL), `ERR_WORKSPACE_MISALIGNED`, `ERR_INVALID_ARGUMENT` (a
 /// capacity or setting out of range), `ERR_WORKSPACE_TOO_SMALL`.
 ///
+/// The engine holds no pointer into its workspace: a byte copy of it at another (aligned)
+/// address is the same engine. A second `trav_engine_init` over memory that overlaps an
+/// engine's header ends that engine: its handle then gets `ERR_INVALID_ARGUMENT` (unless the
+/// second engine starts at the same address, when the two handles are the same).
+///
 /// # Safety
 /// Non-NULL pointers point to valid memory: `mem` to `mem_len` writable bytes, `capacities`
 /// and `settings` to readable structs, `engine_out` to a writable pointer.
@@ -310,7 +333,8 @@ pub unsafe extern "C" fn trav_engine_init_levels(
 /// Errors, in the order checked: `ERR_NULL` (`engine`, `points` or `features_out` NULL),
 /// `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, `features_out` is not
 /// `float`-aligned), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL),
-/// `ERR_INVALID_ARGUMENT` (the point layout), `ERR_CAPACITY` (more than `max_points`),
+/// `ERR_INVALID_ARGUMENT` (the point layout; `features_out` or `stats_out` overlapping the
+/// points, the workspace or each other), `ERR_CAPACITY` (more than `max_points`),
 /// `ERR_BUFFER_TOO_SMALL`, then what the scan yields: `ERR_NON_FINITE` (reject policy),
 /// `ERR_NOTHING_IN_CROP`, `ERR_FLAT_SCAN`, `ERR_CAPACITY` (cells, voxels),
 /// `ERR_INVALID_ARGUMENT` (a coordinate beyond the voxel key range).
@@ -336,6 +360,7 @@ pub unsafe extern "C" fn trav_engine_features(
         Ok(a) => a,
         Err(e) => return e,
     };
+    engine::note_overflow(arena, trav_overflow::NONE);
     if !features_out.is_aligned() || features_len > isize::MAX as usize / 4 {
         return trav_status::ErrInvalidArgument;
     }
@@ -344,8 +369,18 @@ pub unsafe extern "C" fn trav_engine_features(
         Ok(x) => x,
         Err(e) => return e,
     };
+    let ranges = [
+        (arena.as_ptr() as usize, arena.len()),
+        (bytes.as_ptr() as usize, bytes.len()),
+        (features_out as usize, features_len.saturating_mul(4)),
+        (stats_out as usize, core::mem::size_of::<trav_run_stats>()),
+    ];
+    if any_overlap(&ranges) {
+        return trav_status::ErrInvalidArgument;
+    }
     // SAFETY: `features_out` is non-NULL, `float`-aligned (checked), holds `features_len`
-    // writable floats (contract, and `features_len * 4 <= isize::MAX`), unaliased.
+    // writable floats (contract, and `features_len * 4 <= isize::MAX`), unaliased (checked
+    // against the workspace, the points and `stats_out`).
     let out = unsafe { core::slice::from_raw_parts_mut(features_out, features_len) };
     // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
     unsafe { finish(engine::features(arena, bytes, &layout, out), stats_out) }
@@ -364,7 +399,8 @@ pub unsafe extern "C" fn trav_engine_features(
 /// Errors, in the order checked: `ERR_NULL` (`engine` or `points` NULL, or both outputs
 /// NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, a length above
 /// `PTRDIFF_MAX`), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT`
-/// (the point layout, `trav_settings.voxel_size` other than the model's), `ERR_CAPACITY`
+/// (the point layout; an output or `stats_out` overlapping the points, the workspace or
+/// another output; `trav_settings.voxel_size` other than the model's), `ERR_CAPACITY`
 /// (more than `max_points`), `ERR_BUFFER_TOO_SMALL` (a non-NULL output shorter than
 /// `points->count`), `ERR_MODEL_UNAVAILABLE` (the compiled-in model fails validation), then
 /// what the scan yields: `ERR_NON_FINITE` (reject policy), `ERR_NOTHING_IN_CROP`,
@@ -395,6 +431,7 @@ pub unsafe extern "C" fn trav_engine_run(
         Ok(a) => a,
         Err(e) => return e,
     };
+    engine::note_overflow(arena, trav_overflow::NONE);
     if prob_len > isize::MAX as usize || label_len > isize::MAX as usize {
         return trav_status::ErrInvalidArgument;
     }
@@ -403,6 +440,16 @@ pub unsafe extern "C" fn trav_engine_run(
         Ok(x) => x,
         Err(e) => return e,
     };
+    let ranges = [
+        (arena.as_ptr() as usize, arena.len()),
+        (bytes.as_ptr() as usize, bytes.len()),
+        (prob_out as usize, prob_len),
+        (label_out as usize, label_len),
+        (stats_out as usize, core::mem::size_of::<trav_run_stats>()),
+    ];
+    if any_overlap(&ranges) {
+        return trav_status::ErrInvalidArgument;
+    }
     let probs = if prob_out.is_null() {
         None
     } else {
@@ -422,7 +469,9 @@ pub unsafe extern "C" fn trav_engine_run(
 /// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed: after a
 /// call that returned `TRAV_STATUS_ERR_CAPACITY`, `out->what` names the capacity
 /// (`TRAV_OVERFLOW_POINTS`, `_CELLS`, `_VOXELS` with `out->level`, `_HASH_TABLE`) and
-/// `out->capacity` its value; after any other result `TRAV_OVERFLOW_NONE`. (ABI 2.2.)
+/// `out->capacity` its value; after any other result on this engine (success or another
+/// error), `TRAV_OVERFLOW_NONE`. These header words are the only part of an engine's
+/// workspace a failed call writes. (ABI 2.2.)
 ///
 /// Errors: `ERR_NULL` (`engine` or `out` NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an
 /// initialised engine); nothing is written on error.
@@ -470,18 +519,18 @@ pub unsafe extern "C" fn trav_model_info_get(out: *mut trav_model_info) -> trav_
 /// `--gc-sections`). It is never called: the libraries are built with `panic = "abort"` and
 /// the panic handler never unwinds, so no frame of this library is ever unwound. Not part of
 /// the C API (excluded from `trav.h`).
-#[cfg(not(test))]
+#[cfg(not(any(test, feature = "host")))]
 #[unsafe(no_mangle)]
 pub extern "C" fn rust_eh_personality() {}
 
-#[cfg(all(not(test), not(feature = "panic-link-check")))]
+#[cfg(not(any(test, feature = "host", feature = "panic-link-check")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     trap()
 }
 
 /// Stops the program on a panic, which the link check proves unreachable.
-#[cfg(all(not(test), not(feature = "panic-link-check")))]
+#[cfg(not(any(test, feature = "host", feature = "panic-link-check")))]
 fn trap() -> ! {
     #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
     // SAFETY: `ud2` raises an invalid-opcode exception; it touches no memory.
@@ -511,7 +560,7 @@ fn trap() -> ! {
     }
 }
 
-#[cfg(all(not(test), feature = "panic-link-check"))]
+#[cfg(all(not(any(test, feature = "host")), feature = "panic-link-check"))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     unsafe extern "C" {

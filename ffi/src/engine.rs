@@ -56,7 +56,13 @@ fn settle<T>(arena: &mut [u8], r: Result<T, Failure>) -> Result<T, trav_status> 
         ),
         Err(Failure::Status(s)) => (Err(s), trav_overflow::NONE),
     };
-    // A header that fails its checks is left alone (the call already failed on it).
+    note_overflow(arena, overflow);
+    result
+}
+
+/// Records `overflow` in the header of the engine in `arena` (the only header words a call
+/// writes); a header that fails its checks is left alone (the call fails on it anyway).
+pub fn note_overflow(arena: &mut [u8], overflow: trav_overflow) {
     if arena_len(arena).is_ok()
         && let Some(head) = arena.get_mut(..HEADER_BYTES)
         && let Ok(w) = bytemuck::try_cast_slice_mut::<u8, u64>(head)
@@ -67,7 +73,6 @@ fn settle<T>(arena: &mut [u8], r: Result<T, Failure>) -> Result<T, trav_status> 
             }
         }
     }
-    result
 }
 
 /// What the last run of the engine in `arena` overflowed.

@@ -87,3 +87,7 @@ pub(crate) const ABI_VERSION: u32 = 0x0002_0002;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_misuse;
+#[cfg(test)]
+mod tests_robot;

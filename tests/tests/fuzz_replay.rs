@@ -31,6 +31,9 @@ fn corpora_replay_without_panics() {
     for c in corpus("core_pipeline") {
         fuzz::core_pipeline(&c);
     }
+    for c in corpus("engine_run") {
+        fuzz::engine_run(&c);
+    }
 }
 
 proptest! {
@@ -45,5 +48,15 @@ proptest! {
     #[test]
     fn random_scans_never_panic_the_core(data in proptest::collection::vec(any::<u8>(), 0..4000)) {
         fuzz::core_pipeline(&data);
+    }
+}
+
+proptest! {
+    // Each accepted input runs the network twice: fewer cases keep this to seconds.
+    #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+    #[test]
+    fn random_bytes_never_panic_the_c_abi(data in proptest::collection::vec(any::<u8>(), 0..2000)) {
+        fuzz::engine_run(&data);
     }
 }

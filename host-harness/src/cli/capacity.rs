@@ -59,6 +59,9 @@ pub struct Recommended {
     pub net: NetworkCapacity,
     /// `trav_workspace_size_levels` of these capacities.
     pub workspace_bytes: usize,
+    /// `trav_workspace_size` of the same `trav_capacities` with the coarse levels at their
+    /// conservative default (each sized like level 0).
+    pub conservative_bytes: usize,
 }
 
 /// Voxels at every level of one preprocessed scan (`features` from the preprocessing).
@@ -152,10 +155,13 @@ pub fn recommend(peak: &Peak, headroom: f64) -> Recommended {
     let cells = grow(peak.cells, headroom).min(points);
     let net = NetworkCapacity::per_level(points, voxels);
     let workspace_bytes = arena_bytes(&ArenaLens::new(cells, &net, true)).unwrap_or(0);
+    let wide = NetworkCapacity::per_level(points, [voxels[0], 0, 0, 0, 0]);
+    let conservative_bytes = arena_bytes(&ArenaLens::new(cells, &wide, true)).unwrap_or(0);
     Recommended {
         cells,
         net,
         workspace_bytes,
+        conservative_bytes,
     }
 }
 
@@ -192,6 +198,11 @@ pub fn report(peak: &Peak, rec: &Recommended, voxel: f64, headroom: f64) -> Stri
         "trav_level_capacities   {{ .max_voxels = {{ {}, {}, {}, {} }} }}",
         r[1], r[2], r[3], r[4]
     );
+    let _ = writeln!(
+        s,
+        "(coarse levels at the default, NULL trav_level_capacities: {} bytes)",
+        rec.conservative_bytes
+    );
     let _ = writeln!(s, "workspace: {} bytes", rec.workspace_bytes);
     s
 }
@@ -214,4 +225,44 @@ pub fn run(args: &Args) -> Result<()> {
     let rec = recommend(&peak, args.headroom);
     print!("{}", report(&peak, &rec, args.voxel, args.headroom));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kitti() -> Vec<Point> {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        read_points(&root.join("data/semantickitti/sequences/00/velodyne/000000.bin")).unwrap()
+    }
+
+    /// The last line is `trav_workspace_size_levels` of the printed capacities (the core
+    /// sizing the C ABI returns: ffi's tests check that the two agree), the levels never
+    /// exceed the finer one, and the headroom is applied.
+    #[test]
+    fn the_report_ends_with_the_workspace_of_its_capacities() {
+        let scans = vec![kitti().into_iter().step_by(8).collect::<Vec<_>>()];
+        let config = PreprocessConfig::default();
+        let peak = measure(&scans, &config, 0.2).unwrap();
+        assert_eq!(peak.points as usize, scans[0].len());
+        assert!(
+            peak.voxels.windows(2).all(|w| w[1] <= w[0] && w[1] > 0),
+            "{peak:?}"
+        );
+        let rec = recommend(&peak, 25.0);
+        for (r, v) in rec.net.max_voxels.iter().zip(peak.voxels) {
+            assert_eq!(
+                *r,
+                ((f64::from(v) * 1.25).ceil() as u32).min(rec.net.max_points)
+            );
+        }
+        let text = report(&peak, &rec, 0.2, 25.0);
+        let last = text.lines().last().unwrap();
+        let want = arena_bytes(&ArenaLens::new(rec.cells, &rec.net, true)).unwrap();
+        assert_eq!(last, format!("workspace: {want} bytes"));
+        assert!(rec.workspace_bytes < rec.conservative_bytes);
+        let none = recommend(&peak, 0.0);
+        assert_eq!(none.net.max_voxels, peak.voxels);
+        assert!(none.workspace_bytes < rec.workspace_bytes);
+    }
 }

@@ -157,7 +157,7 @@ pub fn engine_run(data: &[u8]) {
     let cap = |b: u8, n: usize| -> u32 {
         // Mostly enough, sometimes short.
         let n = n.max(1) as u32;
-        if b % 5 == 0 {
+        if b.is_multiple_of(5) {
             (n / (1 + u32::from(b % 7))).max(1)
         } else {
             n

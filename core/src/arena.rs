@@ -185,7 +185,7 @@ mod tests {
     fn sizes_grow_with_every_level_and_features_only_is_smaller() {
         let base = NetworkCapacity::per_level(1000, [800, 400, 200, 100, 50]);
         let b = arena_bytes(&ArenaLens::new(900, &base, true)).unwrap_or(0);
-        assert!(b > 0 && b % ARENA_ALIGN == 0);
+        assert!(b > 0 && b.is_multiple_of(ARENA_ALIGN));
         for l in 0..5 {
             let mut c = base;
             c.max_voxels[l] += 10;

@@ -53,21 +53,18 @@ impl NetworkCapacity {
     /// level's capacity for a coarser level (a coarse voxel holds at least one fine voxel,
     /// so a level never has more voxels than the one below it).
     pub const fn per_level(max_points: u32, max_voxels: [u32; LEVELS]) -> Self {
-        let mut out = [0u32; LEVELS];
-        let mut prev = max_points;
-        let mut l = 0;
-        while l < LEVELS {
-            out[l] = if max_voxels[l] == 0 {
-                prev
-            } else {
-                max_voxels[l]
-            };
-            prev = out[l];
-            l += 1;
+        const fn or(v: u32, finer: u32) -> u32 {
+            if v == 0 { finer } else { v }
         }
+        let [a, b, c, d, e] = max_voxels;
+        let a = or(a, max_points);
+        let b = or(b, a);
+        let c = or(c, b);
+        let d = or(d, c);
+        let e = or(e, d);
         Self {
             max_points,
-            max_voxels: out,
+            max_voxels: [a, b, c, d, e],
         }
     }
 

@@ -35,7 +35,8 @@
 //! fails validation (no build of this crate has no model). Its network workspace is part of
 //! the same caller arena (`trav_workspace_size` includes
 //! `trav_core::workspace::workspace_bytes` at `max_points` points and `max_voxels` voxels at
-//! every level) unless the capacities carry `TRAV_CAPACITY_FEATURES_ONLY`: such an engine runs
+//! level 0, each coarser level sized like level 0 or, through `trav_engine_init_levels`, for
+//! its own count from `trav_level_capacities`) unless the capacities carry `TRAV_CAPACITY_FEATURES_ONLY`: such an engine runs
 //! `trav_engine_features` in a fraction of the memory and refuses `trav_engine_run` with
 //! `TRAV_STATUS_ERR_NO_NETWORK`. `trav_occupancy_grid` (stateless) turns a run's outputs into a `nav_msgs/OccupancyGrid`
 //! for a planner ([`grid`]). `trav_model_info_get` reports the model: name, architecture, voxel size,

@@ -14,6 +14,7 @@ extern crate std;
 use std::vec;
 use std::vec::Vec;
 
+use crate::tests_robot::view;
 use crate::*;
 
 const SENTINEL: u8 = 0x5C;
@@ -41,17 +42,6 @@ fn scan_bytes() -> Vec<u8> {
         );
     }
     b
-}
-
-fn layout(bytes: &[u8]) -> trav_points {
-    trav_points {
-        data: bytes.as_ptr().cast(),
-        count: bytes.len() / 16,
-        point_step: 16,
-        x_offset: 0,
-        y_offset: 4,
-        z_offset: 8,
-    }
 }
 
 fn caps() -> trav_capacities {
@@ -154,7 +144,7 @@ fn bad_workspaces_are_named_and_left_untouched() {
 #[test]
 fn a_moved_or_reinitialised_workspace_is_not_an_engine() {
     let bytes = scan_bytes();
-    let pts = layout(&bytes);
+    let pts = view(&bytes);
     let need = unsafe { trav_workspace_size(&caps()) };
     let mut m = Mem::new(need + 64);
     let base = m.bytes().as_mut_ptr();
@@ -202,7 +192,7 @@ fn bad_point_layouts_are_named() {
     let mut m = Mem::new(need);
     let (st, e) = init(m.bytes().as_mut_ptr(), need);
     assert_eq!(st, trav_status::Ok);
-    let good = layout(&bytes);
+    let good = view(&bytes);
     let bad = [
         // point_step smaller than the fields.
         (
@@ -299,7 +289,7 @@ fn outputs_overlapping_the_input_the_workspace_or_each_other_are_refused() {
     let data = bytes.as_mut_ptr();
     let pts = trav_points {
         data: data.cast_const().cast(),
-        ..layout(&bytes)
+        ..view(&bytes)
     };
     let mut out = vec![SENTINEL; 2 * n];
     let o = out.as_mut_ptr();

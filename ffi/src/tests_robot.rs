@@ -58,7 +58,8 @@ fn frame(scans: &[Vec<[f32; 4]>; 2], k: usize) -> Vec<u8> {
     out
 }
 
-fn view(bytes: &[u8]) -> trav_points {
+/// The KITTI layout (x, y, z, intensity as f32) over `bytes`.
+pub(crate) fn view(bytes: &[u8]) -> trav_points {
     trav_points {
         data: bytes.as_ptr().cast(),
         count: bytes.len() / 16,

@@ -2,9 +2,10 @@
  * firmware would use it.
  *
  * No malloc: the workspace, the scan and the outputs are static arrays sized at compile time
- * for a KITTI scan; trav_workspace_size() checks at start-up that the workspace is big enough
- * for the capacities chosen (max_points = max_cells = max_voxels = the scan's point count,
- * so a small scan touches only the start of the workspace).
+ * for a KITTI scan; trav_workspace_size_levels() checks at start-up that the workspace is big
+ * enough for the capacities chosen: max_points = max_cells = the scan's point count, and the
+ * voxels of each level as `trav capacity --headroom 25` recommends for the bundled HDL-64
+ * scans at 0.2 m (docs/MEMORY.md), capped at the point count.
  *
  *   trav_run SCAN.bin [LABELS.u8]
  *
@@ -21,9 +22,11 @@
 #include "trav.h"
 
 #define MAX_POINTS 130000u
-/* Checked against trav_workspace_size() at start-up: 451,258,592 bytes at MAX_POINTS points,
- * cells and voxels (433,524,368 for the 124,668 points of SemanticKITTI 00/000000). */
-#define WORKSPACE_BYTES (464u * 1024u * 1024u)
+/* Voxels per level (strides 1..16) for an HDL-64 at 0.2 m with 25 % headroom. */
+static const uint32_t LEVEL_VOXELS[TRAV_LEVELS] = {36883u, 15797u, 6033u, 2097u, 634u};
+/* Checked against trav_workspace_size_levels() at start-up (before issue 13: 464 MiB, every
+ * level sized for every point). */
+#define WORKSPACE_BYTES (56u * 1024u * 1024u)
 
 static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES];
 static float scan[MAX_POINTS * 4u];
@@ -56,9 +59,14 @@ int main(int argc, char **argv) {
         return 1;
     }
 
+    uint32_t v[TRAV_LEVELS];
+    for (size_t l = 0; l < TRAV_LEVELS; l++) {
+        v[l] = LEVEL_VOXELS[l] < (uint32_t)n ? LEVEL_VOXELS[l] : (uint32_t)n;
+    }
     const trav_capacities caps = {
-        .max_points = (uint32_t)n, .max_cells = (uint32_t)n, .max_voxels = (uint32_t)n};
-    size_t need = trav_workspace_size(&caps);
+        .max_points = (uint32_t)n, .max_cells = (uint32_t)n, .max_voxels = v[0]};
+    const trav_level_capacities levels = {.max_voxels = {v[1], v[2], v[3], v[4]}};
+    size_t need = trav_workspace_size_levels(&caps, &levels);
     if (need == 0 || need > sizeof workspace) {
         fprintf(stderr, "trav_run: workspace of %zu bytes, %zu needed\n", sizeof workspace,
                 need);
@@ -66,7 +74,7 @@ int main(int argc, char **argv) {
     }
     trav_settings settings = trav_settings_default();
     trav_engine *engine = NULL;
-    st = trav_engine_init(workspace, need, &caps, &settings, &engine);
+    st = trav_engine_init_levels(workspace, need, &caps, &levels, &settings, &engine);
     if (st != TRAV_STATUS_OK) {
         return example_fail("trav_run", "trav_engine_init", st);
     }
@@ -80,6 +88,14 @@ int main(int argc, char **argv) {
     trav_run_stats stats;
     memset(&stats, 0, sizeof stats);
     st = trav_engine_run(engine, &points, probs, n, labels, n, &stats);
+    if (st == TRAV_STATUS_ERR_CAPACITY) {
+        trav_overflow o;
+        if (trav_engine_last_overflow(engine, &o) == TRAV_STATUS_OK) {
+            static const char *const what[] = {"nothing", "points", "cells", "voxels", "hash table"};
+            fprintf(stderr, "trav_run: the scan overflows the %s capacity (level %u): %u\n",
+                    o.what < 5u ? what[o.what] : "?", (unsigned)o.level, (unsigned)o.capacity);
+        }
+    }
     if (st != TRAV_STATUS_OK) {
         return example_fail("trav_run", "trav_engine_run", st);
     }

@@ -7,6 +7,7 @@
 //! sizing the C ABI uses). It runs no network and changes nothing.
 
 use super::features::{PreprocessArgs, preprocess, read_points};
+use super::voxelize::voxelize_owned;
 use anyhow::{Result, anyhow};
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -15,7 +16,7 @@ use trav_core::arena::{ArenaLens, arena_bytes};
 use trav_core::preprocess::PreprocessConfig;
 use trav_core::sparse::{LEVELS, Level};
 use trav_core::voxel::map::slots_for;
-use trav_core::voxel::{Slot, VoxelBuffers, VoxelCoord, voxelize};
+use trav_core::voxel::{Slot, VoxelCoord};
 use trav_core::workspace::NetworkCapacity;
 
 /// Arguments of `trav capacity`.
@@ -69,27 +70,8 @@ pub struct Recommended {
 /// # Errors
 /// A voxelisation or coarsening error (buffers are sized so that none overflows).
 pub fn level_voxels(points: &[Point], features: &[[f32; 2]], voxel: f64) -> Result<[u32; LEVELS]> {
-    let n = points.len();
-    let cap = u32::try_from(n)?;
-    let mut slots = vec![Slot::EMPTY; VoxelBuffers::slots_len(cap)];
-    let mut coords = vec![VoxelCoord::default(); n];
-    let mut vfeat = vec![[0.0f32; 2]; n];
-    let mut counts = vec![0u32; n];
-    let mut p2v = vec![0u32; n];
-    let vs = voxelize(
-        points,
-        features,
-        voxel,
-        VoxelBuffers {
-            slots: &mut slots,
-            coords: &mut coords,
-            features: &mut vfeat,
-            counts: &mut counts,
-            point_to_voxel: &mut p2v,
-        },
-    )
-    .map_err(|e| anyhow!("voxelisation failed: {e}"))?;
-    let n0 = vs.voxels as usize;
+    let (vs, coords) = voxelize_owned(points, features, voxel)?;
+    let n0 = coords.len();
     let mut out = [0u32; LEVELS];
     out[0] = vs.voxels;
     let mut slot_bufs: Vec<Vec<Slot>> = (0..LEVELS)

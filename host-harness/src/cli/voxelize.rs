@@ -4,7 +4,7 @@
 use super::features::{PreprocessArgs, preprocess, print_stats, read_points};
 use anyhow::Result;
 use std::path::PathBuf;
-use trav_core::voxel::{Slot, VoxelBuffers, VoxelCoord, voxelize};
+use trav_core::voxel::{Slot, VoxelBuffers, VoxelCoord, VoxelStats, voxelize};
 
 /// Arguments of `trav voxelize`.
 #[derive(clap::Args, Debug)]
@@ -19,14 +19,16 @@ pub struct Args {
     pub pre: PreprocessArgs,
 }
 
-/// Runs `trav voxelize`.
+/// Level-0 voxelisation of `points` (with their `features`) at `voxel` in buffers that can
+/// never overflow (one voxel per point): the counts and the voxel coordinates.
 ///
 /// # Errors
-/// Reading the scan, preprocessing or voxelising it.
-pub fn run(args: &Args) -> Result<()> {
-    let config = args.pre.config();
-    let points = read_points(&args.scan)?;
-    let (features, stats, _) = preprocess(&points, &config)?;
+/// The core's voxelisation error.
+pub fn voxelize_owned(
+    points: &[trav_core::Point],
+    features: &[[f32; 2]],
+    voxel: f64,
+) -> Result<(VoxelStats, Vec<VoxelCoord>)> {
     let n = points.len();
     let max_voxels = u32::try_from(n).unwrap_or(u32::MAX - 1);
     let mut slots = vec![Slot::EMPTY; VoxelBuffers::slots_len(max_voxels)];
@@ -35,9 +37,9 @@ pub fn run(args: &Args) -> Result<()> {
     let mut counts = vec![0u32; n];
     let mut p2v = vec![0u32; n];
     let vs = voxelize(
-        &points,
-        &features,
-        args.voxel,
+        points,
+        features,
+        voxel,
         VoxelBuffers {
             slots: &mut slots,
             coords: &mut coords,
@@ -47,6 +49,19 @@ pub fn run(args: &Args) -> Result<()> {
         },
     )
     .map_err(|e| anyhow::anyhow!("voxelisation failed: {e}"))?;
+    coords.truncate(vs.voxels as usize);
+    Ok((vs, coords))
+}
+
+/// Runs `trav voxelize`.
+///
+/// # Errors
+/// Reading the scan, preprocessing or voxelising it.
+pub fn run(args: &Args) -> Result<()> {
+    let config = args.pre.config();
+    let points = read_points(&args.scan)?;
+    let (features, stats, _) = preprocess(&points, &config)?;
+    let (vs, _) = voxelize_owned(&points, &features, args.voxel)?;
     println!("scan {}", args.scan.display());
     print_stats(&stats, &config);
     println!(

@@ -1,7 +1,8 @@
 //! The byte layout of a one-arena engine (the C ABI's workspace): which buffers, in which
 //! order, how many elements each, and the bytes they add up to.
 //!
-//! The list of buffers is written once, in [`engine_arena_list!`]; [`arena_bytes`] (what
+//! The list of buffers is written once, in
+//! [`engine_arena_list!`](crate::engine_arena_list); [`arena_bytes`] (what
 //! `trav_workspace_size` returns, and what `trav capacity` prints) and the C boundary's
 //! carving of the arena into typed slices (`trav-ffi`, which needs the `unsafe` casts this
 //! crate forbids) both expand that one list, so they cannot disagree. Each buffer starts

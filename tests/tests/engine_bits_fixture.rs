@@ -5,7 +5,8 @@
 //! tensor, every level sized for `max_voxels`). Both capacity plans run: every level at the
 //! point count (the conservative default) and every level at its own count.
 //!
-//! Regenerate (only for a deliberate change of the numerics) with `TRAV_BLESS=1`.
+//! Regenerate (only for a deliberate change of the numerics) with `TRAV_BLESS_ENGINE_BITS=1`
+//! (its own variable: a blanket `TRAV_BLESS=1` must not overwrite the pre-change bits).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use trav_core::Point;
@@ -51,7 +52,7 @@ fn probs(points: &[Point], voxel: f64, cap: NetworkCapacity) -> Vec<u8> {
 
 #[test]
 fn probabilities_equal_the_engine_before_the_memory_plan() {
-    let bless = std::env::var_os("TRAV_BLESS").is_some();
+    let bless = std::env::var_os("TRAV_BLESS_ENGINE_BITS").is_some();
     for rel in SCANS {
         let points = crop(rel);
         let np = u32::try_from(points.len()).unwrap();

@@ -97,6 +97,7 @@ int main(int argc, char **argv) {
         fprintf(stderr, "usage: %s SCAN.bin [FRAMES]\n", argv[0]);
         return 2;
     }
+    (void)example_read_bin; /* reads whole scans only; this program takes a prefix */
     if (example_abi_ok("trav_threads") != 0) {
         return 1;
     }

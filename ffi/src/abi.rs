@@ -17,8 +17,8 @@ use crate::engine;
 use crate::grid::{trav_grid_settings, trav_grid_stats};
 use crate::status::{self, trav_status};
 use crate::types::{
-    TRAV_WORKSPACE_ALIGN, trav_capacities, trav_engine, trav_model_info, trav_points,
-    trav_run_stats, trav_settings,
+    TRAV_WORKSPACE_ALIGN, trav_capacities, trav_engine, trav_level_capacities, trav_model_info,
+    trav_overflow, trav_points, trav_run_stats, trav_settings,
 };
 use crate::workspace::{self, HEADER_BYTES};
 
@@ -108,6 +108,24 @@ unsafe fn finish<T>(result: Result<T, trav_status>, stats_out: *mut T) -> trav_s
     }
 }
 
+/// Whether the byte ranges `[a, a + a_len)` and `[b, b + b_len)` share a byte (addresses
+/// only: nothing is read).
+fn overlaps<A, B>(a: *const A, a_len: usize, b: *const B, b_len: usize) -> bool {
+    let (a, b) = (a as usize, b as usize);
+    a_len != 0 && b_len != 0 && a < b.saturating_add(b_len) && b < a.saturating_add(a_len)
+}
+
+/// Whether any two of the given `(address, bytes)` ranges overlap (NULL ranges skipped).
+fn any_overlap(ranges: &[(usize, usize)]) -> bool {
+    ranges.iter().enumerate().any(|(i, &(a, al))| {
+        a != 0
+            && ranges
+                .iter()
+                .skip(i + 1)
+                .any(|&(b, bl)| b != 0 && overlaps(a as *const u8, al, b as *const u8, bl))
+    })
+}
+
 /// The whole arena of an initialised engine, after checking its header.
 ///
 /// # Safety
@@ -157,22 +175,57 @@ pub extern "C" fn trav_settings_default() -> trav_settings {
 }
 
 /// Bytes of workspace `trav_engine_init` needs for `capacities` (a multiple of
-/// `TRAV_WORKSPACE_ALIGN`). Returns 0 when `capacities` is NULL, when a capacity is 0 or above
-/// `TRAV_MAX_CAPACITY` (`UINT32_MAX - 4`), or when the size does not fit in `size_t` (`PTRDIFF_MAX`).
+/// `TRAV_WORKSPACE_ALIGN`), every coarse level sized like level 0: the same as
+/// `trav_workspace_size_levels(capacities, NULL)`. Returns 0 when `capacities` is NULL, when a
+/// capacity is 0 or above `TRAV_MAX_CAPACITY` (`UINT32_MAX - 4`), or when the size does not
+/// fit in `size_t` (`PTRDIFF_MAX`).
 ///
 /// # Safety
 /// A non-NULL `capacities` points to a readable `trav_capacities`.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn trav_workspace_size(capacities: *const trav_capacities) -> usize {
+    // SAFETY: forwarded contract of this function; NULL levels are the default.
+    unsafe { trav_workspace_size_levels(capacities, core::ptr::null()) }
+}
+
+/// Bytes of workspace `trav_engine_init_levels` needs for `capacities` and the coarse levels'
+/// voxel capacities `levels` (NULL: every coarse level sized like the finer one). Returns 0
+/// as `trav_workspace_size` does, and when a `levels` capacity is above `TRAV_MAX_CAPACITY`
+/// or its `reserved` is not zero. (ABI 2.2.)
+///
+/// # Safety
+/// A non-NULL `capacities` points to a readable `trav_capacities`, a non-NULL `levels` to a
+/// readable `trav_level_capacities`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_workspace_size_levels(
+    capacities: *const trav_capacities,
+    levels: *const trav_level_capacities,
+) -> usize {
     // SAFETY: forwarded contract of this function.
-    match unsafe { read_in(capacities) } {
-        Ok(caps) => workspace::bytes(&caps).unwrap_or(0),
-        Err(_) => 0,
+    let (caps, levels) = match unsafe { (read_in(capacities), read_levels(levels)) } {
+        (Ok(c), Ok(l)) => (c, l),
+        _ => return 0,
+    };
+    workspace::bytes_levels(&caps, &levels).unwrap_or(0)
+}
+
+/// `*levels`, or the default for NULL.
+///
+/// # Safety
+/// A non-NULL `levels` points to a readable `trav_level_capacities`.
+unsafe fn read_levels(
+    levels: *const trav_level_capacities,
+) -> Result<trav_level_capacities, trav_status> {
+    if levels.is_null() {
+        return Ok(trav_level_capacities::DERIVED);
     }
+    // SAFETY: forwarded contract of this function.
+    unsafe { read_in(levels) }
 }
 
 /// Initialises an engine in the caller's workspace `mem` of `mem_len` bytes and writes its
-/// handle (equal to `mem`) to `*engine_out`.
+/// handle (equal to `mem`) to `*engine_out`; every coarse level is sized like level 0 (the
+/// same as `trav_engine_init_levels` with NULL `levels`).
 ///
 /// `mem` must be aligned to `TRAV_WORKSPACE_ALIGN` and at least
 /// `trav_workspace_size(capacities)` bytes long; that many bytes are zeroed and then owned by
@@ -182,6 +235,11 @@ pub unsafe extern "C" fn trav_workspace_size(capacities: *const trav_capacities)
 /// Errors, in the order checked (nothing is written on error, not even `mem`):
 /// `ERR_NULL` (any pointer NULL), `ERR_WORKSPACE_MISALIGNED`, `ERR_INVALID_ARGUMENT` (a
 /// capacity or setting out of range), `ERR_WORKSPACE_TOO_SMALL`.
+///
+/// The engine holds no pointer into its workspace: a byte copy of it at another (aligned)
+/// address is the same engine. A second `trav_engine_init` over memory that overlaps an
+/// engine's header ends that engine: its handle then gets `ERR_INVALID_ARGUMENT` (unless the
+/// second engine starts at the same address, when the two handles are the same).
 ///
 /// # Safety
 /// Non-NULL pointers point to valid memory: `mem` to `mem_len` writable bytes, `capacities`
@@ -194,24 +252,58 @@ pub unsafe extern "C" fn trav_engine_init(
     settings: *const trav_settings,
     engine_out: *mut *mut trav_engine,
 ) -> trav_status {
+    // SAFETY: forwarded contract of this function; NULL levels are the default.
+    unsafe {
+        trav_engine_init_levels(
+            mem,
+            mem_len,
+            capacities,
+            core::ptr::null(),
+            settings,
+            engine_out,
+        )
+    }
+}
+
+/// `trav_engine_init` with the coarse levels' voxel capacities `levels` (NULL: every coarse
+/// level sized like the finer one); `mem_len` must be at least
+/// `trav_workspace_size_levels(capacities, levels)`. A scan with more voxels at a level than
+/// `levels` allows fails `trav_engine_run` with `ERR_CAPACITY` (and
+/// `trav_engine_last_overflow` names the level). (ABI 2.2.)
+///
+/// Errors as `trav_engine_init`'s; `ERR_INVALID_ARGUMENT` also for a `levels` capacity above
+/// `TRAV_MAX_CAPACITY` or a non-zero `reserved`.
+///
+/// # Safety
+/// As `trav_engine_init`; a non-NULL `levels` points to a readable `trav_level_capacities`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_engine_init_levels(
+    mem: *mut c_void,
+    mem_len: usize,
+    capacities: *const trav_capacities,
+    levels: *const trav_level_capacities,
+    settings: *const trav_settings,
+    engine_out: *mut *mut trav_engine,
+) -> trav_status {
     if mem.is_null() || engine_out.is_null() {
         return trav_status::ErrNull;
     }
     // SAFETY: forwarded contract of this function.
-    let (caps, settings) = match unsafe { (read_in(capacities), read_in(settings)) } {
-        (Ok(c), Ok(s)) => (c, s),
-        _ => return trav_status::ErrNull,
-    };
+    let (caps, levels, settings) =
+        match unsafe { (read_in(capacities), read_levels(levels), read_in(settings)) } {
+            (Ok(c), Ok(l), Ok(s)) => (c, l, s),
+            _ => return trav_status::ErrNull,
+        };
     if mem.align_offset(TRAV_WORKSPACE_ALIGN) != 0 {
         return trav_status::ErrWorkspaceMisaligned;
     }
-    if caps.validate().is_err() || settings.to_config().is_err() {
+    if caps.validate().is_err() || levels.validate().is_err() || settings.to_config().is_err() {
         return trav_status::ErrInvalidArgument;
     }
     if let Err(e) = settings.kernels() {
         return e;
     }
-    let Some(needed) = workspace::bytes(&caps) else {
+    let Some(needed) = workspace::bytes_levels(&caps, &levels) else {
         return trav_status::ErrInvalidArgument;
     };
     if mem_len < needed {
@@ -223,7 +315,7 @@ pub unsafe extern "C" fn trav_engine_init(
     unsafe { core::ptr::write_bytes(base, 0, needed) };
     // SAFETY: as above; the bytes are initialised and not otherwise borrowed during this call.
     let arena = unsafe { core::slice::from_raw_parts_mut(base, needed) };
-    if let Err(e) = engine::write_header(arena, &caps, &settings, needed) {
+    if let Err(e) = engine::write_header(arena, &caps, &levels, &settings, needed) {
         return e;
     }
     // SAFETY: `engine_out` is non-NULL and writable (contract); unaligned writes are fine.
@@ -241,7 +333,8 @@ pub unsafe extern "C" fn trav_engine_init(
 /// Errors, in the order checked: `ERR_NULL` (`engine`, `points` or `features_out` NULL),
 /// `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, `features_out` is not
 /// `float`-aligned), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL),
-/// `ERR_INVALID_ARGUMENT` (the point layout), `ERR_CAPACITY` (more than `max_points`),
+/// `ERR_INVALID_ARGUMENT` (the point layout; `features_out` or `stats_out` overlapping the
+/// points, the workspace or each other), `ERR_CAPACITY` (more than `max_points`),
 /// `ERR_BUFFER_TOO_SMALL`, then what the scan yields: `ERR_NON_FINITE` (reject policy),
 /// `ERR_NOTHING_IN_CROP`, `ERR_FLAT_SCAN`, `ERR_CAPACITY` (cells, voxels),
 /// `ERR_INVALID_ARGUMENT` (a coordinate beyond the voxel key range).
@@ -267,6 +360,7 @@ pub unsafe extern "C" fn trav_engine_features(
         Ok(a) => a,
         Err(e) => return e,
     };
+    engine::note_overflow(arena, trav_overflow::NONE);
     if !features_out.is_aligned() || features_len > isize::MAX as usize / 4 {
         return trav_status::ErrInvalidArgument;
     }
@@ -275,8 +369,18 @@ pub unsafe extern "C" fn trav_engine_features(
         Ok(x) => x,
         Err(e) => return e,
     };
+    let ranges = [
+        (arena.as_ptr() as usize, arena.len()),
+        (bytes.as_ptr() as usize, bytes.len()),
+        (features_out as usize, features_len.saturating_mul(4)),
+        (stats_out as usize, core::mem::size_of::<trav_run_stats>()),
+    ];
+    if any_overlap(&ranges) {
+        return trav_status::ErrInvalidArgument;
+    }
     // SAFETY: `features_out` is non-NULL, `float`-aligned (checked), holds `features_len`
-    // writable floats (contract, and `features_len * 4 <= isize::MAX`), unaliased.
+    // writable floats (contract, and `features_len * 4 <= isize::MAX`), unaliased (checked
+    // against the workspace, the points and `stats_out`).
     let out = unsafe { core::slice::from_raw_parts_mut(features_out, features_len) };
     // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
     unsafe { finish(engine::features(arena, bytes, &layout, out), stats_out) }
@@ -295,7 +399,8 @@ pub unsafe extern "C" fn trav_engine_features(
 /// Errors, in the order checked: `ERR_NULL` (`engine` or `points` NULL, or both outputs
 /// NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine, a length above
 /// `PTRDIFF_MAX`), `ERR_EMPTY_SCAN`, `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT`
-/// (the point layout, `trav_settings.voxel_size` other than the model's), `ERR_CAPACITY`
+/// (the point layout; an output or `stats_out` overlapping the points, the workspace or
+/// another output; `trav_settings.voxel_size` other than the model's), `ERR_CAPACITY`
 /// (more than `max_points`), `ERR_BUFFER_TOO_SMALL` (a non-NULL output shorter than
 /// `points->count`), `ERR_MODEL_UNAVAILABLE` (the compiled-in model fails validation), then
 /// what the scan yields: `ERR_NON_FINITE` (reject policy), `ERR_NOTHING_IN_CROP`,
@@ -326,6 +431,7 @@ pub unsafe extern "C" fn trav_engine_run(
         Ok(a) => a,
         Err(e) => return e,
     };
+    engine::note_overflow(arena, trav_overflow::NONE);
     if prob_len > isize::MAX as usize || label_len > isize::MAX as usize {
         return trav_status::ErrInvalidArgument;
     }
@@ -334,6 +440,16 @@ pub unsafe extern "C" fn trav_engine_run(
         Ok(x) => x,
         Err(e) => return e,
     };
+    let ranges = [
+        (arena.as_ptr() as usize, arena.len()),
+        (bytes.as_ptr() as usize, bytes.len()),
+        (prob_out as usize, prob_len),
+        (label_out as usize, label_len),
+        (stats_out as usize, core::mem::size_of::<trav_run_stats>()),
+    ];
+    if any_overlap(&ranges) {
+        return trav_status::ErrInvalidArgument;
+    }
     let probs = if prob_out.is_null() {
         None
     } else {
@@ -348,6 +464,36 @@ pub unsafe extern "C" fn trav_engine_run(
     };
     // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
     unsafe { finish(engine::run(arena, bytes, &layout, probs, labels), stats_out) }
+}
+
+/// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed: after a
+/// call that returned `TRAV_STATUS_ERR_CAPACITY`, `out->what` names the capacity
+/// (`TRAV_OVERFLOW_POINTS`, `_CELLS`, `_VOXELS` with `out->level`, `_HASH_TABLE`) and
+/// `out->capacity` its value; after any other result on this engine (success or another
+/// error), `TRAV_OVERFLOW_NONE`. These header words are the only part of an engine's
+/// workspace a failed call writes. (ABI 2.2.)
+///
+/// Errors: `ERR_NULL` (`engine` or `out` NULL), `ERR_INVALID_ARGUMENT` (`engine` is not an
+/// initialised engine); nothing is written on error.
+///
+/// # Safety
+/// `engine` came from `trav_engine_init` and its workspace is valid; a non-NULL `out` points
+/// to a writable `trav_overflow`.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_engine_last_overflow(
+    engine: *mut trav_engine,
+    out: *mut trav_overflow,
+) -> trav_status {
+    if engine.is_null() || out.is_null() {
+        return trav_status::ErrNull;
+    }
+    // SAFETY: forwarded contract of this function.
+    let arena = match unsafe { arena(engine) } {
+        Ok(a) => a,
+        Err(e) => return e,
+    };
+    // SAFETY: forwarded contract of this function (`out` is non-NULL and writable).
+    unsafe { finish(engine::last_overflow(arena), out) }
 }
 
 /// Describes the compiled-in model: name, architecture, voxel size, threshold and a hash of
@@ -373,18 +519,18 @@ pub unsafe extern "C" fn trav_model_info_get(out: *mut trav_model_info) -> trav_
 /// `--gc-sections`). It is never called: the libraries are built with `panic = "abort"` and
 /// the panic handler never unwinds, so no frame of this library is ever unwound. Not part of
 /// the C API (excluded from `trav.h`).
-#[cfg(not(test))]
+#[cfg(not(any(test, feature = "host")))]
 #[unsafe(no_mangle)]
 pub extern "C" fn rust_eh_personality() {}
 
-#[cfg(all(not(test), not(feature = "panic-link-check")))]
+#[cfg(not(any(test, feature = "host", feature = "panic-link-check")))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     trap()
 }
 
 /// Stops the program on a panic, which the link check proves unreachable.
-#[cfg(all(not(test), not(feature = "panic-link-check")))]
+#[cfg(not(any(test, feature = "host", feature = "panic-link-check")))]
 fn trap() -> ! {
     #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
     // SAFETY: `ud2` raises an invalid-opcode exception; it touches no memory.
@@ -414,7 +560,7 @@ fn trap() -> ! {
     }
 }
 
-#[cfg(all(not(test), feature = "panic-link-check"))]
+#[cfg(all(not(any(test, feature = "host")), feature = "panic-link-check"))]
 #[panic_handler]
 fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
     unsafe extern "C" {

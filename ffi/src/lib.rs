@@ -35,7 +35,8 @@
 //! fails validation (no build of this crate has no model). Its network workspace is part of
 //! the same caller arena (`trav_workspace_size` includes
 //! `trav_core::workspace::workspace_bytes` at `max_points` points and `max_voxels` voxels at
-//! every level) unless the capacities carry `TRAV_CAPACITY_FEATURES_ONLY`: such an engine runs
+//! level 0, each coarser level sized like level 0 or, through `trav_engine_init_levels`, for
+//! its own count from `trav_level_capacities`) unless the capacities carry `TRAV_CAPACITY_FEATURES_ONLY`: such an engine runs
 //! `trav_engine_features` in a fraction of the memory and refuses `trav_engine_run` with
 //! `TRAV_STATUS_ERR_NO_NETWORK`. `trav_occupancy_grid` (stateless) turns a run's outputs into a `nav_msgs/OccupancyGrid`
 //! for a planner ([`grid`]). `trav_model_info_get` reports the model: name, architecture, voxel size,
@@ -78,10 +79,16 @@ pub use types::*;
 /// `trav_abi_version()`'s value and the header's `TRAV_ABI_VERSION`: `(major << 16) | minor`.
 /// The minor part grows with additive changes; the major part with any change that breaks a
 /// program built against an older header (2.0: `trav_capacities` gained `flags`, so its size
-/// changed; `trav_engine_run` and `trav_model_info_get` were added). An engine initialised by
+/// changed; `trav_engine_run` and `trav_model_info_get` were added; 2.2:
+/// `trav_level_capacities` with `trav_workspace_size_levels` / `trav_engine_init_levels`, and
+/// `trav_engine_last_overflow`). An engine initialised by
 /// one version is used by that version only.
 /// `ffi/cbindgen.toml` writes the same number into the header (a unit test compares them).
-pub(crate) const ABI_VERSION: u32 = 0x0002_0001;
+pub(crate) const ABI_VERSION: u32 = 0x0002_0002;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_misuse;
+#[cfg(test)]
+mod tests_robot;

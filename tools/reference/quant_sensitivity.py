@@ -115,6 +115,7 @@ def main():
     ap.add_argument("--calib", default=None)
     ap.add_argument("--points", default="all,only", help="all, only, all-but (comma-separated)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--select", default="", help="only:/all-but: rows for points starting with these (comma-separated)")
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -137,6 +138,8 @@ def main():
         scans.append(data.Scan(p, lbl, "rellis3d" if "rellis" in p else "semantickitti"))
     points = ["input", "weights", "output_u8"] + [n for n, _ in fqm.point_modules()]
     every = set(points)
+    if a.select:
+        points = [p for p in points if any(p.startswith(x) for x in a.select.split(","))]
     configs = []
     modes = a.points.split(",")
     if "all" in modes:

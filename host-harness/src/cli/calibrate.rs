@@ -44,6 +44,11 @@ pub struct Args {
     /// scores of all are stored in the file).
     #[arg(long, default_value = "percentile", value_parser = ["percentile", "mse", "search"])]
     pub method: String,
+    /// Scans `--method search` scores the candidates on (default: the calibration scans).
+    /// Scans not used for the histograms measure how the ranges carry over to new scenes:
+    /// ranges fitted tightly to the calibration scans saturate elsewhere.
+    #[arg(long, num_args = 1..)]
+    pub search_scans: Vec<PathBuf>,
     /// Preprocessing options.
     #[command(flatten)]
     pub pre: PreprocessArgs,
@@ -288,7 +293,22 @@ pub fn run(args: &Args) -> Result<()> {
     let (cal, scores) = if args.method == "search" {
         let col = collect(&args.model, &args.scans, args.voxel, &args.pre)?;
         println!("searching {} candidates:", SEARCH_CANDIDATES.len());
-        let (cal, scores) = search(&args.model, &col, &args.scans, args.voxel, &args.pre)?;
+        let score_on = if args.search_scans.is_empty() {
+            &args.scans
+        } else {
+            &args.search_scans
+        };
+        let (mut cal, scores) = search(&args.model, &col, score_on, args.voxel, &args.pre)?;
+        cal.rationale = format!(
+            "{} (chosen by --method search: best mean int8-float label agreement on {} scan(s){})",
+            cal.rationale,
+            score_on.len(),
+            if args.search_scans.is_empty() {
+                ", the calibration scans"
+            } else {
+                " not used for the histograms"
+            }
+        );
         (cal, Some(scores))
     } else {
         let m = method_of(&args.method, args.percentile);
@@ -300,7 +320,8 @@ pub fn run(args: &Args) -> Result<()> {
         obj.insert(
             "search".into(),
             serde_json::json!({
-                "criterion": "mean int8-float label agreement on the calibration scans",
+                "criterion": "mean int8-float label agreement",
+                "scored_on": args.search_scans.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
                 "scores": scores,
             }),
         );

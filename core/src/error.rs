@@ -58,6 +58,13 @@ pub enum Error {
     },
     /// Tensor shapes disagree (unreachable through the public API; kept as a guard).
     ShapeMismatch,
+    /// An invariant of the engine itself failed (a bug in trav, not in the caller's input or
+    /// configuration): e.g. the network walk and the layer list disagree, or an executor
+    /// task was not run.
+    Internal {
+        /// Which invariant.
+        what: &'static str,
+    },
 }
 
 impl fmt::Display for Error {
@@ -83,6 +90,7 @@ impl fmt::Display for Error {
                 write!(f, "buffer `{what}` too small: {needed} elements needed")
             }
             Self::ShapeMismatch => f.write_str("tensor shapes disagree"),
+            Self::Internal { what } => write!(f, "internal error (a bug in trav): {what}"),
         }
     }
 }

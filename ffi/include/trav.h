@@ -92,7 +92,8 @@ enum trav_status
   TRAV_STATUS_ERR_FLAT_SCAN = -8,
   // A NaN or infinite coordinate, with `non_finite_policy = TRAV_NON_FINITE_REJECT`.
   TRAV_STATUS_ERR_NON_FINITE = -9,
-  // A bug in this library (an internal buffer was sized wrong); please report it.
+  // A bug in this library, not in the caller's arguments: an internal invariant failed
+  // (the core's `Error::Internal`) or an internal buffer was sized wrong; please report it.
   TRAV_STATUS_ERR_INTERNAL = -10,
   // An output buffer is shorter than the scan needs (e.g. `features_len < 2 * count`).
   TRAV_STATUS_ERR_BUFFER_TOO_SMALL = -11,

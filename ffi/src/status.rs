@@ -37,7 +37,8 @@ pub enum trav_status {
     ErrFlatScan = -8,
     /// A NaN or infinite coordinate, with `non_finite_policy = TRAV_NON_FINITE_REJECT`.
     ErrNonFinite = -9,
-    /// A bug in this library (an internal buffer was sized wrong); please report it.
+    /// A bug in this library, not in the caller's arguments: an internal invariant failed
+    /// (the core's `Error::Internal`) or an internal buffer was sized wrong; please report it.
     ErrInternal = -10,
     /// An output buffer is shorter than the scan needs (e.g. `features_len < 2 * count`).
     ErrBufferTooSmall = -11,
@@ -125,7 +126,9 @@ impl From<Error> for trav_status {
             | Error::HashTableFull => Self::ErrCapacity,
             Error::CoordinateOutOfRange | Error::InvalidConfig { .. } => Self::ErrInvalidArgument,
             // The arena is carved by this crate: a short internal buffer is our bug.
-            Error::BufferTooSmall { .. } | Error::ShapeMismatch => Self::ErrInternal,
+            Error::BufferTooSmall { .. } | Error::ShapeMismatch | Error::Internal { .. } => {
+                Self::ErrInternal
+            }
             _ => Self::ErrInternal,
         }
     }
@@ -185,6 +188,15 @@ mod tests {
                 needed: 1
             }),
             trav_status::ErrInternal
+        );
+        // An internal invariant is ours, never the caller's invalid argument.
+        assert_eq!(
+            trav_status::from(Error::Internal { what: "x" }),
+            trav_status::ErrInternal
+        );
+        assert_eq!(
+            trav_status::from(Error::InvalidConfig { what: "x" }),
+            trav_status::ErrInvalidArgument
         );
     }
 }

@@ -4,7 +4,9 @@
  * NaN points (skipped and counted; rejected with the reject policy), short and misaligned
  * output buffers, capacity overflows, a scan beyond the crop, a flat scan, an unknown
  * capacity flag; trav_engine_run's NULL and short outputs, wrong voxel size and
- * features-only engine. After every error the outputs must still hold their sentinels. TRAV_STATUS_ERR_INTERNAL (a bug) and
+ * features-only engine. After every error the outputs must still hold their sentinels. TRAV_STATUS_ERR_INTERNAL (a bug in
+ * trav: an internal invariant failed, never a caller's mistake, so its string differs from
+ * TRAV_STATUS_ERR_INVALID_ARGUMENT's) and
  * TRAV_STATUS_ERR_MODEL_UNAVAILABLE (trav_engine_run, when the compiled-in model fails
  * validation, which the shipped one never does) cannot be reached: only
  * their strings are checked. Prints "N passed, M failed"; exit status 0 when all pass. */
@@ -392,6 +394,9 @@ int main(void) {
     /* The two codes no call can return here. */
     check(strcmp(trav_status_str(TRAV_STATUS_ERR_INTERNAL), "unknown trav_status code") != 0,
           "internal has a string");
+    check(strcmp(trav_status_str(TRAV_STATUS_ERR_INTERNAL),
+                 trav_status_str(TRAV_STATUS_ERR_INVALID_ARGUMENT)) != 0,
+          "internal is not invalid argument");
     check(strcmp(trav_status_str(TRAV_STATUS_ERR_MODEL_UNAVAILABLE),
                  "unknown trav_status code") != 0,
           "model unavailable has a string");

@@ -67,7 +67,7 @@ impl<'m, 'a> Cursor<'m, 'a> {
     fn next(&mut self, want: LayerId) -> Result<(ConvLayer, &'m QConv<'a>), Error> {
         match (self.layers.next(), self.convs.next()) {
             (Some(l), Some(q)) if l.id == want => Ok((l, q)),
-            _ => Err(Error::InvalidConfig {
+            _ => Err(Error::Internal {
                 what: "quantized model: layer order differs from the topology",
             }),
         }
@@ -203,7 +203,7 @@ where
     let Some(chunk_len) = rows.checked_mul(width).filter(|&l| l != 0) else {
         return Err(Error::ShapeMismatch);
     };
-    const NOT_RUN: Result<(), Error> = Err(Error::InvalidConfig {
+    const NOT_RUN: Result<(), Error> = Err(Error::Internal {
         what: "executor: a task was not run",
     });
     let mut results = [NOT_RUN; MAX_WORKERS];
@@ -509,7 +509,7 @@ pub(crate) fn forward(
     // writes only its own part of the index buffer, so the split does not change them).
     let mut maps = p.maps;
     let k5_buf = take(&mut maps, mul(n(0)?, 125)?, "workspace index")?;
-    const NOT_BUILT: Error = Error::InvalidConfig {
+    const NOT_BUILT: Error = Error::Internal {
         what: "executor: a task was not run",
     };
     let mut k5_res: Result<KernelMap<'_>, Error> = Err(NOT_BUILT);
@@ -667,7 +667,7 @@ pub(crate) fn forward(
     // Head.
     let (lf, qf) = st.cur.next(LayerId::Final)?;
     if !matches!(lf.kind, ConvKind::Submanifold { size: 1 }) || lf.c_out != 1 {
-        return Err(Error::InvalidConfig {
+        return Err(Error::Internal {
             what: "final must be k1 with one output",
         });
     }
@@ -705,7 +705,7 @@ pub(crate) fn forward(
     })?;
     sigmoid_lut_u8(&model.sigmoid_lut, logit8, probs)?;
     if st.cur.layers.next().is_some() || st.add != model.adds.len() {
-        return Err(Error::InvalidConfig {
+        return Err(Error::Internal {
             what: "quantized model: layers left over",
         });
     }

@@ -225,7 +225,7 @@ fn normals_parallel(
     let parts = workers.min(n / MIN_CELLS_PER_TASK).clamp(1, MAX_WORKERS);
     let mut bounds = [0usize; MAX_WORKERS + 1];
     let parts = grid.split_buckets(parts, &mut bounds);
-    const NOT_RUN: Result<NormalStats, Error> = Err(Error::InvalidConfig {
+    const NOT_RUN: Result<NormalStats, Error> = Err(Error::Internal {
         what: "executor: a task was not run",
     });
     let mut results = [NOT_RUN; MAX_WORKERS];

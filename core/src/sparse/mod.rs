@@ -15,8 +15,8 @@
 use crate::Error;
 use crate::voxel::{Slot, VoxelCoord, VoxelMap};
 
-/// Marks "no input voxel at this kernel offset" in a [`KernelMap`].
-pub const NONE: u32 = u32::MAX;
+/// Marks "no input voxel at this kernel offset" in a [`KernelMap`] (the kernels' marker).
+pub use crate::kernels::NONE;
 
 /// Tensor-stride levels of a MinkUNet: strides 1, 2, 4, 8, 16.
 pub const LEVELS: usize = 5;
@@ -111,10 +111,9 @@ impl<'a> Level<'a> {
         out: &'b mut [VoxelCoord],
         level: u8,
     ) -> Result<Level<'b>, Error> {
-        let s2 = self
-            .stride
-            .checked_mul(2)
-            .ok_or(Error::InvalidConfig { what: "stride" })?;
+        let s2 = self.stride.checked_mul(2).ok_or(Error::Internal {
+            what: "stride doubling overflowed (strides are checked <= 32768)",
+        })?;
         check_stride(s2)?;
         let mut map = VoxelMap::new(slots)?;
         let max = u32::try_from(out.len()).unwrap_or(u32::MAX);

@@ -8,37 +8,20 @@
 //! exist; otherwise the narrow MinkowskiEngine fixture with the calibration committed in
 //! `core/weights/`. No Python and no network.
 //!
-//! `trav-weights-gen` cannot be a build-dependency (it depends on `trav-core`, and Cargo
-//! refuses the cycle), so its loader and quantisation plan are compiled here from source by
-//! `#[path]`; the core's `quant.rs` and `model/config.rs` likewise.
-#![allow(dead_code, unused_imports, missing_docs)]
-#![allow(clippy::all, clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+//! The loader and the quantisation plan are `trav-weights-gen`'s library and the formats are
+//! `trav-spec`'s, both ordinary build-dependencies (neither depends on this crate), so Cargo
+//! rebuilds and reruns this script when either changes. The inputs are tracked here: the
+//! selected model, its calibration and card (the card's folder when it has none), `models/`
+//! while no `TRAV_MODEL` is set (a model appearing there changes the selection), and the two
+//! environment variables. The generated
+//! file records the format (`trav_spec::LAYOUT_NAME` / `LAYOUT_VERSION`, checked by the core
+//! at compile time) and the SHA-256 of the model and calibration it came from.
 
-#[path = "../weights-gen/src/checkpoint.rs"]
-mod checkpoint;
-#[path = "src/model/config.rs"]
-mod config;
-#[path = "../weights-gen/src/dtype.rs"]
-mod dtype;
-#[path = "../weights-gen/src/load.rs"]
-mod load;
-#[path = "../weights-gen/src/pickle.rs"]
-mod pickle;
-#[path = "../weights-gen/src/quantize/plan.rs"]
-mod plan;
-#[path = "../weights-gen/src/pth.rs"]
-mod pth;
-#[path = "src/quant.rs"]
-mod quant;
-#[path = "../weights-gen/src/safetensors.rs"]
-mod safetensors;
-
-use checkpoint::Checkpoint;
-use config::{ConvKind, ConvLayer, LayerId, MinkUNetConfig};
-use quant::{Requant, quantize_multiplier};
-
+use sha2::{Digest, Sha256};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use trav_spec::quant::Requant;
+use trav_weights_gen::quantize::{Plan, load_plan_with, sidecars};
 
 const SHIPPED: &str = "../models/minkunet34c_v0.2.safetensors";
 const FIXTURE: &str = "../tests/fixtures/minkowski/narrow_os1_64_v0.2/model.pth";
@@ -52,9 +35,7 @@ fn rq(r: &Requant) -> String {
 }
 
 fn main() {
-    // The `defmt` derives are keyed on a cfg of their own, set here for the library only:
-    // this build script compiles some of the library's files itself (without defmt), and
-    // Cargo gives build scripts the package's `feature = ".."` cfgs too.
+    // The `defmt` derives of the library are keyed on a cfg of their own, set here.
     println!("cargo::rustc-check-cfg=cfg(trav_defmt)");
     if std::env::var_os("CARGO_FEATURE_DEFMT").is_some() {
         println!("cargo::rustc-cfg=trav_defmt");
@@ -65,74 +46,72 @@ fn main() {
     }
 }
 
+/// The checkpoint and calibration to build, printing the `rerun-if` lines of the selection.
+fn select(manifest: &Path) -> (PathBuf, PathBuf) {
+    println!("cargo:rerun-if-env-changed=TRAV_MODEL");
+    println!("cargo:rerun-if-env-changed=TRAV_CALIB");
+    if let Some(m) = std::env::var_os("TRAV_MODEL") {
+        let m = PathBuf::from(m);
+        let c = std::env::var_os("TRAV_CALIB")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| sidecars(&m).0);
+        return (m, c);
+    }
+    println!(
+        "cargo:rerun-if-changed={}",
+        manifest.join("../models").display()
+    );
+    let shipped = manifest.join(SHIPPED);
+    let sc = sidecars(&shipped).0;
+    if shipped.exists() && sc.exists() {
+        return (shipped, sc);
+    }
+    if shipped.exists() {
+        println!(
+            "cargo:warning=shipped model has no {}; building the narrow fixture",
+            sc.display()
+        );
+    }
+    (manifest.join(FIXTURE), manifest.join(FIXTURE_CALIB))
+}
+
+/// Lower-case hex SHA-256 of a file.
+fn sha256_hex(path: &Path) -> Result<String, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut s = String::with_capacity(64);
+    for b in Sha256::digest(&bytes) {
+        let _ = write!(s, "{b:02x}");
+    }
+    Ok(s)
+}
+
 fn run() -> Result<(), String> {
     let t0 = std::time::Instant::now();
     let manifest = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").map_err(|e| e.to_string())?);
     let out = PathBuf::from(std::env::var("OUT_DIR").map_err(|e| e.to_string())?);
-    println!("cargo:rerun-if-env-changed=TRAV_MODEL");
-    println!("cargo:rerun-if-env-changed=TRAV_CALIB");
-    for f in [
-        "build.rs",
-        "src/quant.rs",
-        "src/model/config.rs",
-        "../weights-gen/src/quantize/plan.rs",
-        "../weights-gen/src/checkpoint.rs",
-        "../weights-gen/src/dtype.rs",
-        "../weights-gen/src/load.rs",
-        "../weights-gen/src/pickle.rs",
-        "../weights-gen/src/pth.rs",
-        "../weights-gen/src/safetensors.rs",
-        "../models",
-        FIXTURE_CALIB,
-    ] {
-        println!("cargo:rerun-if-changed={}", manifest.join(f).display());
-    }
-    let (model, calib) = match std::env::var_os("TRAV_MODEL") {
-        Some(m) => {
-            let m = PathBuf::from(m);
-            let c = std::env::var_os("TRAV_CALIB")
-                .map(PathBuf::from)
-                .unwrap_or_else(|| plan::sidecars(&m).0);
-            (m, c)
-        }
-        None => {
-            let shipped = manifest.join(SHIPPED);
-            let sc = plan::sidecars(&shipped).0;
-            if shipped.exists() && sc.exists() {
-                (shipped, sc)
-            } else {
-                if shipped.exists() {
-                    println!(
-                        "cargo:warning=shipped model has no {}; building the narrow fixture",
-                        sc.display()
-                    );
-                }
-                (manifest.join(FIXTURE), manifest.join(FIXTURE_CALIB))
-            }
-        }
+    let (model, calib) = select(&manifest);
+    let card = sidecars(&model).1;
+    // A missing path would rerun the script on every build: for a model without a card,
+    // watch the folder it would appear in.
+    let card_watch = match card.parent() {
+        Some(dir) if !card.exists() => dir.to_path_buf(),
+        _ => card.clone(),
     };
-    let card = plan::sidecars(&model).1;
-    for f in [&model, &calib, &card] {
+    for f in [&model, &calib, &card_watch] {
         println!("cargo:rerun-if-changed={}", f.display());
     }
-    let ck = load::load(&model).map_err(|e| format!("{}: {e:#}", model.display()))?;
-    let cfg = plan::config_from_checkpoint(&ck)?;
-    let cal: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(&calib).map_err(|e| format!("calibration {}: {e}", calib.display()))?,
-    )
-    .map_err(|e| format!("{}: {e}", calib.display()))?;
-    let ranges = plan::ranges_from_json(&cal)?;
+    let p = load_plan_with(&model, Some(&calib)).map_err(|e| format!("{e:#}"))?;
     let cardv: Option<serde_json::Value> = std::fs::read(&card)
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
-    let p = plan::plan(&ck, &cfg, &ranges, plan::card_threshold(cardv.as_ref()))?;
     // Voxel size of the model card (the fixture fallback has no card: it is the 0.2 m one).
     let voxel = cardv
         .as_ref()
         .and_then(|v| v.get("voxel_size"))
         .and_then(serde_json::Value::as_f64)
         .unwrap_or(0.2);
-    let src = emit(&p, &out, &model, voxel)?;
+    let digests = [sha256_hex(&model)?, sha256_hex(&calib)?];
+    let src = emit(&p, &out, &model, voxel, &digests)?;
     std::fs::write(out.join("weights.rs"), src).map_err(|e| e.to_string())?;
     println!(
         "cargo:rustc-env=TRAV_MODEL_BUILD_MS={}",
@@ -141,7 +120,13 @@ fn run() -> Result<(), String> {
     Ok(())
 }
 
-fn emit(p: &plan::Plan, out: &Path, model: &Path, voxel: f64) -> Result<String, String> {
+fn emit(
+    p: &Plan,
+    out: &Path,
+    model: &Path,
+    voxel: f64,
+    [model_sha, calib_sha]: &[String; 2],
+) -> Result<String, String> {
     let mut s = String::new();
     let c = &p.config;
     let w = |s: &mut String, t: String| s.push_str(&t);
@@ -177,6 +162,14 @@ fn emit(p: &plan::Plan, out: &Path, model: &Path, voxel: f64) -> Result<String, 
         &mut s,
         format!(
             "/// Voxel size (metres) the model was trained at, from its card.\npub const VOXEL_SIZE: f64 = {voxel:?};\n"
+        ),
+    );
+    w(
+        &mut s,
+        format!(
+            "/// Model format of this file (`trav_spec::LAYOUT_NAME`).\npub const GENERATED_LAYOUT_NAME: &str = {:?};\n/// Its version (`trav_spec::LAYOUT_VERSION` when generated); the core checks it at compile time.\npub const GENERATED_LAYOUT: u32 = {};\n/// SHA-256 (hex) of the source checkpoint file.\npub const MODEL_SHA256: &str = {model_sha:?};\n/// SHA-256 (hex) of the calibration file.\npub const CALIB_SHA256: &str = {calib_sha:?};\n",
+            trav_spec::LAYOUT_NAME,
+            trav_spec::LAYOUT_VERSION
         ),
     );
     let mut total = 0usize;

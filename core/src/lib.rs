@@ -40,7 +40,7 @@
 //! enter: a host may hand the engine an [`exec::Executor`] that runs each layer's output rows
 //! in parallel chunks, and every row is computed the same way whichever chunk holds it.
 //!
-//! MSRV: 1.85 (edition 2024).
+//! MSRV: the workspace `rust-version` (the root `Cargo.toml`).
 #![no_std]
 #![forbid(unsafe_code)]
 #![deny(clippy::indexing_slicing)]
@@ -53,11 +53,13 @@ pub mod kernels;
 pub mod model;
 pub mod point;
 pub mod preprocess;
-pub mod quant;
 pub mod sparse;
 pub mod voxel;
 pub mod weights;
 pub mod workspace;
+
+/// The requantisation arithmetic (defined once in `trav-spec`).
+pub use trav_spec::quant;
 
 pub use error::Error;
 pub use point::Point;

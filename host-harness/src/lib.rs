@@ -7,6 +7,7 @@
 
 pub mod cli;
 pub mod eval;
+pub mod int8;
 pub mod io;
 pub mod model_card;
 pub mod reference;

@@ -3,7 +3,7 @@
 //! Robot compute modules with Armv8.2-A dot-product instructions (Jetson Orin's Cortex-A78AE,
 //! Raspberry Pi 5's Cortex-A76, RK3588's A76 cores) run `sdot` / `udot`: four `i8 x i8`
 //! products summed into each `i32` lane of a 128-bit vector, the same `[C_in / 4][NR][4]`
-//! group layout `trav_core::kernels::pack_conv_weights` writes for `vpdpbusd`. No machine
+//! group layout `trav_spec::layout::pack_conv_weights` writes for `vpdpbusd`. No machine
 //! of this project builds or runs aarch64 yet (no cross toolchain or target is installable
 //! here), so this module holds no code yet; until then aarch64 runs `portable`'s
 //! auto-vectorised loop (NEON `smlal`), which is bit-identical by construction.

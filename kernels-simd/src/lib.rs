@@ -5,7 +5,7 @@
 //! panels of [`NR`] output channels (64 channels) for one kernel offset, accumulated into
 //! rows of a caller buffer (the sparse convolution's output tile):
 //! `acc[at[r] + p NR + c] += corr[p NR + c] + Σ_ci (rows[r][ci] + bias) * w_p[ci / 4][c][ci % 4]`
-//! with the weights packed `[C_in / 4][NR][4]` (`trav_core::kernels::pack_conv_weights`
+//! with the weights packed `[C_in / 4][NR][4]` (`trav_spec::layout`
 //! writes that layout) and `bias` the path's [`Isa::input_bias`] (128 for the `u8` forms of
 //! `vpdpbusd`, 0 otherwise), which the caller's `corr` compensates.
 //!
@@ -42,11 +42,9 @@ mod x86;
 
 pub use isa::{Isa, Kernels};
 
-/// Output channels per panel (one 512-bit vector of `i32`).
-pub const NR: usize = 16;
-
-/// Bytes of one packed weight group (4 input channels x [`NR`] outputs).
-pub const GROUP: usize = 4 * NR;
+/// Output channels per panel (one 512-bit vector of `i32`) and bytes of one packed weight
+/// group (4 input channels x [`NR`] outputs): the weight layout of `trav_spec::layout`.
+pub use trav_spec::layout::{GROUP, NR};
 
 /// Rows (gathered input voxels) per [`mac_tile`] call.
 pub const MR: usize = 6;
@@ -66,7 +64,7 @@ pub struct Tile<'a> {
     /// Input channels; a multiple of 4.
     pub c_in: usize,
     /// Packed weights: panel `p`'s groups start at `p * panel_stride`, `c_in / 4` groups of
-    /// [`GROUP`] bytes (`[NR][4]`), the `trav_core::kernels::pack_conv_weights` layout.
+    /// [`GROUP`] bytes (`[NR][4]`), the `trav_spec::layout` layout.
     pub weights: &'a [i8],
     /// Bytes between consecutive panels in `weights`.
     pub panel_stride: usize,

@@ -1,18 +1,22 @@
-//! Sixteen-lane requantisation: the `arm_nn_requantize` rounding of `trav_core::quant`
+//! Sixteen-lane requantisation: the `arm_nn_requantize` rounding of `trav_spec::quant`
 //! (saturating left shift, saturating rounding doubling high multiply with ties towards
 //! +inf, rounding right shift with ties away from zero), then an offset, a clamp and `i8`.
 //!
 //! [`requant_clamp16`] is the convolution epilogue for one panel of [`NR`] channels,
 //! [`add16`] the residual add. On the AVX-512 path each is a straight-line vector sequence
 //! (no per-lane branch); otherwise, and as the oracle of the vector path's tests, a scalar
-//! loop computes the same bits. `trav-core`'s tests check both against `trav_core::quant`.
+//! loop computes the same bits. `trav-core`'s tests check both against `trav_spec::quant`.
 //!
 //! Must not: allocate, panic, or read/write outside its arguments.
 
 use crate::{Kernels, NR};
+use trav_spec::quant::{self, MAX_ADD_LEFT_SHIFT, Requant};
+
+/// [`MAX_ADD_LEFT_SHIFT`] as the kernels' shift type.
+const LEFT_SHIFT_MAX: u32 = MAX_ADD_LEFT_SHIFT as u32;
 
 /// Per-channel scales of one panel: `multiplier` (Q31) and `shift` (positive: left), shifts
-/// clamped into `-31..=30` as `trav_core::quant::requantize` does.
+/// clamped into `-31..=30` as `trav_spec::quant::requantize` does.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Requant16 {
     /// Q31 multipliers.
@@ -28,7 +32,7 @@ pub struct AddQuant {
     pub a_offset: i32,
     /// Added to `b`.
     pub b_offset: i32,
-    /// Left shift of both inputs (0..=20).
+    /// Left shift of both inputs (`0..=trav_spec::quant::MAX_ADD_LEFT_SHIFT`).
     pub left_shift: u32,
     /// `a`'s scale: (multiplier, shift).
     pub a_requant: (i32, i8),
@@ -45,7 +49,7 @@ pub struct AddQuant {
 }
 
 /// `clamp(requantize(acc[c] + bias[c], q_c) + offset, lo, hi)` per lane (wrapping add of
-/// the bias, saturating add of the offset), as `trav_core::quant::requant_clamp`.
+/// the bias, saturating add of the offset), as `trav_spec::quant::requant_clamp`.
 #[inline(always)]
 pub fn requant_clamp16(
     k: Kernels,
@@ -76,8 +80,8 @@ pub fn requant_clamp16_portable(
     let mut out = [0i8; NR];
     let lanes = acc.iter().zip(bias).zip(q.multiplier.iter().zip(&q.shift));
     for (o, ((&a, &b), (&m, &s))) in out.iter_mut().zip(lanes) {
-        let y = scalar::requantize(a.wrapping_add(b), m, s);
-        *o = scalar::clamp(y.saturating_add(offset), lo, hi);
+        let y = requantize((m, s), a.wrapping_add(b));
+        *o = quant::clamp_i8(y.saturating_add(offset), lo, hi);
     }
     out
 }
@@ -98,51 +102,23 @@ pub fn add16(k: Kernels, a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
 
 /// The portable definition of [`add16`].
 pub fn add16_portable(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
-    let ls = p.left_shift.min(20);
+    let ls = p.left_shift.min(LEFT_SHIFT_MAX);
     let mut out = [0i8; NR];
     for (o, (&x1, &x2)) in out.iter_mut().zip(a.iter().zip(b)) {
         let u = (i32::from(x1) + p.a_offset) << ls;
         let v = (i32::from(x2) + p.b_offset) << ls;
-        let s = scalar::requantize(u, p.a_requant.0, p.a_requant.1)
-            .saturating_add(scalar::requantize(v, p.b_requant.0, p.b_requant.1));
-        let y = scalar::requantize(s, p.out_requant.0, p.out_requant.1);
-        *o = scalar::clamp(y.saturating_add(p.output_offset), p.act_min, p.act_max);
+        let s = requantize(p.a_requant, u).saturating_add(requantize(p.b_requant, v));
+        let y = requantize(p.out_requant, s);
+        *o = quant::clamp_i8(y.saturating_add(p.output_offset), p.act_min, p.act_max);
     }
     out
 }
 
-/// Scalar primitives (the definitions the vector code reproduces).
-mod scalar {
-    pub(super) fn srdhm(a: i32, b: i32) -> i32 {
-        if a == i32::MIN && b == i32::MIN {
-            return i32::MAX;
-        }
-        let ab = i64::from(a) * i64::from(b);
-        let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
-        ((ab + nudge) / (1i64 << 31)) as i32
-    }
-
-    pub(super) fn rounding_divide_by_pot(x: i32, e: u32) -> i32 {
-        let e = e.min(31);
-        let x = i64::from(x);
-        let mask: i64 = (1i64 << e) - 1;
-        let remainder = x & mask;
-        let threshold = (mask >> 1) + i64::from(x < 0);
-        ((x >> e) + i64::from(remainder > threshold)) as i32
-    }
-
-    pub(super) fn requantize(x: i32, multiplier: i32, shift: i8) -> i32 {
-        let shift = shift.clamp(-31, 30);
-        let left = shift.max(0) as u32;
-        let right = (-i32::from(shift)).max(0) as u32;
-        let y = (i64::from(x) << left).clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
-        rounding_divide_by_pot(srdhm(y, multiplier), right)
-    }
-
-    pub(super) fn clamp(x: i32, lo: i8, hi: i8) -> i8 {
-        let v = x.max(i32::from(lo)).min(i32::from(hi));
-        v.clamp(i32::from(i8::MIN), i32::from(i8::MAX)) as i8
-    }
+/// The scalar definition the vector code reproduces: `trav_spec::quant::requantize` on a
+/// `(multiplier, shift)` pair.
+#[inline(always)]
+fn requantize((multiplier, shift): (i32, i8), x: i32) -> i32 {
+    quant::requantize(x, Requant { multiplier, shift })
 }
 
 #[cfg(all(feature = "x86", target_arch = "x86_64"))]
@@ -325,7 +301,7 @@ mod x86 {
     /// The CPU has avx512f.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn add16(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
-        let ls = _mm512_set1_epi32(p.left_shift.min(20) as i32);
+        let ls = _mm512_set1_epi32(p.left_shift.min(super::LEFT_SHIFT_MAX) as i32);
         let u = _mm512_sllv_epi32(
             _mm512_add_epi32(load_i8_widened(a), _mm512_set1_epi32(p.a_offset)),
             ls,
@@ -485,7 +461,7 @@ mod avx2 {
     /// The CPU has avx2.
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn add16(a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
-        let ls = _mm256_set1_epi32(p.left_shift.min(20) as i32);
+        let ls = _mm256_set1_epi32(p.left_shift.min(super::LEFT_SHIFT_MAX) as i32);
         let q = |(m, s): (i32, i8)| (_mm256_set1_epi32(m), _mm256_set1_epi32(i32::from(s)));
         let (am, ash) = q(p.a_requant);
         let (bm, bsh) = q(p.b_requant);

@@ -13,8 +13,9 @@ use std::path::{Path, PathBuf};
 use trav_core::kernels::{Isa, Kernels};
 use trav_host::cli::compare::{ScanComparison, compare_scan, run_int8, run_int8_with};
 use trav_host::cli::features::{PreprocessArgs, read_points};
+use trav_host::int8::HostModel;
 use trav_host::reference::FloatModel;
-use trav_weights_gen::quantize::{HostModel, load_plan_with};
+use trav_weights_gen::quantize::load_plan_with;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -241,7 +242,7 @@ fn a_skipped_task_is_an_error() {
     assert!(e.to_string().contains("not run"), "{e}");
 }
 
-/// The build script compiles the same plan from source; when it built the fixture (no
+/// The build script runs the same plan (a build-dependency); when it built the fixture (no
 /// TRAV_MODEL, no shipped model yet), its consts must equal the run-time quantiser's.
 #[test]
 fn generated_model_equals_the_runtime_quantiser() {

@@ -1,7 +1,7 @@
 //! # trav-weights-gen: checkpoints in, validated weights out
 //!
 //! Reads MinkowskiEngine checkpoints (`torch.save(model.state_dict())` `.pth` files) and
-//! safetensors without Python, validates them against a [`trav_core::model::MinkUNetConfig`],
+//! safetensors without Python, validates them against a [`trav_spec::config::MinkUNetConfig`],
 //! and writes the data the core and the float reference consume.
 //!
 //! - [`load()`]: either format, by content; [`load_detailed`] adds dtypes and notes.

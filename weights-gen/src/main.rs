@@ -12,7 +12,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
-use trav_core::model::MinkUNetConfig;
+use trav_spec::config::MinkUNetConfig;
 use trav_weights_gen::metadata::{arch_from_metadata, arch_metadata};
 use trav_weights_gen::synthetic::{GAIN, synthetic_checkpoint, synthetic_kernels};
 use trav_weights_gen::{DType, Loaded, detect_architecture, load_detailed, safetensors, validate};

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 
 use serde_json::json;
-use trav_core::model::MinkUNetConfig;
+use trav_spec::config::MinkUNetConfig;
 
 /// Metadata key of the architecture name (`MinkUNet34C`, `custom`).
 pub const ARCH_KEY: &str = "trav.arch";

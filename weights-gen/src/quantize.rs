@@ -11,18 +11,15 @@
 //!   asymmetric range with its own zero point. Residual additions and concatenations get
 //!   their own output scales (CMSIS `arm_elementwise_add_s8` with a left shift of 20; the
 //!   concatenation takes the larger input scale).
-//! - Requantisation: `trav_core::quant::quantize_multiplier(s_in * s_w[c] / s_out)`, applied
-//!   by `trav_core::quant::requantize` (CMSIS-NN `arm_nn_requantize` rounding).
+//! - Requantisation: `trav_spec::quant::quantize_multiplier(s_in * s_w[c] / s_out)`, applied
+//!   by `trav_spec::quant::requantize` (CMSIS-NN `arm_nn_requantize` rounding).
 //! - Head: `final` to int32, requantised to an int8 logit over at most `[-8, 8]`, a 256-entry
 //!   sigmoid table to a u8 probability, and the model threshold as `round(255 * t)`.
 //!
-//! The arithmetic lives in [`plan`], which `trav-core`'s build script compiles from source
-//! (it cannot depend on this crate: this crate depends on `trav-core`). This module supplies
-//! the names `plan` imports and adds nothing else. It does no I/O.
-
-pub use crate::checkpoint::Checkpoint;
-pub use trav_core::model::{ConvKind, ConvLayer, LayerId, MinkUNetConfig};
-pub use trav_core::quant::{Requant, quantize_multiplier};
+//! The arithmetic lives in [`plan`], which `trav-core`'s build script also runs (a
+//! build-dependency: this crate depends on `trav-spec` only, never on `trav-core`); the
+//! number formats it writes are `trav-spec`'s. This module adds the loading glue
+//! ([`load_plan`]); the plan as the core's own types is `trav_host::int8::HostModel`.
 
 pub mod plan;
 
@@ -33,7 +30,6 @@ pub use plan::{
 
 use anyhow::{Context, Result, anyhow};
 use std::path::Path;
-use trav_core::kernels::{AddParams, ConcatParams, ConvParams};
 
 /// Loads `model` with the calibration and card beside it ([`sidecars`]) and quantises it.
 ///
@@ -63,142 +59,9 @@ pub fn load_plan_with(model: &Path, calib: Option<&Path>) -> Result<Plan> {
     plan(&ck, &config, &ranges, card_threshold(card.as_ref())).map_err(|e| anyhow!("{e}"))
 }
 
-/// A [`Plan`] in the core's plain-data form, owned (host side; firmware uses the generated
-/// `trav_core::weights`).
-#[derive(Clone, Debug)]
-pub struct HostModel {
-    /// The plan.
-    pub plan: Plan,
-    packed: Vec<Vec<u8>>,
-    adds: Vec<AddParams>,
-    concats: Vec<ConcatParams>,
-}
-
-/// The core's conv parameters of a planned conv.
-pub fn conv_params(c: &QConv) -> ConvParams {
-    ConvParams {
-        input_offset: c.input_offset,
-        output_offset: c.output_offset,
-        act_min: c.act_min,
-        act_max: c.act_max,
-    }
-}
-
-/// The core's add parameters of a planned add (ReLU fused: `act_min = output_offset`).
-pub fn add_params(a: &QAdd) -> AddParams {
-    AddParams {
-        a_offset: a.a_offset,
-        a_requant: a.a_requant,
-        b_offset: a.b_offset,
-        b_requant: a.b_requant,
-        left_shift: a.left_shift,
-        out_requant: a.out_requant,
-        output_offset: a.output_offset,
-        act_min: a.output_offset.clamp(-128, 127) as i8,
-        act_max: 127,
-    }
-}
-
-/// The core's concat parameters.
-pub fn concat_params(c: &QConcat) -> ConcatParams {
-    ConcatParams {
-        a_offset: c.a_offset,
-        a_requant: c.a_requant,
-        b_offset: c.b_offset,
-        b_requant: c.b_requant,
-        output_offset: c.output_offset,
-    }
-}
-
-impl HostModel {
-    /// Owns the plan's data in the core's formats.
-    pub fn new(plan: Plan) -> Self {
-        let packed = plan
-            .convs
-            .iter()
-            .map(|c| c.packed.iter().map(|&b| b as u8).collect())
-            .collect();
-        let adds = plan.adds.iter().map(add_params).collect();
-        let concats = plan.concats.iter().map(concat_params).collect();
-        Self {
-            plan,
-            packed,
-            adds,
-            concats,
-        }
-    }
-
-    /// The per-layer views (pass them to [`HostModel::model`]).
-    pub fn convs(&self) -> Vec<trav_core::model::QConv<'_>> {
-        self.plan
-            .convs
-            .iter()
-            .zip(&self.packed)
-            .map(|(c, p)| trav_core::model::QConv {
-                k: c.layer.kind.kernel_volume(),
-                c_in: c.layer.c_in,
-                c_out: c.layer.c_out,
-                params: conv_params(c),
-                requant: &c.requant,
-                bias: &c.bias,
-                packed: p,
-            })
-            .collect()
-    }
-
-    /// The model over `convs` (from [`HostModel::convs`]).
-    pub fn model<'a>(
-        &'a self,
-        convs: &'a [trav_core::model::QConv<'a>],
-    ) -> trav_core::model::QuantizedModel<'a> {
-        trav_core::model::QuantizedModel {
-            config: self.plan.config,
-            input_inv_scale: self.plan.input_inv_scale,
-            input_zero_point: self.plan.input_zero_point,
-            convs,
-            adds: &self.adds,
-            concats: &self.concats,
-            logit_requant: &self.plan.logit_requant,
-            logit_zero_point: self.plan.logit_zero_point,
-            sigmoid_lut: self.plan.sigmoid_lut,
-            threshold_u8: self.plan.threshold_u8,
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use trav_core::kernels::{build_sigmoid_lut, pack_conv_weights, packed_conv_len};
-
-    #[test]
-    fn pack_matches_the_core_packer() {
-        for &(k, ci, co) in &[
-            (1usize, 1usize, 1usize),
-            (27, 5, 17),
-            (8, 32, 16),
-            (125, 2, 8),
-            (1, 96, 1),
-        ] {
-            let w: Vec<i8> = (0..k * ci * co)
-                .map(|i| ((i * 37 + 11) % 255) as i8)
-                .collect();
-            let mut want = vec![0i8; packed_conv_len(k, ci, co)];
-            pack_conv_weights(k, ci, co, &w, &mut want).unwrap();
-            assert_eq!(
-                plan::pack(k, ci, co, &w),
-                want,
-                "k {k} c_in {ci} c_out {co}"
-            );
-        }
-    }
-
-    #[test]
-    fn sigmoid_lut_matches_the_core_builder() {
-        for &(s, z) in &[(0.0627, 3), (0.01, -128), (0.2, 0), (1.0, 127)] {
-            assert_eq!(plan::sigmoid_lut(s, z), build_sigmoid_lut(s, z));
-        }
-    }
 
     #[test]
     fn relu_and_signed_tensor_quant() {

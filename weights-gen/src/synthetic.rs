@@ -19,7 +19,7 @@
 //! `running_var = 0.5 + 1.5 u`, `final.bias = 0.1 (2u - 1)`, each computed in f64 and
 //! rounded once to f32. These BN values are a trav convention, not part of the shared spec.
 
-use trav_core::model::MinkUNetConfig;
+use trav_spec::config::MinkUNetConfig;
 
 use crate::checkpoint::{Checkpoint, Tensor};
 use crate::validate::expected_keys;

@@ -3,7 +3,7 @@
 
 use std::fmt;
 
-use trav_core::model::MinkUNetConfig;
+use trav_spec::config::MinkUNetConfig;
 
 use crate::checkpoint::Checkpoint;
 

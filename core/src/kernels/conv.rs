@@ -7,53 +7,29 @@
 //!   AVX2, AVX-VNNI or AVX-512 VNNI), and a 16-lane requantisation stores the results;
 //! - for the shapes the tiled driver leaves out (one output channel, more than 512 input
 //!   channels), the portable output-stationary loop below: for a tile of output voxels and a block of
-//!   [`CONV_NR`] output channels the `i32` accumulators stay in registers while the kernel
+//!   [`NR`] output channels the `i32` accumulators stay in registers while the kernel
 //!   walks the offsets `j`, gathers the input row of each present neighbour (NONE rows cost
 //!   one compare) and runs a contiguous multiply-add over the packed weight block of that
 //!   offset, with the input offset added to the broadcast value (auto-vectorised).
 //!
-//! Packed layout, per output-channel panel `cb` and offset `j`, one block of
-//! [`packed_block_len`] bytes: `ceil(C_in / 4)` groups of `[NR][4]` weights (4 consecutive
-//! input channels per output channel, zero-padded: the `vpdpbusd` operand layout), then the
-//! per-(offset, channel) weight sums `Σ_ci w[j][ci][co]` as 16 little-endian `i32`: the VNNI
-//! path computes `Σ (x + 128) * w` (inputs as `u8`) and adds
-//! `(input_offset - 128) * wsum[j]` for each present neighbour.
+//! The packed weight layout ([`pack_conv_weights`], [`packed_block_len`]) is
+//! `trav_spec::layout`'s; this module only reads it.
 //!
 //! Must not: allocate, use float, index unchecked or panic; all shapes are validated once at
 //! entry by `validate_conv`.
 
-use super::{ConvDims, ConvParams, Kernels, NONE, PerChannelQuant, need, validate_conv};
+use super::{ConvDims, ConvParams, Kernels, NONE, PerChannelQuant, len_u32, need, validate_conv};
 use crate::Error;
 use crate::quant::requant_clamp;
-
-/// Output channels per packed weight panel (one 512-bit register of `i32` accumulators).
-pub const CONV_NR: usize = 16;
-
-/// Bytes of one group: 4 input channels x [`CONV_NR`] output channels.
-const GROUP: usize = 4 * CONV_NR;
-
-/// Bytes of the weight sums at the end of a block (`CONV_NR` x `i32`).
-const WSUM: usize = 4 * CONV_NR;
+use trav_spec::layout::{
+    self, GROUP, NR, PackError, WSUM, packed_block_len, packed_conv_len, packed_weights_symmetric,
+};
 
 /// Output voxels per tile: the weights of one channel block are reused over the tile.
 const TILE_O: usize = 64;
 
-/// Bytes of one (panel, offset) block: `ceil(C_in / 4) * 64 + 64` (saturating).
-pub const fn packed_block_len(c_in: usize) -> usize {
-    c_in.div_ceil(4).saturating_mul(GROUP).saturating_add(WSUM)
-}
-
-/// Length of the packed weight buffer for a `K x C_in x C_out` convolution:
-/// `ceil(C_out / CONV_NR) * K * packed_block_len(C_in)` (saturating).
-pub const fn packed_conv_len(k: usize, c_in: usize, c_out: usize) -> usize {
-    c_out
-        .div_ceil(CONV_NR)
-        .saturating_mul(k)
-        .saturating_mul(packed_block_len(c_in))
-}
-
 /// Packs MinkowskiEngine weights `[K][C_in][C_out]` (`[C_in][C_out]` for K = 1) into the
-/// layout of the optimised kernels (module documentation): per panel of [`CONV_NR`] output
+/// layout of the optimised kernels ([`trav_spec::layout`]): per panel of [`NR`] output
 /// channels and offset, `[ceil(C_in / 4)][NR][4]` zero-padded weights followed by the
 /// weight sums. Every byte of `packed[..packed_conv_len(..)]` is written.
 ///
@@ -67,52 +43,25 @@ pub fn pack_conv_weights(
     weights: &[i8],
     packed: &mut [i8],
 ) -> Result<(), Error> {
-    if k == 0 || c_in == 0 || c_out == 0 {
-        return Err(Error::InvalidConfig {
+    layout::pack_conv_weights(k, c_in, c_out, weights, packed).map_err(|e| match e {
+        PackError::ZeroDimension => Error::InvalidConfig {
             what: "conv dims: k, c_in and c_out must be >= 1",
-        });
-    }
-    need(
-        "weights",
-        weights.len(),
-        k.checked_mul(c_in).and_then(|x| x.checked_mul(c_out)),
-    )?;
-    let len = packed_conv_len(k, c_in, c_out);
-    need("packed weights", packed.len(), Some(len))?;
-    let blen = packed_block_len(c_in);
-    let w_at = |j: usize, ci: usize, co: usize| -> i8 {
-        if ci < c_in && co < c_out {
-            weights
-                .get((j * c_in + ci) * c_out + co)
-                .copied()
-                .unwrap_or(0)
-        } else {
-            0
-        }
-    };
-    for (b, block) in packed.chunks_exact_mut(blen).take(len / blen).enumerate() {
-        let (j, cb) = (b % k, b / k);
-        let (groups, sums) = block.split_at_mut(blen - WSUM);
-        for (g, grp) in groups.chunks_exact_mut(GROUP).enumerate() {
-            for (i, dst) in grp.iter_mut().enumerate() {
-                *dst = w_at(j, 4 * g + i % 4, cb * CONV_NR + i / 4);
-            }
-        }
-        for (c, s) in sums.chunks_exact_mut(4).enumerate() {
-            let co = cb * CONV_NR + c;
-            let sum: i32 = (0..c_in).map(|ci| i32::from(w_at(j, ci, co))).sum();
-            for (d, v) in s.iter_mut().zip(sum.to_le_bytes()) {
-                *d = v as i8;
-            }
-        }
-    }
-    Ok(())
+        },
+        PackError::ShortWeights { needed } => Error::BufferTooSmall {
+            what: "weights",
+            needed: needed.map_or(u32::MAX, len_u32),
+        },
+        PackError::ShortPacked { needed } => Error::BufferTooSmall {
+            what: "packed weights",
+            needed: len_u32(needed),
+        },
+    })
 }
 
 /// `acc[c] += Σ_ci (row[ci] + off) * w[ci][c]` over one block's groups: the portable inner
 /// loop.
 #[inline(always)]
-fn mac_row(acc: &mut [i32; CONV_NR], row: &[i8], off: i16, groups: &[i8]) {
+fn mac_row(acc: &mut [i32; NR], row: &[i8], off: i16, groups: &[i8]) {
     for (x, g) in row.chunks(4).zip(groups.chunks_exact(GROUP)) {
         // Padding channels have zero weights, so their input value is irrelevant.
         let mut a = [0i32; 4];
@@ -126,38 +75,6 @@ fn mac_row(acc: &mut [i32; CONV_NR], row: &[i8], off: i16, groups: &[i8]) {
             }
         }
     }
-}
-
-/// The weight sums stored at the end of a block.
-#[inline(always)]
-pub(super) fn block_sums(block: &[i8]) -> [i32; CONV_NR] {
-    let mut out = [0i32; CONV_NR];
-    let sums = block.get(block.len().saturating_sub(WSUM)..).unwrap_or(&[]);
-    for (o, b) in out.iter_mut().zip(sums.chunks_exact(4)) {
-        if let [b0, b1, b2, b3] = *b {
-            *o = i32::from_le_bytes([b0 as u8, b1 as u8, b2 as u8, b3 as u8]);
-        }
-    }
-    out
-}
-
-/// Whether every weight of a packed buffer lies in `[-127, 127]` (the weight sums at the end
-/// of each block are not weights and are skipped). One pass over the weights, vectorised.
-pub fn packed_weights_symmetric(packed: &[i8], c_in: usize) -> bool {
-    let blen = packed_block_len(c_in);
-    let glen = blen.saturating_sub(WSUM);
-    // Block by block with split_at_checked (not `chunks`, whose zero-size check is a
-    // reachable panic for the C ABI's link check).
-    let mut rest = packed;
-    let mut minus_128 = false;
-    while let Some((block, tail)) = rest.split_at_checked(blen.min(rest.len()).max(1)) {
-        minus_128 |= block
-            .iter()
-            .take(glen)
-            .fold(false, |m, &w| m | (w == i8::MIN));
-        rest = tail;
-    }
-    !minus_128
 }
 
 /// `kern`, or the portable path when `kern` needs symmetric weights and `packed` holds a
@@ -174,7 +91,7 @@ fn kernels_for(kern: Kernels, packed: &[i8], c_in: usize) -> Kernels {
 fn run_tiles<'a, R, E>(d: &ConvDims, packed: &[i8], off: i32, rows: R, mut epi: E)
 where
     R: Fn(usize, usize) -> Option<&'a [i8]>,
-    E: FnMut(usize, usize, &[i32; CONV_NR]),
+    E: FnMut(usize, usize, &[i32; NR]),
 {
     // validate_conv keeps `off` in INPUT_OFFSET_RANGE, which fits i16.
     let off16 = i16::try_from(off).unwrap_or(0);
@@ -186,13 +103,13 @@ where
     let Some(per_cb) = d.k.checked_mul(blen).filter(|&p| p != 0) else {
         return;
     };
-    let n_cb = d.c_out.div_ceil(CONV_NR);
+    let n_cb = d.c_out.div_ceil(NR);
     let mut o0 = 0;
     while o0 < d.n_out {
         let o1 = d.n_out.min(o0 + TILE_O);
         for (cb, wcb) in packed.chunks_exact(per_cb).take(n_cb).enumerate() {
             for o in o0..o1 {
-                let mut acc = [0i32; CONV_NR];
+                let mut acc = [0i32; NR];
                 if d.c_out == 1 {
                     // One output channel (the `final` head): lane 0 only, 16x less work
                     // than a padded panel.
@@ -224,7 +141,7 @@ where
     }
 }
 
-/// Requantising epilogue for one block of `CONV_NR` channels of output row `o`.
+/// Requantising epilogue for one block of `NR` channels of output row `o`.
 #[inline(always)]
 fn store_s8(
     p: &ConvParams,
@@ -234,10 +151,10 @@ fn store_s8(
     output: &mut [i8],
     o: usize,
     cb: usize,
-    acc: &[i32; CONV_NR],
+    acc: &[i32; NR],
 ) {
-    let co0 = cb * CONV_NR;
-    let co1 = c_out.min(co0 + CONV_NR);
+    let co0 = cb * NR;
+    let co1 = c_out.min(co0 + NR);
     let (Some(out), Some(b), Some(rq)) = (
         output.get_mut(o * c_out + co0..o * c_out + co1),
         bias.get(co0..co1),
@@ -308,7 +225,7 @@ pub fn sparse_conv_s8(
         (idx != NONE).then_some(idx as usize)
     };
     if let Some(e) = super::tiled::S8Epilogue::new(kern, p, q, bias, c_out) {
-        let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
+        let epi = |o, cb, acc: &[i32; NR]| e.store(output, o, cb, acc);
         if super::tiled::run(kern, d, packed, p.input_offset, input, index, epi) {
             return Ok(());
         }
@@ -362,7 +279,7 @@ pub fn conv1x1_s8(
     let (c_in, c_out) = (d.c_in, d.c_out);
     let kern = kernels_for(kern, packed, c_in);
     if let Some(e) = super::tiled::S8Epilogue::new(kern, p, q, bias, c_out) {
-        let epi = |o, cb, acc: &[i32; CONV_NR]| e.store(output, o, cb, acc);
+        let epi = |o, cb, acc: &[i32; NR]| e.store(output, o, cb, acc);
         if super::tiled::run(kern, d, packed, p.input_offset, input, |o, _| Some(o), epi) {
             return Ok(());
         }
@@ -402,8 +319,8 @@ pub fn conv1x1_s8_s32(
     let (c_in, c_out) = (d.c_in, d.c_out);
     let rows = |o: usize, _j: usize| input.get(o * c_in..o * c_in + c_in);
     run_tiles(d, packed, input_offset, rows, |o, cb, acc| {
-        let co0 = cb * CONV_NR;
-        let co1 = c_out.min(co0 + CONV_NR);
+        let co0 = cb * NR;
+        let co1 = c_out.min(co0 + NR);
         if let (Some(out), Some(b)) = (
             output.get_mut(o * c_out + co0..o * c_out + co1),
             bias.get(co0..co1),

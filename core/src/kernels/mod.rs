@@ -27,14 +27,14 @@ pub mod tiled;
 #[cfg(test)]
 mod tests;
 
-pub use conv::{
-    CONV_NR, conv1x1_s8, conv1x1_s8_s32, pack_conv_weights, packed_block_len, packed_conv_len,
-    sparse_conv_s8,
-};
+pub use conv::{conv1x1_s8, conv1x1_s8_s32, pack_conv_weights, sparse_conv_s8};
 pub use pointwise::{
-    AddParams, ConcatParams, add_s8, build_sigmoid_lut, concat_channels_s8, prob_threshold_u8,
-    sigmoid_lut_u8, threshold_u8,
+    AddParams, ConcatParams, add_s8, concat_channels_s8, sigmoid_lut_u8, threshold_u8,
 };
+/// The packed weight layout (defined once in `trav-spec`).
+pub use trav_spec::layout::{NR, packed_block_len, packed_conv_len};
+/// The head's table and threshold (defined once in `trav-spec`).
+pub use trav_spec::sigmoid::{build_sigmoid_lut, prob_threshold_u8};
 
 use crate::Error;
 use crate::quant::Requant;

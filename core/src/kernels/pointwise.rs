@@ -3,15 +3,15 @@
 //!
 //! All of them are memory-bound streams; the "optimised" forms are the same arithmetic as
 //! [`super::reference`] written over zipped iterators (no per-element bounds checks), which
-//! LLVM vectorises where it can. Must not: allocate, panic, or use float (except the two
-//! documented offline builders [`build_sigmoid_lut`] and [`prob_threshold_u8`]).
+//! LLVM vectorises where it can. The table and the u8 threshold are built offline by
+//! `trav_spec::sigmoid`. Must not: allocate, panic, or use float.
 
 use super::{INPUT_OFFSET_RANGE, Kernels, need};
 use crate::Error;
 use crate::quant::{Requant, clamp_i8, requantize, sat_i8};
 
-/// Largest [`AddParams::left_shift`].
-pub const MAX_ADD_LEFT_SHIFT: u8 = 20;
+/// Largest [`AddParams::left_shift`] (defined once in `trav-spec`).
+pub use crate::quant::MAX_ADD_LEFT_SHIFT;
 
 /// Parameters of a residual addition (CMSIS `arm_elementwise_add_s8`):
 ///
@@ -269,26 +269,6 @@ pub fn concat_channels_s8(
     Ok(())
 }
 
-/// Builds the table `lut[q + 128] = round(255 * sigmoid(logit_scale * (q - zero_point)))`
-/// for every `i8` logit `q` (offline helper: uses `f64`, run in `weights-gen` or at start-up;
-/// the result is a plain table the inference path only indexes). A non-finite scale is
-/// treated as 0, which gives `sigmoid(0)`: every entry 128.
-pub fn build_sigmoid_lut(logit_scale: f64, zero_point: i32) -> [u8; 256] {
-    let mut lut = [0u8; 256];
-    let scale = if logit_scale.is_finite() {
-        logit_scale
-    } else {
-        0.0
-    };
-    for (i, e) in lut.iter_mut().enumerate() {
-        let q = i as i32 - 128;
-        let x = scale * f64::from(q.saturating_sub(zero_point));
-        let s = 1.0 / (1.0 + libm::exp(-x));
-        *e = libm::round(255.0 * s).clamp(0.0, 255.0) as u8;
-    }
-    lut
-}
-
 /// Applies a 256-entry table to `i8` logits: `probs[i] = lut[logits[i] + 128]`
 /// (integer-only). Writes `probs[..logits.len()]`.
 ///
@@ -301,18 +281,6 @@ pub fn sigmoid_lut_u8(lut: &[u8; 256], logits: &[i8], probs: &mut [u8]) -> Resul
         *p = lut.get(usize::from((q as u8) ^ 0x80)).copied().unwrap_or(0);
     }
     Ok(())
-}
-
-/// The `u8` threshold for a real probability threshold `p` (offline helper, `f64`):
-/// `round(255 * p)` clamped to `0..=255`. Because the table rounds `255 * sigmoid` the same
-/// way, `sigmoid >= p` implies `prob_u8 >= prob_threshold_u8(p)` (monotone rounding); the
-/// converse holds up to half a step (1/510).
-pub fn prob_threshold_u8(p: f64) -> u8 {
-    if p.is_nan() {
-        128
-    } else {
-        libm::round(255.0 * p).clamp(0.0, 255.0) as u8
-    }
 }
 
 /// Labels in the integer domain: `labels[i] = (probs[i] >= threshold) as u8`. Writes

@@ -23,16 +23,14 @@
 use trav_kernels_simd::requant::{Requant16, requant_clamp16};
 use trav_kernels_simd::{Kernels, MAX_CIN, MR, NB_MAX, NR, Tile, mac_tile};
 
-use super::conv::{CONV_NR, block_sums, packed_block_len};
 use super::{ConvDims, ConvParams, PerChannelQuant};
+use trav_spec::layout::{block_sums, packed_block_len};
 
 /// Output voxels per tile.
 pub const TILE_ROWS: usize = 64;
 
 /// Largest channel count that is not a multiple of 4 the driver pads (per microtile copy).
 pub const MAX_PADDED_CIN: usize = 64;
-
-const _: () = assert!(NR == CONV_NR);
 
 /// Runs the convolution `d` over `input` with the packed weights, `index(o, j)` giving the
 /// input row of output `o` through offset `j` (`None`: absent), `epi(o, cb, acc)` storing
@@ -50,7 +48,7 @@ pub fn run<I, E>(
 ) -> bool
 where
     I: Fn(usize, usize) -> Option<usize>,
-    E: FnMut(usize, usize, &[i32; CONV_NR]),
+    E: FnMut(usize, usize, &[i32; NR]),
 {
     let (k, c_in) = (d.k, d.c_in);
     let c_pad = c_in.next_multiple_of(4);
@@ -62,7 +60,7 @@ where
     let Some(per_cb) = k.checked_mul(blen) else {
         return false;
     };
-    let n_cb = d.c_out.div_ceil(CONV_NR);
+    let n_cb = d.c_out.div_ceil(NR);
     if n_cb.checked_mul(per_cb).is_none_or(|n| n > packed.len()) {
         return false;
     }
@@ -139,7 +137,7 @@ where
                 for (p, dst) in corr.chunks_exact_mut(NR).take(nb).enumerate() {
                     let sums = wblock
                         .get(p * per_cb + j * blen..p * per_cb + (j + 1) * blen)
-                        .map_or([0; CONV_NR], block_sums);
+                        .map_or([0; NR], block_sums);
                     for (c, s) in dst.iter_mut().zip(sums) {
                         *c = scale.wrapping_mul(s);
                     }
@@ -178,7 +176,7 @@ where
             }
             for (r, o) in (o0..o1).enumerate() {
                 for p in 0..nb {
-                    let mut a = [0i32; CONV_NR];
+                    let mut a = [0i32; NR];
                     if let Some(src) = acc.get(r * width + p * NR..r * width + (p + 1) * NR) {
                         for (d, &v) in a.iter_mut().zip(src) {
                             *d = v;
@@ -197,7 +195,7 @@ where
 /// Most output channels the vector epilogue holds per-panel parameters for.
 pub const MAX_EPILOGUE_COUT: usize = 512;
 
-const EPI_PANELS: usize = MAX_EPILOGUE_COUT / CONV_NR;
+const EPI_PANELS: usize = MAX_EPILOGUE_COUT / NR;
 
 /// The requantising `i8` epilogue with its per-channel parameters regrouped per panel
 /// (`Requant16` and a zero-padded bias per 16 channels), for
@@ -205,7 +203,7 @@ const EPI_PANELS: usize = MAX_EPILOGUE_COUT / CONV_NR;
 pub struct S8Epilogue {
     kern: Kernels,
     quant: [Requant16; EPI_PANELS],
-    bias: [[i32; CONV_NR]; EPI_PANELS],
+    bias: [[i32; NR]; EPI_PANELS],
     c_out: usize,
     offset: i32,
     lo: i8,
@@ -229,14 +227,14 @@ impl S8Epilogue {
         let mut e = Self {
             kern,
             quant: [Requant16::default(); EPI_PANELS],
-            bias: [[0; CONV_NR]; EPI_PANELS],
+            bias: [[0; NR]; EPI_PANELS],
             c_out,
             offset: p.output_offset,
             lo: p.act_min,
             hi: p.act_max,
         };
         for (co, (&b, r)) in bias.iter().zip(q.requant).take(c_out).enumerate() {
-            let (pi, lane) = (co / CONV_NR, co % CONV_NR);
+            let (pi, lane) = (co / NR, co % NR);
             if let (Some(qp), Some(bp)) = (e.quant.get_mut(pi), e.bias.get_mut(pi))
                 && let (Some(m), Some(s), Some(bl)) = (
                     qp.multiplier.get_mut(lane),
@@ -254,13 +252,13 @@ impl S8Epilogue {
 
     /// Stores panel `cb` of output row `o` (the channels that exist).
     #[inline(always)]
-    pub fn store(&self, output: &mut [i8], o: usize, cb: usize, acc: &[i32; CONV_NR]) {
+    pub fn store(&self, output: &mut [i8], o: usize, cb: usize, acc: &[i32; NR]) {
         let (Some(q), Some(b)) = (self.quant.get(cb), self.bias.get(cb)) else {
             return;
         };
         let v = requant_clamp16(self.kern, acc, b, q, self.offset, self.lo, self.hi);
-        let co0 = cb * CONV_NR;
-        let co1 = self.c_out.min(co0 + CONV_NR);
+        let co0 = cb * NR;
+        let co1 = self.c_out.min(co0 + NR);
         let base = o * self.c_out;
         if let (Some(dst), Some(src)) = (
             output.get_mut(base + co0..base + co1),

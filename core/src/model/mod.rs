@@ -5,7 +5,8 @@
 //! no arithmetic; the forward passes live with their number formats (float reference in the
 //! host harness, integer path here).
 
-pub mod config;
+/// The architectures (defined once in `trav-spec`).
+pub use trav_spec::config;
 pub mod minkunet;
 pub mod quantized;
 

@@ -63,7 +63,7 @@ impl QuantizedModel<'_> {
     pub fn weights_symmetric(&self) -> bool {
         self.convs.iter().all(|q| {
             let packed: &[i8] = bytemuck::cast_slice(q.packed);
-            crate::kernels::conv::packed_weights_symmetric(packed, usize::from(q.c_in))
+            trav_spec::layout::packed_weights_symmetric(packed, usize::from(q.c_in))
         })
     }
 

@@ -6,6 +6,7 @@
 //! with its buffers lent from `Vec`s. This module measures; it changes no model.
 
 use crate::cli::features::{HostPreprocess, PreprocessArgs, read_points};
+use crate::int8::HostModel;
 use crate::io::{LabelMap, dataset_for_path, read_labels};
 use crate::reference::{FloatModel, Geometry, slice_to_points, voxelize_owned};
 use anyhow::{Result, anyhow};
@@ -16,7 +17,7 @@ use trav_core::model::{MinkUNetConfig, QuantizedModel};
 use trav_core::preprocess::{Capacity as PreCapacity, PreprocessConfig};
 use trav_core::voxel::{Slot, VoxelCoord};
 use trav_core::workspace::{Capacity, Workspace, lengths};
-use trav_weights_gen::quantize::{HostModel, load_plan_with};
+use trav_weights_gen::quantize::load_plan_with;
 
 /// The int8 engine's buffers as `Vec`s.
 #[derive(Debug)]

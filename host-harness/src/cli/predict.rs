@@ -6,6 +6,7 @@
 use crate::cli::compare::run_int8_with;
 use crate::cli::features::preprocess;
 use crate::cli::infer::{LABEL_DROPPED, LABEL_NOT_TRAVERSABLE, LABEL_TRAVERSABLE, Resolved};
+use crate::int8::HostModel;
 use crate::reference::{FloatModel, Geometry, slice_to_points, voxelize_owned};
 use anyhow::{Result, anyhow, bail};
 use std::path::Path;
@@ -13,7 +14,6 @@ use trav_core::Point;
 use trav_core::exec::Executor;
 use trav_core::model::MinkUNetConfig;
 use trav_core::preprocess::{PreprocessConfig, PreprocessStats};
-use trav_weights_gen::quantize::HostModel;
 
 /// Quantises `model` with the calibration beside it (the int8 engine of `trav infer`);
 /// `threshold` replaces the model's own.

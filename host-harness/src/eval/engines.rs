@@ -86,7 +86,7 @@ impl Engine for FloatEngine {
 /// `threshold_u8 / 255`, so a point is traversable here exactly when the core labels it so.
 #[derive(Debug)]
 pub struct Int8Engine {
-    model: trav_weights_gen::quantize::HostModel,
+    model: crate::int8::HostModel,
     voxel: f64,
     threshold_u8: u8,
     pre: PreprocessConfig,
@@ -112,7 +112,7 @@ impl Int8Engine {
             None => plan.threshold_u8,
         };
         Ok(Self {
-            model: trav_weights_gen::quantize::HostModel::new(plan),
+            model: crate::int8::HostModel::new(plan),
             voxel,
             threshold_u8,
             pre,

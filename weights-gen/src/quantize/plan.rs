@@ -2,12 +2,11 @@
 //! integer parameter of the network out (weights packed for the core's kernels, biases,
 //! per-channel requantisation, zero points, add / concat parameters, sigmoid table).
 //!
-//! This file is compiled twice: as `trav_weights_gen::quantize::plan` and, by `#[path]`,
-//! inside `trav-core`'s build script (which cannot depend on `trav-weights-gen`: that crate
-//! depends on `trav-core`, and Cargo refuses the cycle). It therefore names everything it
-//! uses from outside through `super::` (the parent provides `Checkpoint`, `MinkUNetConfig`,
-//! `ConvLayer`, `ConvKind`, `LayerId`, `Requant`, `quantize_multiplier`) and uses only `std`,
-//! `libm` and `serde_json`. It does no file I/O.
+//! `trav-core`'s build script runs this plan to generate the compiled-in weights; hosts run it
+//! to quantise at start-up. The number formats and their arithmetic (requantisation, the
+//! packed weight layout, the sigmoid table) are `trav-spec`'s: this module chooses scales and
+//! zero points and writes them in those formats, and defines no format of its own. It does
+//! no file I/O.
 //!
 //! Number formats (see `docs` in `trav_weights_gen::quantize`): real = scale * (q - zp).
 //! - weights: int8, symmetric per output channel, `[-127, 127]`, BN folded in first;
@@ -18,17 +17,17 @@
 //!   per-channel scales are folded into the stem weights, so the stem sees scale 1;
 //! - requantisation: `quantize_multiplier(s_in * s_w[c] / s_out)`, CMSIS-NN rounding.
 
-use super::{
-    Checkpoint, ConvKind, ConvLayer, LayerId, MinkUNetConfig, Requant, quantize_multiplier,
-};
+use crate::checkpoint::Checkpoint;
 use std::collections::BTreeMap;
+use trav_spec::config::{ConvKind, ConvLayer, LayerId, MinkUNetConfig};
+use trav_spec::layout::{PackError, pack_conv_weights, packed_conv_len};
+use trav_spec::quant::{MAX_ADD_LEFT_SHIFT, Requant, quantize_multiplier};
+use trav_spec::sigmoid::{build_sigmoid_lut, prob_threshold_u8};
 
 /// BatchNorm epsilon (PyTorch default, as MinkowskiEngine uses it).
 pub const BN_EPS: f64 = 1e-5;
-/// Output channels per packed panel of the core's kernels (`trav_core::kernels::CONV_NR`).
-pub const PACK_NR: usize = 16;
-/// Pre-shift of residual additions (CMSIS-NN's value).
-pub const ADD_LEFT_SHIFT: u8 = 20;
+/// Pre-shift of residual additions (CMSIS-NN's value, the largest the kernels take).
+pub const ADD_LEFT_SHIFT: u8 = MAX_ADD_LEFT_SHIFT;
 /// Logit ranges are clamped to `[-LOGIT_CLAMP, LOGIT_CLAMP]`: beyond it the u8 sigmoid is
 /// saturated anyway (255 * sigmoid(8) rounds to 255), and a narrower range keeps resolution
 /// near the decision threshold.
@@ -281,49 +280,15 @@ pub fn ranges_from_json(v: &serde_json::Value) -> Result<Ranges, String> {
     Ok(out)
 }
 
-/// Packs `[K][C_in][C_out]` int8 weights into the core kernels' layout: per panel of
-/// [`PACK_NR`] output channels and offset, `ceil(C_in / 4)` groups of `[NR][4]` weights
-/// (zero padded), then the `NR` per-offset weight sums as little-endian `i32`. The same
-/// layout as `trav_core::kernels::pack_conv_weights` (a test checks it byte for byte).
-pub fn pack(k: usize, c_in: usize, c_out: usize, w: &[i8]) -> Vec<i8> {
-    let groups = c_in.div_ceil(4);
-    let blen = groups * 4 * PACK_NR + 4 * PACK_NR;
-    let n_cb = c_out.div_ceil(PACK_NR);
-    let mut out = Vec::with_capacity(n_cb * k * blen);
-    let at = |j: usize, ci: usize, co: usize| -> i8 {
-        if ci < c_in && co < c_out {
-            w.get((j * c_in + ci) * c_out + co).copied().unwrap_or(0)
-        } else {
-            0
-        }
-    };
-    for cb in 0..n_cb {
-        for j in 0..k {
-            for g in 0..groups {
-                for i in 0..4 * PACK_NR {
-                    out.push(at(j, 4 * g + i % 4, cb * PACK_NR + i / 4));
-                }
-            }
-            for c in 0..PACK_NR {
-                let co = cb * PACK_NR + c;
-                let s: i32 = (0..c_in).map(|ci| i32::from(at(j, ci, co))).sum();
-                out.extend(s.to_le_bytes().map(|b| b as i8));
-            }
-        }
-    }
-    out
-}
-
-/// The sigmoid table (same arithmetic as `trav_core::kernels::build_sigmoid_lut`).
-pub fn sigmoid_lut(scale: f64, zero_point: i32) -> [u8; 256] {
-    let mut lut = [0u8; 256];
-    for (i, e) in lut.iter_mut().enumerate() {
-        let q = i as i32 - 128;
-        let x = scale * f64::from(q.saturating_sub(zero_point));
-        let s = 1.0 / (1.0 + libm::exp(-x));
-        *e = libm::round(255.0 * s).clamp(0.0, 255.0) as u8;
-    }
-    lut
+/// Packs `[K][C_in][C_out]` int8 weights into the kernels' layout
+/// (`trav_spec::layout::pack_conv_weights`).
+///
+/// # Errors
+/// A zero dimension or too few weights.
+pub fn pack(k: usize, c_in: usize, c_out: usize, w: &[i8]) -> Result<Vec<i8>, PackError> {
+    let mut out = vec![0i8; packed_conv_len(k, c_in, c_out)];
+    pack_conv_weights(k, c_in, c_out, w, &mut out)?;
+    Ok(out)
 }
 
 struct Folded {
@@ -430,7 +395,7 @@ fn quant_conv(
         .map(|c| quantize_multiplier(input.scale * weight_scale[c] / output.scale))
         .collect();
     let k = l.kind.kernel_volume() as usize;
-    let packed = pack(k, c_in, c_out, &weights);
+    let packed = pack(k, c_in, c_out, &weights).map_err(|e| format!("packing {}: {e:?}", l.id))?;
     let (output_offset, act_min) = if s32_out {
         (0, -128)
     } else if relu {
@@ -635,8 +600,8 @@ pub fn plan(
         logit_requant,
         logit_zero_point: logit.zero_point,
         logit_scale: logit.scale,
-        sigmoid_lut: sigmoid_lut(logit.scale, logit.zero_point),
-        threshold_u8: libm::round(255.0 * thr).clamp(0.0, 255.0) as u8,
+        sigmoid_lut: build_sigmoid_lut(logit.scale, logit.zero_point),
+        threshold_u8: prob_threshold_u8(thr),
         threshold: thr,
     })
 }

@@ -24,9 +24,13 @@ pub const MIN_SHIFT: i8 = -31;
 /// Largest shift accepted (a left shift by 30).
 pub const MAX_SHIFT: i8 = 30;
 
+/// Largest left shift of the residual add's inputs (CMSIS-NN's value): the kernels keep the
+/// input offsets in `-256..=256`, so `(x + offset) << 20` fits `i32`.
+pub const MAX_ADD_LEFT_SHIFT: u8 = 20;
+
 /// A fixed-point scale: `real ≈ multiplier * 2^shift / 2^31`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-#[cfg_attr(trav_defmt, derive(defmt::Format))]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Requant {
     /// Q31 multiplier, normally in `[2^30, 2^31)`; 0 encodes the scale 0.
     pub multiplier: i32,
@@ -58,7 +62,7 @@ impl Requant {
 /// `round(a * b / 2^31)` with ties towards +inf; `(i32::MIN, i32::MIN)` gives `i32::MAX`.
 ///
 /// ```
-/// use trav_core::quant::srdhm;
+/// use trav_spec::quant::srdhm;
 /// assert_eq!(srdhm(1 << 30, 1 << 30), 1 << 29);
 /// assert_eq!(srdhm(i32::MIN, i32::MIN), i32::MAX);
 /// assert_eq!(srdhm(-1, 1 << 30), 0); // -0.5 rounds up to 0
@@ -78,7 +82,7 @@ pub const fn srdhm(a: i32, b: i32) -> i32 {
 /// ties away from zero. `exponent` is clamped to `0..=31`.
 ///
 /// ```
-/// use trav_core::quant::rounding_divide_by_pot;
+/// use trav_spec::quant::rounding_divide_by_pot;
 /// assert_eq!(rounding_divide_by_pot(5, 1), 3);
 /// assert_eq!(rounding_divide_by_pot(-5, 1), -3);
 /// assert_eq!(rounding_divide_by_pot(-4, 1), -2);
@@ -105,7 +109,7 @@ pub const fn rounding_divide_by_pot(x: i32, exponent: u8) -> i32 {
 /// clamped into that range.
 ///
 /// ```
-/// use trav_core::quant::{quantize_multiplier, requantize, Requant};
+/// use trav_spec::quant::{quantize_multiplier, requantize, Requant};
 /// let half = quantize_multiplier(0.5);
 /// assert_eq!(requantize(7, half), 4); // 3.5 -> 4
 /// assert_eq!(requantize(-7, half), -3); // -3.5 -> -3: SRDHM ties go towards +inf
@@ -187,7 +191,7 @@ pub const fn requant_clamp(acc: i32, q: Requant, offset: i32, lo: i8, hi: i8) ->
 /// give the zero scale `(0, 0)`.
 ///
 /// ```
-/// use trav_core::quant::{quantize_multiplier, Requant};
+/// use trav_spec::quant::{quantize_multiplier, Requant};
 /// assert_eq!(quantize_multiplier(1.0), Requant { multiplier: 1 << 30, shift: 1 });
 /// assert_eq!(quantize_multiplier(0.75), Requant { multiplier: 3 << 29, shift: 0 });
 /// ```

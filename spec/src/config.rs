@@ -11,7 +11,7 @@ use core::fmt;
 /// One MinkUNet architecture: `BasicBlock`, residual stages of `layers[i]` blocks with
 /// `planes[i]` channels, a stem of `init_dim` channels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(trav_defmt, derive(defmt::Format))]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct MinkUNetConfig {
     /// Blocks per stage: encoder 1-4 then decoder 5-8.
     pub layers: [u8; 8],
@@ -128,7 +128,7 @@ impl MinkUNetConfig {
 
 /// What a convolution does to coordinates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(trav_defmt, derive(defmt::Format))]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ConvKind {
     /// Sub-manifold, stride 1, odd kernel size `n` (5, 3 or 1): output coordinates are the
     /// input coordinates.
@@ -157,7 +157,7 @@ impl ConvKind {
 
 /// Which convolution of the network, in MinkowskiEngine's naming.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(trav_defmt, derive(defmt::Format))]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum LayerId {
     /// `conv0p1s1` (k5), BN `bn0`.
     Stem,
@@ -220,7 +220,7 @@ impl fmt::Display for LayerId {
 
 /// One convolution of the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(trav_defmt, derive(defmt::Format))]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ConvLayer {
     /// Its name.
     pub id: LayerId,
@@ -374,6 +374,16 @@ impl Iterator for ConvLayers {
                 let stride = Self::stage_stride(stage);
                 let n_blocks = self.stage_layers(stage);
                 let needs_ds = block == 0 && c_in_block != planes;
+                // Where the walk goes after this block's last convolution.
+                let after_block = if block + 1 < n_blocks {
+                    Cursor::Block {
+                        stage,
+                        block: block + 1,
+                        conv: 1,
+                    }
+                } else {
+                    Self::after_stage(stage)
+                };
                 // Order inside a block: conv1, (norm1), conv2, (norm2), downsample.0/1.
                 let (layer, next) = match conv {
                     1 => (
@@ -403,14 +413,8 @@ impl Iterator for ConvLayers {
                                 block,
                                 conv: 3,
                             }
-                        } else if block + 1 < n_blocks {
-                            Cursor::Block {
-                                stage,
-                                block: block + 1,
-                                conv: 1,
-                            }
                         } else {
-                            Self::after_stage(stage)
+                            after_block
                         };
                         (
                             ConvLayer {
@@ -429,29 +433,18 @@ impl Iterator for ConvLayers {
                             next,
                         )
                     }
-                    _ => {
-                        let next = if block + 1 < n_blocks {
-                            Cursor::Block {
-                                stage,
-                                block: block + 1,
-                                conv: 1,
-                            }
-                        } else {
-                            Self::after_stage(stage)
-                        };
-                        (
-                            ConvLayer {
-                                id: LayerId::BlockDownsample { stage, block },
-                                kind: ConvKind::Submanifold { size: 1 },
-                                c_in: c_in_block,
-                                c_out: planes,
-                                has_bn: true,
-                                has_bias: false,
-                                stride_in: stride,
-                            },
-                            next,
-                        )
-                    }
+                    _ => (
+                        ConvLayer {
+                            id: LayerId::BlockDownsample { stage, block },
+                            kind: ConvKind::Submanifold { size: 1 },
+                            c_in: c_in_block,
+                            c_out: planes,
+                            has_bn: true,
+                            has_bias: false,
+                            stride_in: stride,
+                        },
+                        after_block,
+                    ),
                 };
                 self.state = next;
                 Some(layer)

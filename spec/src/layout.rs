@@ -148,3 +148,80 @@ pub fn packed_weights_symmetric(packed: &[i8], c_in: usize) -> bool {
     }
     !minus_128
 }
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// The layout by its formula: weight `w[j][ci][co]` at byte `(ci / 4) * GROUP + (co % NR)
+    /// * 4 + ci % 4` of block `(co / NR) * K + j`, zero padded, then the per-channel sums.
+    #[test]
+    fn packing_follows_the_documented_formula() {
+        for &(k, ci, co) in &[
+            (1usize, 1usize, 1usize),
+            (27, 5, 17),
+            (8, 32, 16),
+            (125, 2, 8),
+        ] {
+            let w: Vec<i8> = (0..k * ci * co)
+                .map(|i| ((i * 37 + 11) % 255) as i8)
+                .collect();
+            let mut p = vec![0x55i8; packed_conv_len(k, ci, co)];
+            pack_conv_weights(k, ci, co, &w, &mut p).unwrap();
+            let blen = packed_block_len(ci);
+            assert_eq!(p.len(), co.div_ceil(NR) * k * blen);
+            for (b, block) in p.chunks_exact(blen).enumerate() {
+                let (cb, j) = (b / k, b % k);
+                let sums = block_sums(block);
+                for c in 0..NR {
+                    let o = cb * NR + c;
+                    let at = |i: usize| {
+                        if i < ci && o < co {
+                            w[(j * ci + i) * co + o]
+                        } else {
+                            0
+                        }
+                    };
+                    for i in 0..ci.div_ceil(4) * 4 {
+                        assert_eq!(
+                            block[(i / 4) * GROUP + c * 4 + i % 4],
+                            at(i),
+                            "k {k} {i} {o}"
+                        );
+                    }
+                    let sum: i32 = (0..ci).map(|i| i32::from(at(i))).sum();
+                    assert_eq!(sums[c], sum);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn packing_errors_write_nothing() {
+        let w = [1i8; 8];
+        let mut p = vec![7i8; packed_conv_len(1, 2, 4)];
+        assert_eq!(
+            pack_conv_weights(0, 2, 4, &w, &mut p),
+            Err(PackError::ZeroDimension)
+        );
+        assert_eq!(
+            pack_conv_weights(1, 2, 5, &w, &mut p),
+            Err(PackError::ShortWeights { needed: Some(10) })
+        );
+        assert_eq!(
+            pack_conv_weights(usize::MAX, 2, 4, &w, &mut p),
+            Err(PackError::ShortWeights { needed: None })
+        );
+        assert_eq!(
+            pack_conv_weights(2, 2, 2, &w, &mut p[..1]),
+            Err(PackError::ShortPacked {
+                needed: packed_conv_len(2, 2, 2)
+            })
+        );
+        assert!(p.iter().all(|&b| b == 7));
+        assert!(packed_weights_symmetric(&p, 2));
+    }
+}

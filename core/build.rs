@@ -12,8 +12,8 @@
 //! `trav-spec`'s, both ordinary build-dependencies (neither depends on this crate), so Cargo
 //! rebuilds and reruns this script when either changes. The inputs are tracked here: the
 //! selected model, its calibration and card (the card's folder when it has none), `models/`
-//! while no `TRAV_MODEL` is set (a model appearing there changes the selection), and the two
-//! environment variables. The generated
+//! while no `TRAV_MODEL` is set (a model appearing there changes the selection), `TRAV_MODEL`,
+//! and `TRAV_CALIB` while `TRAV_MODEL` is set. The generated
 //! file records the format (`trav_spec::LAYOUT_NAME` / `LAYOUT_VERSION`, checked by the core
 //! at compile time) and the SHA-256 of the model and calibration it came from.
 
@@ -49,8 +49,9 @@ fn main() {
 /// The checkpoint and calibration to build, printing the `rerun-if` lines of the selection.
 fn select(manifest: &Path) -> (PathBuf, PathBuf) {
     println!("cargo:rerun-if-env-changed=TRAV_MODEL");
-    println!("cargo:rerun-if-env-changed=TRAV_CALIB");
     if let Some(m) = std::env::var_os("TRAV_MODEL") {
+        // TRAV_CALIB is read only with TRAV_MODEL.
+        println!("cargo:rerun-if-env-changed=TRAV_CALIB");
         let m = PathBuf::from(m);
         let c = std::env::var_os("TRAV_CALIB")
             .map(PathBuf::from)

@@ -186,7 +186,16 @@ fn supported(isa: Isa) -> bool {
 #[allow(unsafe_code)]
 mod cpu {
     use super::Isa;
-    use core::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
+    use core::arch::x86_64::{__cpuid_count, _xgetbv, CpuidResult};
+
+    /// `cpuid` of `leaf` / `sub_leaf`. The intrinsic is safe in recent Rust but `unsafe` in
+    /// older releases, the workspace MSRV among them, so the call sits in a block that is
+    /// unused on the former.
+    #[allow(unused_unsafe)]
+    fn cpuid(leaf: u32, sub_leaf: u32) -> CpuidResult {
+        // SAFETY: `cpuid` exists on every x86-64 CPU and has no preconditions.
+        unsafe { __cpuid_count(leaf, sub_leaf) }
+    }
 
     const fn bit(x: u32, b: u32) -> bool {
         (x >> b) & 1 == 1
@@ -205,11 +214,11 @@ mod cpu {
 
     /// Whether the CPU has `isa` and the OS saves its registers.
     pub(super) fn has(isa: Isa) -> bool {
-        let max_leaf = __cpuid(0).eax;
+        let max_leaf = cpuid(0, 0).eax;
         if max_leaf < 7 {
             return false;
         }
-        let l1 = __cpuid(1);
+        let l1 = cpuid(1, 0);
         let (osxsave, avx) = (bit(l1.ecx, 27), bit(l1.ecx, 28));
         if !(osxsave && avx) {
             return false;
@@ -218,12 +227,12 @@ mod cpu {
         let xcr0 = unsafe { xcr0() };
         let ymm_saved = xcr0 & 0x6 == 0x6; // SSE + AVX state
         let zmm_saved = xcr0 & 0xe6 == 0xe6; // + opmask, ZMM_Hi256, Hi16_ZMM
-        let l7 = __cpuid_count(7, 0);
+        let l7 = cpuid(7, 0);
         let avx2 = ymm_saved && bit(l7.ebx, 5);
         match isa {
             Isa::Portable => true,
             Isa::Avx2 => avx2,
-            Isa::AvxVnni => avx2 && bit(__cpuid_count(7, 1).eax, 4),
+            Isa::AvxVnni => avx2 && bit(cpuid(7, 1).eax, 4),
             Isa::Avx512Vnni => zmm_saved && bit(l7.ebx, 16) && bit(l7.ebx, 30) && bit(l7.ecx, 11),
         }
     }

@@ -12,8 +12,8 @@
 //!   one compare) and runs a contiguous multiply-add over the packed weight block of that
 //!   offset, with the input offset added to the broadcast value (auto-vectorised).
 //!
-//! The packed weight layout ([`pack_conv_weights`], [`packed_block_len`]) is
-//! `trav_spec::layout`'s; this module only reads it.
+//! The packed weight layout ([`pack_conv_weights`](super::pack_conv_weights),
+//! [`packed_block_len`]) is `trav_spec::layout`'s; this module only reads it.
 //!
 //! Must not: allocate, use float, index unchecked or panic; all shapes are validated once at
 //! entry by `validate_conv`.
@@ -22,40 +22,31 @@ use super::{ConvDims, ConvParams, Kernels, NONE, PerChannelQuant, len_u32, need,
 use crate::Error;
 use crate::quant::requant_clamp;
 use trav_spec::layout::{
-    self, GROUP, NR, PackError, WSUM, packed_block_len, packed_conv_len, packed_weights_symmetric,
+    GROUP, NR, PackError, WSUM, packed_block_len, packed_conv_len, packed_weights_symmetric,
 };
 
 /// Output voxels per tile: the weights of one channel block are reused over the tile.
 const TILE_O: usize = 64;
 
-/// Packs MinkowskiEngine weights `[K][C_in][C_out]` (`[C_in][C_out]` for K = 1) into the
-/// layout of the optimised kernels ([`trav_spec::layout`]): per panel of [`NR`] output
-/// channels and offset, `[ceil(C_in / 4)][NR][4]` zero-padded weights followed by the
-/// weight sums. Every byte of `packed[..packed_conv_len(..)]` is written.
-///
-/// # Errors
-/// `InvalidConfig` if a dimension is 0, `BufferTooSmall` if `weights` is shorter than
-/// `K * C_in * C_out` or `packed` than [`packed_conv_len`].
-pub fn pack_conv_weights(
-    k: usize,
-    c_in: usize,
-    c_out: usize,
-    weights: &[i8],
-    packed: &mut [i8],
-) -> Result<(), Error> {
-    layout::pack_conv_weights(k, c_in, c_out, weights, packed).map_err(|e| match e {
-        PackError::ZeroDimension => Error::InvalidConfig {
-            what: "conv dims: k, c_in and c_out must be >= 1",
-        },
-        PackError::ShortWeights { needed } => Error::BufferTooSmall {
-            what: "weights",
-            needed: needed.map_or(u32::MAX, len_u32),
-        },
-        PackError::ShortPacked { needed } => Error::BufferTooSmall {
-            what: "packed weights",
-            needed: len_u32(needed),
-        },
-    })
+/// The core's error for a [`pack_conv_weights`](super::pack_conv_weights) failure:
+/// `InvalidConfig` for a zero dimension, `BufferTooSmall` for short `weights`
+/// (`K * C_in * C_out`) or `packed` ([`packed_conv_len`]).
+impl From<PackError> for Error {
+    fn from(e: PackError) -> Self {
+        match e {
+            PackError::ZeroDimension => Error::InvalidConfig {
+                what: "conv dims: k, c_in and c_out must be >= 1",
+            },
+            PackError::ShortWeights { needed } => Error::BufferTooSmall {
+                what: "weights",
+                needed: needed.map_or(u32::MAX, len_u32),
+            },
+            PackError::ShortPacked { needed } => Error::BufferTooSmall {
+                what: "packed weights",
+                needed: len_u32(needed),
+            },
+        }
+    }
 }
 
 /// `acc[c] += Σ_ci (row[ci] + off) * w[ci][c]` over one block's groups: the portable inner
@@ -174,7 +165,7 @@ fn store_s8(
 /// One kernel for sub-manifold (K = 125/27/1), stride-2 down (K = 8) and transposed stride-2
 /// up convolutions (their maps have one present offset per output).
 ///
-/// `packed` comes from [`pack_conv_weights`]. Bit-exact with
+/// `packed` comes from [`pack_conv_weights`](super::pack_conv_weights). Bit-exact with
 /// [`super::reference::sparse_conv_s8_ref`] on every [`Kernels`] (a path that needs weights
 /// in `[-127, 127]` falls back to the portable one when `packed` holds a -128).
 ///
@@ -254,7 +245,8 @@ fn check_1x1(d: &ConvDims) -> Result<(), Error> {
 }
 
 /// Dense pointwise convolution (`K = 1`, output row `o` reads input row `o`), `i8` in and
-/// out: the block downsample branches. `packed` from [`pack_conv_weights`] with `K = 1`.
+/// out: the block downsample branches. `packed` from
+/// [`pack_conv_weights`](super::pack_conv_weights) with `K = 1`.
 /// Bit-exact with [`super::reference::conv1x1_s8_ref`].
 ///
 /// # Errors

@@ -27,12 +27,12 @@ pub mod tiled;
 #[cfg(test)]
 mod tests;
 
-pub use conv::{conv1x1_s8, conv1x1_s8_s32, pack_conv_weights, sparse_conv_s8};
+pub use conv::{conv1x1_s8, conv1x1_s8_s32, sparse_conv_s8};
 pub use pointwise::{
     AddParams, ConcatParams, add_s8, concat_channels_s8, sigmoid_lut_u8, threshold_u8,
 };
 /// The packed weight layout (defined once in `trav-spec`).
-pub use trav_spec::layout::{NR, packed_block_len, packed_conv_len};
+pub use trav_spec::layout::{NR, PackError, pack_conv_weights, packed_block_len, packed_conv_len};
 /// The head's table and threshold (defined once in `trav-spec`).
 pub use trav_spec::sigmoid::{build_sigmoid_lut, prob_threshold_u8};
 

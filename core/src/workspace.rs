@@ -33,11 +33,6 @@ pub struct NetworkCapacity {
     pub max_voxels: [u32; LEVELS],
 }
 
-/// The old name of [`NetworkCapacity`], kept only until `ffi/src/tests.rs` (being split on
-/// another branch) imports the new one; new code must not use it.
-#[doc(hidden)]
-pub type Capacity = NetworkCapacity;
-
 impl NetworkCapacity {
     /// `max_points` points and `max_voxels` voxels at every level (always enough for the
     /// coarser levels, which never hold more voxels than level 0).

@@ -345,9 +345,7 @@ mod tests {
         // Exponential values (a post-ReLU-like long tail): the least-error range clips the
         // sparse tail, and is no worse than min-max by its own measure.
         let mut h = Histogram::new();
-        let v: Vec<f32> = (1..100_000)
-            .map(|i| -(i as f32 / 100_000.0).ln())
-            .collect();
+        let v: Vec<f32> = (1..100_000).map(|i| -(i as f32 / 100_000.0).ln()).collect();
         h.add(&v);
         let (lo, hi) = h.mse_range();
         assert_eq!(lo, 0.0);

@@ -129,11 +129,6 @@ pub struct PreprocessCapacity {
     pub max_neighbours: usize,
 }
 
-/// The old name of [`PreprocessCapacity`], kept only until `ffi/src/tests.rs` (being split on
-/// another branch) imports the new one; new code must not use it.
-#[doc(hidden)]
-pub type Capacity = PreprocessCapacity;
-
 impl PreprocessCapacity {
     /// Capacity for `max_points` points and `max_cells` cells, with a neighbour scratch of
     /// [`MAX_NEIGHBOURS`] (enough for any valid configuration).
@@ -231,7 +226,7 @@ fn normals_parallel(
     let parts = workers.min(n / MIN_CELLS_PER_TASK).clamp(1, MAX_WORKERS);
     let mut bounds = [0usize; MAX_WORKERS + 1];
     let parts = grid.split_buckets(parts, &mut bounds);
-    const NOT_RUN: Result<NormalStats, Error> = Err(Error::InvalidConfig {
+    const NOT_RUN: Result<NormalStats, Error> = Err(Error::Internal {
         what: "executor: a task was not run",
     });
     let mut results = [NOT_RUN; MAX_WORKERS];

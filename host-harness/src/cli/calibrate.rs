@@ -7,16 +7,17 @@
 //! (rebuilt from the dumps), input features and logits. Host only; the method is documented
 //! in `trav_weights_gen::calibrate`.
 
+use crate::cli::compare::compare_scan;
 use crate::cli::features::{PreprocessArgs, preprocess, read_points};
+use crate::int8::HostModel;
 use crate::reference::{FloatModel, Geometry, voxelize_owned};
 use anyhow::{Context, Result, anyhow, bail};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use trav_core::model::{LayerId, MinkUNetConfig};
 use trav_weights_gen::calibrate::{Calibration, Collector, DEFAULT_PERCENTILE, Method};
-use crate::cli::compare::compare_scan;
 use trav_weights_gen::quantize::{
-    HostModel, card_threshold, config_from_checkpoint, plan, relu_after, sidecars,
+    card_threshold, config_from_checkpoint, plan, relu_after, sidecars,
 };
 
 /// Arguments of `trav calibrate`.
@@ -312,7 +313,10 @@ pub fn run(args: &Args) -> Result<()> {
         (cal, Some(scores))
     } else {
         let m = method_of(&args.method, args.percentile);
-        (calibrate(&args.model, &args.scans, args.voxel, m, &args.pre)?, None)
+        (
+            calibrate(&args.model, &args.scans, args.voxel, m, &args.pre)?,
+            None,
+        )
     };
     let out = args.out.clone().unwrap_or_else(|| sidecars(&args.model).0);
     let mut doc = serde_json::to_value(&cal)?;

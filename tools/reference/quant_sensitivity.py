@@ -133,9 +133,7 @@ def main():
     thr = card["threshold"]
     scans = []
     for p in a.scans:
-        lbl = p.replace("/velodyne/", "/labels/").replace(
-            "/os1_cloud_node_kitti_bin/", "/os1_cloud_node_semantickitti_label_id/")[:-4] + ".label"
-        scans.append(data.Scan(p, lbl, "rellis3d" if "rellis" in p else "semantickitti"))
+        scans.append(data.Scan(p, data.label_path(p), data.dataset_of(p)))
     points = ["input", "weights", "output_u8"] + [n for n, _ in fqm.point_modules()]
     every = set(points)
     if a.select:

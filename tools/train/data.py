@@ -40,6 +40,22 @@ def label_map(dataset):
     return lut
 
 
+LAYOUTS = (("velodyne", "labels"),
+           ("os1_cloud_node_kitti_bin", "os1_cloud_node_semantickitti_label_id"))
+
+
+def label_path(scan):
+    """The .label file beside a scan .bin in the SemanticKITTI or RELLIS-3D layout."""
+    for vel, lab in LAYOUTS:
+        scan = scan.replace(os.sep + vel + os.sep, os.sep + lab + os.sep)
+    return scan[:-4] + ".label"
+
+
+def dataset_of(scan):
+    """The label map a scan's path implies (RELLIS-3D's layout, else SemanticKITTI)."""
+    return "rellis3d" if "os1_cloud_node_kitti_bin" in scan or "rellis" in scan else "semantickitti"
+
+
 def find_scans(root, dataset, sequences=None):
     """(scan .bin, .label) pairs in the SemanticKITTI layout (sequences/NN/velodyne,
     labels) or RELLIS-3D's (NN/os1_cloud_node_kitti_bin, os1_cloud_node_semantickitti_label_id)."""
@@ -52,7 +68,7 @@ def find_scans(root, dataset, sequences=None):
             seq = b.split(os.sep)[-3]
             if sequences and seq not in sequences:
                 continue
-            lbl = b.replace(os.sep + vel + os.sep, os.sep + lab + os.sep)[:-4] + ".label"
+            lbl = label_path(b)
             if os.path.exists(lbl):
                 out.append((b, lbl, dataset))
     return out

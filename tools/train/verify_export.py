@@ -42,21 +42,18 @@ def main():
     scans = []
     for rel in card.get("validation_paths", card["validation_data"]):
         path = os.path.join(data.REPO, rel)
-        ds = "rellis3d" if "rellis" in rel else "semantickitti"
-        lbl = (path.replace("/velodyne/", "/labels/")
-               .replace("/os1_cloud_node_kitti_bin/", "/os1_cloud_node_semantickitti_label_id/")[:-4] + ".label")
-        scans.append(data.Scan(path, lbl, ds))
+        scans.append(data.Scan(path, data.label_path(path), data.dataset_of(rel)))
     thr, mean, thrs = train.evaluate(m, scans)
     fixed = [train.metrics(*_probs_targets(m, s), card["threshold"]) for s in scans]
     card["validation_f16"] = {
-        "at_card_threshold": {k: float(np.mean([f[k] for f in fixed])) for k in ("precision", "recall", "f1", "accuracy", "iou_traversable", "miou")},
+        "at_card_threshold": train.mean_metrics(fixed),
         "f1_optimal_threshold": thr,
         "note": "metrics of the shipped float16 weights (the card's `validation` was measured in float32 during training)",
     }
     json.dump(card, open(card_path, "w"), indent=2)
     open(card_path, "a").write("\n")
     fx = os.path.join(data.REPO, a.fixture_scan)
-    s = data.Scan(fx, fx.replace("/velodyne/", "/labels/")[:-4] + ".label", "semantickitti")
+    s = data.Scan(fx, data.label_path(fx), "semantickitti")
     m.net.eval()
     with torch.no_grad():
         prob = torch.sigmoid(m.point_logits([(s.xyz, s.feats)])).numpy().astype(np.float32)

@@ -7,7 +7,7 @@
 //! (rebuilt from the dumps), input features and logits. Host only; the method is documented
 //! in `trav_weights_gen::calibrate`.
 
-use crate::cli::compare::compare_scan;
+use crate::cli::compare::{compare_with_float, float_scan};
 use crate::cli::features::{PreprocessArgs, preprocess, read_points};
 use crate::int8::HostModel;
 use crate::reference::{FloatModel, Geometry, voxelize_owned};
@@ -15,6 +15,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use trav_core::model::{LayerId, MinkUNetConfig};
+use trav_weights_gen::Checkpoint;
 use trav_weights_gen::calibrate::{Calibration, Collector, DEFAULT_PERCENTILE, Method};
 use trav_weights_gen::quantize::{
     card_threshold, config_from_checkpoint, plan, relu_after, sidecars,
@@ -181,15 +182,33 @@ pub fn collect(
     voxel: f64,
     pre: &PreprocessArgs,
 ) -> Result<Collector> {
-    let ck = trav_weights_gen::load(model_path)?;
-    let config: MinkUNetConfig = config_from_checkpoint(&ck).map_err(|e| anyhow!("{e}"))?;
-    let model = FloatModel::from_checkpoint(config, &ck)?;
+    collect_with(&load_float(model_path)?.1, scans, voxel, pre)
+}
+
+/// [`collect`] with the float network already loaded.
+///
+/// # Errors
+/// Unreadable scans, forward errors.
+pub fn collect_with(
+    model: &FloatModel,
+    scans: &[PathBuf],
+    voxel: f64,
+    pre: &PreprocessArgs,
+) -> Result<Collector> {
     let mut col = Collector::default();
     for s in scans {
-        collect_scan(&model, s, voxel, pre, &mut col)
+        collect_scan(model, s, voxel, pre, &mut col)
             .with_context(|| format!("calibrating on {}", s.display()))?;
     }
     Ok(col)
+}
+
+/// The checkpoint at `model_path` and its float network.
+fn load_float(model_path: &Path) -> Result<(Checkpoint, FloatModel)> {
+    let ck = trav_weights_gen::load(model_path)?;
+    let config: MinkUNetConfig = config_from_checkpoint(&ck).map_err(|e| anyhow!("{e}"))?;
+    let float = FloatModel::from_checkpoint(config, &ck)?;
+    Ok((ck, float))
 }
 
 /// The methods `--method search` tries.
@@ -230,9 +249,29 @@ pub fn search(
     voxel: f64,
     pre: &PreprocessArgs,
 ) -> Result<(Calibration, Vec<SearchScore>)> {
-    let ck = trav_weights_gen::load(model_path)?;
-    let config: MinkUNetConfig = config_from_checkpoint(&ck).map_err(|e| anyhow!("{e}"))?;
-    let float = FloatModel::from_checkpoint(config, &ck)?;
+    let (ck, float) = load_float(model_path)?;
+    search_with(model_path, &ck, &float, col, scans, voxel, pre)
+}
+
+/// [`search`] with the checkpoint and its float network already loaded. The float pass
+/// over each scan is made once and shared by every candidate.
+///
+/// # Errors
+/// As [`search`].
+pub fn search_with(
+    model_path: &Path,
+    ck: &Checkpoint,
+    float: &FloatModel,
+    col: &Collector,
+    scans: &[PathBuf],
+    voxel: f64,
+    pre: &PreprocessArgs,
+) -> Result<(Calibration, Vec<SearchScore>)> {
+    let config = float.config;
+    let floats = scans
+        .iter()
+        .map(|s| float_scan(float, s, voxel, pre))
+        .collect::<Result<Vec<_>>>()?;
     let card: Option<serde_json::Value> = std::fs::read(sidecars(model_path).1)
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
@@ -241,13 +280,13 @@ pub fn search(
     let mut scores = Vec::new();
     for m in SEARCH_CANDIDATES {
         let cal = col.finish(m, voxel);
-        let plan = plan(&ck, &config, &cal.ranges(), threshold).map_err(|e| anyhow!("{e}"))?;
+        let plan = plan(ck, &config, &cal.ranges(), threshold).map_err(|e| anyhow!("{e}"))?;
         let hm = HostModel::new(plan);
         let convs = hm.convs();
         let model = hm.model(&convs);
         let (mut sum, mut min, mut dp) = (0.0f64, 1.0f64, 0.0f64);
-        for s in scans {
-            let c = compare_scan(&float, threshold, &model, s, voxel, pre)?;
+        for fs in &floats {
+            let c = compare_with_float(fs, threshold, &model, voxel, pre)?;
             sum += c.agreement;
             min = min.min(c.agreement);
             dp += c.mean_abs_prob_diff;
@@ -292,14 +331,23 @@ pub fn method_of(name: &str, percentile: f64) -> Method {
 /// See [`calibrate`]; an unwritable output.
 pub fn run(args: &Args) -> Result<()> {
     let (cal, scores) = if args.method == "search" {
-        let col = collect(&args.model, &args.scans, args.voxel, &args.pre)?;
+        let (ck, float) = load_float(&args.model)?;
+        let col = collect_with(&float, &args.scans, args.voxel, &args.pre)?;
         println!("searching {} candidates:", SEARCH_CANDIDATES.len());
         let score_on = if args.search_scans.is_empty() {
             &args.scans
         } else {
             &args.search_scans
         };
-        let (mut cal, scores) = search(&args.model, &col, score_on, args.voxel, &args.pre)?;
+        let (mut cal, scores) = search_with(
+            &args.model,
+            &ck,
+            &float,
+            &col,
+            score_on,
+            args.voxel,
+            &args.pre,
+        )?;
         cal.rationale = format!(
             "{} (chosen by --method search: best mean int8-float label agreement on {} scan(s){})",
             cal.rationale,

@@ -223,14 +223,63 @@ pub fn compare_scan(
     voxel: f64,
     pre: &PreprocessArgs,
 ) -> Result<ScanComparison> {
+    compare_with_float(
+        &float_scan(float, scan, voxel, pre)?,
+        threshold,
+        model,
+        voxel,
+        pre,
+    )
+}
+
+/// One scan and the float network's per-point probabilities on it: the half of a
+/// comparison that does not depend on the int8 model, so that several int8 models can be
+/// compared against one float pass.
+#[derive(Clone, Debug)]
+pub struct FloatScan {
+    /// The scan's path (its labels are found beside it).
+    pub path: PathBuf,
+    /// Its points.
+    pub points: Vec<Point>,
+    /// Float probability per input point, NaN for dropped points.
+    pub probs: Vec<f32>,
+}
+
+/// Reads `scan` and runs the float network on it.
+///
+/// # Errors
+/// Unreadable scans, preprocessing or forward errors.
+pub fn float_scan(
+    float: &FloatModel,
+    scan: &Path,
+    voxel: f64,
+    pre: &PreprocessArgs,
+) -> Result<FloatScan> {
     let points = read_points(scan)?;
-    let cfg = pre.config();
-    let (features, _, _) = crate::cli::features::preprocess(&points, &cfg)?;
+    let (features, _, _) = crate::cli::features::preprocess(&points, &pre.config())?;
     let vox = voxelize_owned(&points, &features, voxel)?;
     let geom = Geometry::build(&vox.coords)?;
     let out = float.forward(&geom, &vox.feature_matrix(), false)?;
-    let pf = slice_to_points(&out.probs, &vox.point_to_voxel);
-    let q = run_int8(model, &points, &cfg, voxel)?;
+    Ok(FloatScan {
+        path: scan.to_path_buf(),
+        probs: slice_to_points(&out.probs, &vox.point_to_voxel),
+        points,
+    })
+}
+
+/// [`compare_scan`] against a float pass made before.
+///
+/// # Errors
+/// Engine errors.
+pub fn compare_with_float(
+    fs: &FloatScan,
+    threshold: f64,
+    model: &QuantizedModel<'_>,
+    voxel: f64,
+    pre: &PreprocessArgs,
+) -> Result<ScanComparison> {
+    let (scan, pf) = (fs.path.as_path(), &fs.probs);
+    let q = run_int8(model, &fs.points, &pre.config(), voxel)?;
     let (mut kept, mut same, mut sum, mut mx) = (0usize, 0usize, 0.0f64, 0.0f64);
     for ((&p, &qp), &ql) in pf.iter().zip(&q.probs).zip(&q.labels) {
         if p.is_nan() || ql == LABEL_DROPPED {
@@ -249,7 +298,7 @@ pub fn compare_scan(
             f1(t.iter()
                 .zip(&q.labels)
                 .filter_map(|(t, &l)| Some((l == 1, (*t)?)).filter(|_| l != LABEL_DROPPED))),
-            f1(t.iter().zip(&pf).filter_map(|(t, &p)| {
+            f1(t.iter().zip(pf).filter_map(|(t, &p)| {
                 Some((f64::from(p) >= threshold, (*t)?)).filter(|_| !p.is_nan())
             })),
         ),

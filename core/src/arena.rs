@@ -12,10 +12,11 @@
 //!
 //! This module sizes; it allocates nothing, carves nothing and runs nothing.
 
+use crate::preprocess::PreprocessCapacity;
 use crate::preprocess::config::MAX_NEIGHBOURS;
 use crate::voxel::VoxelBuffers;
 use crate::weights::CONFIG;
-use crate::workspace::{Lengths, NetworkCapacity, lengths};
+use crate::workspace::{Lengths, NetworkCapacity, lengths_sharing};
 
 /// Alignment of the arena's base, bytes (`TRAV_WORKSPACE_ALIGN`).
 pub const ARENA_ALIGN: usize = 16;
@@ -36,15 +37,18 @@ pub struct ArenaLens {
     pub points: usize,
     /// 3 cm cells.
     pub cells: usize,
-    /// Hash-table slots of the preprocessing (two per cell).
-    pub table: usize,
+    /// `u32` words of the preprocessing's own region
+    /// ([`PreprocessCapacity::words`]); 0 for an engine with a network, whose preprocessing
+    /// lives in the network's index arena until the kernel maps are built
+    /// ([`crate::engine::Engine::run_sharing`]).
+    pub pre_words: usize,
     /// Neighbour scratch (enough for every valid `max_nn`).
     pub neighbours: usize,
     /// Level-0 voxels.
     pub voxels: usize,
     /// Voxel hash slots (a power of two, at least twice the voxels).
     pub voxel_slots: usize,
-    /// The network's workspace ([`lengths`] of the compiled-in model at the network
+    /// The network's workspace ([`lengths_sharing`] of the compiled-in model at the network
     /// capacities); all zero for a features-only engine.
     pub net: Lengths,
     /// Per-point results of a network run (`max_points`, or 0 for features only).
@@ -58,15 +62,16 @@ impl ArenaLens {
     pub const fn new(max_cells: u32, net: &NetworkCapacity, network: bool) -> Self {
         let cells = max_cells as usize;
         let [v0, ..] = net.max_voxels;
+        let pre = PreprocessCapacity::new(net.max_points as usize, cells);
         Self {
             points: net.max_points as usize,
             cells,
-            table: cells.saturating_mul(2),
+            pre_words: if network { 0 } else { pre.words() },
             neighbours: MAX_NEIGHBOURS as usize,
             voxels: v0 as usize,
             voxel_slots: VoxelBuffers::slots_len(v0),
             net: if network {
-                lengths(&CONFIG, net)
+                lengths_sharing(&CONFIG, net, max_cells)
             } else {
                 Lengths::EMPTY
             },
@@ -83,26 +88,9 @@ impl ArenaLens {
 macro_rules! engine_arena_list {
     ($m:ident) => {
         $m! {
-            /// Preprocessing: per-point trace.
-            trace: pod[u32] = points,
-            /// Preprocessing: per-cell mean position.
-            cell_pos: pod[[f64; 3]] = cells,
-            /// Preprocessing: per-cell member count.
-            cell_count: pod[u32] = cells,
-            /// Preprocessing: per-cell `n_z`.
-            cell_nz: pod[f32] = cells,
-            /// Preprocessing: hash keys.
-            table_keys: pod[u64] = table,
-            /// Preprocessing: hash values.
-            table_vals: pod[u32] = table,
-            /// Preprocessing: bucket of each cell.
-            bucket_of_cell: pod[u32] = cells,
-            /// Preprocessing: bucket starts.
-            bucket_start: pod[u32] = cells,
-            /// Preprocessing: cells sorted by bucket.
-            sorted_cell: pod[u32] = cells,
-            /// Preprocessing: positions sorted by bucket.
-            sorted_pos: pod[[f64; 3]] = cells,
+            /// Preprocessing of a features-only engine (cells, hash table, trace), carved by
+            /// `PreprocessBuffers::carve`; empty with a network (then in `net_index`).
+            pre_words: pod[u32] = pre_words,
             /// Preprocessing: neighbour scratch.
             neighbours: plain[$crate::preprocess::Neighbour] = neighbours,
             /// Per-point features, copied to the caller only on success.

@@ -19,7 +19,9 @@ use crate::exec::{Executor, Serial};
 use crate::kernels::{Isa, Kernels};
 use crate::model::minkunet::{Parts, forward};
 use crate::model::quantized::QuantizedModel;
-use crate::preprocess::{PreprocessBuffers, PreprocessConfig, PreprocessStats};
+use crate::preprocess::{
+    Neighbour, PreprocessBuffers, PreprocessCapacity, PreprocessConfig, PreprocessStats,
+};
 use crate::voxel::map::slots_for;
 use crate::voxel::{self, NO_VOXEL, VoxelBuffers, VoxelCoord, VoxelStats};
 use crate::workspace::Workspace;
@@ -68,6 +70,17 @@ fn split<'x, T>(
         what,
         needed: u32::try_from(n).unwrap_or(u32::MAX),
     })
+}
+
+/// Where a run's preprocessing memory comes from.
+enum Pre<'p, 'b> {
+    /// The caller's own buffers.
+    Own(&'p mut PreprocessBuffers<'b>),
+    /// Carved from the workspace's kernel-map region, with the caller's neighbour scratch.
+    Shared {
+        max_cells: usize,
+        neighbours: &'p mut [Neighbour],
+    },
 }
 
 impl<'m> Engine<'m> {
@@ -184,6 +197,63 @@ impl<'m> Engine<'m> {
         probs: &mut [u8],
         labels: &mut [u8],
     ) -> Result<RunStats, Error> {
+        self.run_in(
+            points,
+            pre_config,
+            Pre::Own(pre),
+            voxel_size,
+            ws,
+            probs,
+            labels,
+        )
+    }
+
+    /// [`Engine::run`] with the preprocessing's buffers (all but the neighbour scratch)
+    /// carved from the workspace's kernel-map region, which the network writes only after
+    /// the features exist: the same bits in less memory. `ws` must be sized by
+    /// [`crate::workspace::lengths_sharing`] for `max_cells` cells (what the C ABI's
+    /// workspace does).
+    ///
+    /// # Errors
+    /// As [`Engine::run`]; [`Error::BufferTooSmall`] when the index region cannot hold the
+    /// preprocessing for `max_cells` cells.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_sharing(
+        &self,
+        points: &[Point],
+        pre_config: &PreprocessConfig,
+        max_cells: usize,
+        neighbours: &mut [Neighbour],
+        voxel_size: f64,
+        ws: &mut Workspace<'_>,
+        probs: &mut [u8],
+        labels: &mut [u8],
+    ) -> Result<RunStats, Error> {
+        self.run_in(
+            points,
+            pre_config,
+            Pre::Shared {
+                max_cells,
+                neighbours,
+            },
+            voxel_size,
+            ws,
+            probs,
+            labels,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn run_in(
+        &self,
+        points: &[Point],
+        pre_config: &PreprocessConfig,
+        pre: Pre<'_, '_>,
+        voxel_size: f64,
+        ws: &mut Workspace<'_>,
+        probs: &mut [u8],
+        labels: &mut [u8],
+    ) -> Result<RunStats, Error> {
         let cap = ws.cap;
         let np = points.len();
         if np > cap.max_points as usize {
@@ -208,8 +278,24 @@ impl<'m> Engine<'m> {
         let v0 = cap.max_voxels[0] as usize;
         let (pf, vf) = split(ws.feats, p, "workspace feats")?;
         let pf = pf.get_mut(..np).ok_or(Error::ShapeMismatch)?;
-        let preprocess = pre.run_with(points, pre_config, pf, self.exec)?;
         let (vidx, maps) = split(ws.index, v0 + p, "workspace index")?;
+        let preprocess = match pre {
+            Pre::Own(b) => b.run_with(points, pre_config, pf, self.exec)?,
+            Pre::Shared {
+                max_cells,
+                neighbours,
+            } => {
+                // The kernel maps are written by `forward`, after the features: until then
+                // their words hold the preprocessing (the borrow ends with this block).
+                let pc = PreprocessCapacity {
+                    max_points: p,
+                    max_cells,
+                    max_neighbours: neighbours.len(),
+                };
+                PreprocessBuffers::carve(&mut *maps, &pc, neighbours)?
+                    .run_with(points, pre_config, pf, self.exec)?
+            }
+        };
         let (counts, p2v) = split(vidx, v0, "workspace index")?;
         let p2v = p2v.get_mut(..np).ok_or(Error::ShapeMismatch)?;
         let (s0, _) = split(ws.slots, slots_for(cap.max_voxels[0]), "workspace slots")?;

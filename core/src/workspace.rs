@@ -226,6 +226,25 @@ pub const fn lengths(c: &MinkUNetConfig, cap: &NetworkCapacity) -> Lengths {
     }
 }
 
+/// [`lengths`] for [`crate::engine::Engine::run_sharing`]: the index arena also holds,
+/// after the voxel counts and the point -> voxel table, the preprocessing of `max_points`
+/// points and `max_cells` cells ([`crate::preprocess::PreprocessCapacity::words`]) in the
+/// words the kernel maps take later, so it is the larger of the two.
+pub const fn lengths_sharing(c: &MinkUNetConfig, cap: &NetworkCapacity, max_cells: u32) -> Lengths {
+    let l = lengths(c, cap);
+    let pre =
+        crate::preprocess::PreprocessCapacity::new(cap.max_points as usize, max_cells as usize)
+            .words();
+    let during_preprocessing = cap
+        .v(0)
+        .saturating_add(cap.max_points as usize)
+        .saturating_add(pre);
+    Lengths {
+        index: max(l.index, during_preprocessing),
+        ..l
+    }
+}
+
 /// Bytes of a workspace for `config` at `cap` (what a C caller reserves).
 pub const fn workspace_bytes(c: &MinkUNetConfig, cap: &NetworkCapacity) -> usize {
     let l = lengths(c, cap);

@@ -11,7 +11,7 @@ use trav_core::Point;
 use trav_core::engine::Engine;
 use trav_core::model::QuantizedModel;
 use trav_core::point::PointSource;
-use trav_core::preprocess::preprocess;
+use trav_core::preprocess::{PreprocessBuffers, PreprocessCapacity, preprocess};
 use trav_core::sparse::Level;
 use trav_core::voxel::map::slots_for;
 use trav_core::voxel::{Slot, VoxelCoord, voxelize};
@@ -260,9 +260,18 @@ fn features_in(
     let body = arena
         .get_mut(HEADER_BYTES..)
         .ok_or(trav_status::ErrInternal)?;
-    let (mut pre, rest) = workspace::carve(body, &h.lens())?.split();
+    let (pre, rest) = workspace::carve(body, &h.lens())?.split();
     let feats = rest.features.get_mut(..n).ok_or(trav_status::ErrInternal)?;
-    let ps = preprocess(&source, &config, &mut pre, feats)?;
+    // A features-only engine has its own preprocessing words; one with a network lends
+    // its index arena (no network runs in this call).
+    let words = if pre.words.is_empty() {
+        &mut *rest.net.index
+    } else {
+        pre.words
+    };
+    let pc = PreprocessCapacity::new(caps.max_points as usize, caps.max_cells as usize);
+    let mut bufs = PreprocessBuffers::carve(words, &pc, pre.neighbours)?;
+    let ps = preprocess(&source, &config, &mut bufs, feats)?;
 
     let pts = rest.points.get_mut(..n).ok_or(trav_status::ErrInternal)?;
     for (i, p) in pts.iter_mut().enumerate() {
@@ -410,7 +419,7 @@ fn run_in(
     let body = arena
         .get_mut(HEADER_BYTES..)
         .ok_or(trav_status::ErrInternal)?;
-    let (mut pre, rest) = workspace::carve(body, &h.lens())?.split();
+    let (pre, rest) = workspace::carve(body, &h.lens())?.split();
     let pts = rest.points.get_mut(..n).ok_or(trav_status::ErrInternal)?;
     for (i, p) in pts.iter_mut().enumerate() {
         // A missing point cannot happen (i < len); NaN makes it a dropped point.
@@ -437,10 +446,11 @@ fn run_in(
             &mut *net.feats,
             &mut *net.probs,
         )?;
-        net_engine.run(
+        net_engine.run_sharing(
             pts,
             &config,
-            &mut pre,
+            caps.max_cells as usize,
+            pre.neighbours,
             settings.voxel_size,
             &mut ws,
             probs,

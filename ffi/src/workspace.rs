@@ -16,7 +16,7 @@ use core::mem::{align_of, size_of};
 
 use trav_core::Point;
 use trav_core::arena::{ArenaLens, ENGINE_HEADER_WORDS, arena_bytes};
-use trav_core::preprocess::PreprocessBuffers;
+use trav_core::preprocess::Neighbour;
 use trav_core::voxel::{Slot, VoxelBuffers, VoxelCoord};
 
 use crate::abi::{Plain, cast_plain};
@@ -120,19 +120,10 @@ trav_core::engine_arena_list!(arena_layout);
 
 impl<'a> Buffers<'a> {
     /// The preprocessing's share, and the rest.
-    pub fn split(self) -> (PreprocessBuffers<'a>, Rest<'a>) {
+    pub fn split(self) -> (PreRegion<'a>, Rest<'a>) {
         (
-            PreprocessBuffers {
-                trace: self.trace,
-                cell_pos: self.cell_pos,
-                cell_count: self.cell_count,
-                cell_nz: self.cell_nz,
-                table_keys: self.table_keys,
-                table_vals: self.table_vals,
-                bucket_of_cell: self.bucket_of_cell,
-                bucket_start: self.bucket_start,
-                sorted_cell: self.sorted_cell,
-                sorted_pos: self.sorted_pos,
+            PreRegion {
+                words: self.pre_words,
                 neighbours: self.neighbours,
             },
             Rest {
@@ -159,6 +150,15 @@ impl<'a> Buffers<'a> {
             },
         )
     }
+}
+
+/// The preprocessing's memory: its own words (a features-only engine) or none (an engine
+/// with a network carves them from `Net::index`), and the neighbour scratch.
+pub struct PreRegion<'a> {
+    /// `u32` words for `PreprocessBuffers::carve`; empty with a network.
+    pub words: &'a mut [u32],
+    /// Neighbour scratch.
+    pub neighbours: &'a mut [Neighbour],
 }
 
 /// The buffers outside the preprocessing.
@@ -276,22 +276,38 @@ mod tests {
         let base = bytes(&caps(100, 100, 100)).unwrap();
         assert_eq!(base % TRAV_WORKSPACE_ALIGN, 0);
         assert!(bytes(&caps(101, 100, 100)).unwrap() > base);
-        assert!(bytes(&caps(100, 101, 100)).unwrap() > base);
+        // One more cell may fit the words the kernel maps take later (the preprocessing
+        // shares them); a features-only engine has its own and grows.
+        assert!(bytes(&caps(100, 101, 100)).unwrap() >= base);
+        let fo = |c: u32| {
+            bytes(&trav_capacities {
+                flags: crate::types::TRAV_CAPACITY_FEATURES_ONLY,
+                ..caps(100, c, 100)
+            })
+            .unwrap()
+        };
+        assert!(fo(101) > fo(100));
         assert!(bytes(&caps(100, 100, 200)).unwrap() > base);
-        // At least the core's own estimates.
-        let core = trav_core::preprocess::PreprocessCapacity::new(100, 100).bytes()
+        // At least the core's own estimates, with the preprocessing (but its neighbour
+        // scratch) inside the network's index arena: the larger of the two, not their sum.
+        let pre = trav_core::preprocess::PreprocessCapacity::new(100, 100);
+        let net_cap = trav_core::workspace::NetworkCapacity::new(100, 100);
+        let cfg = &trav_core::weights::CONFIG;
+        let own = trav_core::workspace::lengths(cfg, &net_cap).index;
+        let shared = trav_core::workspace::lengths_sharing(cfg, &net_cap, 100).index;
+        assert_eq!(shared, own.max(100 + 100 + pre.words()));
+        let core = 256 * size_of::<trav_core::preprocess::Neighbour>()
             + VoxelBuffers::bytes(100, 100)
             + 100 * (8 + 12)
-            + trav_core::workspace::workspace_bytes(
-                &trav_core::weights::CONFIG,
-                &trav_core::workspace::NetworkCapacity::new(100, 100),
-            )
+            + trav_core::workspace::workspace_bytes(cfg, &net_cap)
+            + 4 * (shared - own)
             + 2 * 100;
         assert!(base >= core, "{base} < {core}");
         assert!(
             base <= core + HEADER_BYTES + 30 * 16,
             "{base} padded too much over {core}"
         );
+        assert!(base < core + pre.bytes(), "the preprocessing is not shared");
     }
 
     #[test]
@@ -312,9 +328,12 @@ mod tests {
         let mut mem = vec![0u128; total / 16 + 1];
         let body = &mut bytemuck::cast_slice_mut::<u128, u8>(&mut mem)[HEADER_BYTES..total];
         let b = carve(body, &lens).unwrap();
-        assert_eq!(b.trace.len(), 10);
-        assert_eq!(b.cell_pos.len(), 7);
-        assert_eq!(b.table_keys.len(), 14);
+        // A network engine's preprocessing lives in net_index; its own region is empty.
+        assert!(b.pre_words.is_empty());
+        assert!(
+            b.net_index.len()
+                >= 5 + 10 + trav_core::preprocess::PreprocessCapacity::new(10, 7).words()
+        );
         assert_eq!(b.neighbours.len(), 256);
         assert_eq!(b.voxel_slots.len(), 16);
         assert_eq!(b.point_to_voxel.len(), 10);

@@ -25,8 +25,8 @@
 /* Voxels per level (strides 1..16) for an HDL-64 at 0.2 m with 25 % headroom. */
 static const uint32_t LEVEL_VOXELS[TRAV_LEVELS] = {36883u, 15797u, 6033u, 2097u, 634u};
 /* Checked against trav_workspace_size_levels() at start-up (before issue 13: 464 MiB, every
- * level sized for every point). */
-#define WORKSPACE_BYTES (56u * 1024u * 1024u)
+ * level sized for every point; 56 MiB before the preprocessing shared the kernel-map words). */
+#define WORKSPACE_BYTES (44u * 1024u * 1024u)
 
 static alignas(TRAV_WORKSPACE_ALIGN) unsigned char workspace[WORKSPACE_BYTES];
 static float scan[MAX_POINTS * 4u];

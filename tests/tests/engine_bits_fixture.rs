@@ -3,7 +3,8 @@
 //! `tests/fixtures/engine_bits/*.u8`, written by the engine as it was before per-level
 //! capacities and the shared stem-map / scratch region (commit 4688af1, one buffer per
 //! tensor, every level sized for `max_voxels`). Both capacity plans run: every level at the
-//! point count (the conservative default) and every level at its own count.
+//! point count (the conservative default) and every level at its own count, each with the
+//! preprocessing in its own buffers and inside the network's index arena (`run_sharing`).
 //!
 //! Regenerate (only for a deliberate change of the numerics) with `TRAV_BLESS_ENGINE_BITS=1`
 //! (its own variable: a blanket `TRAV_BLESS=1` must not overwrite the pre-change bits).
@@ -11,7 +12,7 @@
 
 use trav_core::Point;
 use trav_core::engine::Engine;
-use trav_core::preprocess::PreprocessConfig;
+use trav_core::preprocess::{Neighbour, PreprocessConfig};
 use trav_core::workspace::NetworkCapacity;
 use trav_host::cli::capacity::level_voxels;
 use trav_host::cli::compare::HostWorkspace;
@@ -47,6 +48,27 @@ fn probs(points: &[Point], voxel: f64, cap: NetworkCapacity) -> Vec<u8> {
             &mut labels,
         )
         .unwrap();
+    // The same run with the preprocessing carved from the kernel-map words (the C ABI's
+    // plan): the same bits.
+    let mut shared_ws = HostWorkspace::sharing(model.config, cap, cap.max_points);
+    let mut neighbours = vec![Neighbour::ZERO; 256];
+    let (mut p2, mut l2) = (vec![0u8; n], vec![0u8; n]);
+    engine
+        .run_sharing(
+            points,
+            &PreprocessConfig::default(),
+            n,
+            &mut neighbours,
+            voxel,
+            &mut shared_ws.workspace().unwrap(),
+            &mut p2,
+            &mut l2,
+        )
+        .unwrap();
+    assert!(
+        p2 == probs && l2 == labels,
+        "preprocessing in the index arena changed the bits"
+    );
     probs
 }
 

@@ -166,6 +166,22 @@ impl PreprocessCapacity {
         self.max_neighbours
     }
 
+    /// `u32` words [`PreprocessBuffers::carve`] needs for every buffer but the neighbour
+    /// scratch: the same bytes as [`Self::bytes`] without it, each `u32` buffer rounded up
+    /// to 8 bytes, plus one word to reach 8-byte alignment.
+    pub const fn words(&self) -> usize {
+        let cells = self.max_cells;
+        let table = self.table_len();
+        // u64 units: two [f64; 3] per cell, the u64 keys, then the u32 / f32 buffers.
+        let units = cells
+            .saturating_mul(6)
+            .saturating_add(table)
+            .saturating_add(self.max_points.div_ceil(2))
+            .saturating_add(table.div_ceil(2))
+            .saturating_add(cells.div_ceil(2).saturating_mul(5));
+        units.saturating_mul(2).saturating_add(1)
+    }
+
     /// Total bytes of the buffers (what a C caller reserves).
     pub const fn bytes(&self) -> usize {
         let per_point = 4;
@@ -300,7 +316,67 @@ fn too_small(what: &'static str, needed: usize) -> Error {
     }
 }
 
+/// The next `n` elements of `T` from `rest` (`u64` units, so every piece stays 8-byte
+/// aligned), or an internal error when `rest` is short (the caller sized it by
+/// [`PreprocessCapacity::words`]).
+fn carve_piece<'a, T: bytemuck::Pod>(
+    rest: &mut &'a mut [u64],
+    n: usize,
+) -> Result<&'a mut [T], Error> {
+    const WHAT: &str = "preprocess carve: region shorter than PreprocessCapacity::words";
+    let size = core::mem::size_of::<T>();
+    let units = n
+        .checked_mul(size)
+        .ok_or(Error::Internal { what: WHAT })?
+        .div_ceil(8);
+    let (head, tail) = core::mem::take(rest)
+        .split_at_mut_checked(units)
+        .ok_or(Error::Internal { what: WHAT })?;
+    *rest = tail;
+    let bytes: &'a mut [u8] = bytemuck::cast_slice_mut(head);
+    let usable = bytes.len() - bytes.len() % size;
+    let typed: &'a mut [T] = bytes
+        .get_mut(..usable)
+        .and_then(|b| bytemuck::try_cast_slice_mut(b).ok())
+        .ok_or(Error::Internal { what: WHAT })?;
+    typed.get_mut(..n).ok_or(Error::Internal { what: WHAT })
+}
+
 impl<'a> PreprocessBuffers<'a> {
+    /// Buffers for `cap` carved from one region of `u32` words (at least
+    /// [`PreprocessCapacity::words`] long; its start need not be 8-byte aligned), with the
+    /// neighbour scratch given apart. This is how an engine lends the preprocessing memory
+    /// that its network does not use yet (the kernel-map region, written only after the
+    /// features exist): the bytes serve both, one after the other.
+    ///
+    /// # Errors
+    /// [`Error::BufferTooSmall`] when `words` is shorter than `cap.words()`.
+    pub fn carve(
+        words: &'a mut [u32],
+        cap: &PreprocessCapacity,
+        neighbours: &'a mut [Neighbour],
+    ) -> Result<Self, Error> {
+        let need = cap.words();
+        if words.len() < need {
+            return Err(too_small("preprocess region", need));
+        }
+        let (_, mut rest, _) = bytemuck::pod_align_to_mut::<u32, u64>(words);
+        let (p, c, t) = (cap.max_points, cap.max_cells, cap.table_len());
+        Ok(Self {
+            cell_pos: carve_piece(&mut rest, c)?,
+            sorted_pos: carve_piece(&mut rest, c)?,
+            table_keys: carve_piece(&mut rest, t)?,
+            trace: carve_piece(&mut rest, p)?,
+            table_vals: carve_piece(&mut rest, t)?,
+            cell_count: carve_piece(&mut rest, c)?,
+            cell_nz: carve_piece(&mut rest, c)?,
+            bucket_of_cell: carve_piece(&mut rest, c)?,
+            bucket_start: carve_piece(&mut rest, c)?,
+            sorted_cell: carve_piece(&mut rest, c)?,
+            neighbours,
+        })
+    }
+
     /// The capacity these buffers provide: points from `trace`, cells from the shortest
     /// per-cell slice (and half the table), neighbours from `neighbours`. Clamped to what the
     /// trace encoding can index.
@@ -740,6 +816,45 @@ mod tests {
         for (a, b) in out.iter().zip(&out2).take(180) {
             assert!((a[0] - b[0]).abs() < 1e-5 && a[1] == b[1]);
         }
+    }
+
+    #[test]
+    fn buffers_carved_from_one_word_region_give_the_same_features() {
+        let pts = scene();
+        let mut st: StaticPreprocess<182, 182> = StaticPreprocess::new();
+        let mut want = [[0.0f32; 2]; 182];
+        let s1 = preprocess(
+            &pts[..],
+            &PreprocessConfig::new(),
+            &mut st.buffers(),
+            &mut want,
+        )
+        .unwrap();
+        let cap = PreprocessCapacity::new(182, 182);
+        // Both word parities of the start (the carve aligns to 8 bytes itself).
+        let mut words = [0u32; 8192];
+        assert!(cap.words() < words.len());
+        for skip in [0, 1] {
+            let region = &mut words[skip..skip + cap.words()];
+            let mut nb = [Neighbour::ZERO; MAX_NEIGHBOURS as usize];
+            let mut b = PreprocessBuffers::carve(region, &cap, &mut nb).unwrap();
+            assert_eq!(b.capacity(), cap);
+            let mut got = [[0.0f32; 2]; 182];
+            let s2 = preprocess(&pts[..], &PreprocessConfig::new(), &mut b, &mut got).unwrap();
+            assert_eq!(s1, s2);
+            for (a, g) in want.iter().zip(&got) {
+                assert_eq!(a.map(f32::to_bits), g.map(f32::to_bits));
+            }
+            // One word short is an error, not a truncation.
+            let short = &mut words[skip..skip + cap.words() - 1];
+            assert!(matches!(
+                PreprocessBuffers::carve(short, &cap, &mut nb),
+                Err(Error::BufferTooSmall { .. })
+            ));
+        }
+        // The words are what the byte count says, within the rounding of each u32 buffer.
+        let own = cap.bytes() - MAX_NEIGHBOURS as usize * core::mem::size_of::<Neighbour>();
+        assert!(4 * cap.words() >= own && 4 * cap.words() <= own + 8 * 8);
     }
 
     #[test]

@@ -123,9 +123,13 @@ fn a_features_only_engine_is_smaller_and_gives_the_same_features() {
         &trav_core::workspace::NetworkCapacity::new(300, 300),
     );
     assert!(fo_bytes > 0 && fo_bytes % TRAV_WORKSPACE_ALIGN == 0);
+    // The full engine holds the network's workspace, and lends its index arena to the
+    // preprocessing until the kernel maps are built: more than the network alone and than
+    // the features-only engine, less than both together.
+    assert!(fo_bytes < full_bytes && net < full_bytes);
     assert!(
-        fo_bytes + net <= full_bytes,
-        "features-only {fo_bytes} + network {net} > full {full_bytes}"
+        full_bytes < fo_bytes + net,
+        "full {full_bytes} >= features-only {fo_bytes} + network {net}: nothing shared"
     );
     let (_m1, e1) = engine(&full, &trav_settings_default());
     let (_m2, e2) = engine(&fo, &trav_settings_default());

@@ -16,7 +16,7 @@ use trav_core::engine::{Engine, LABEL_DROPPED};
 use trav_core::model::{MinkUNetConfig, QuantizedModel};
 use trav_core::preprocess::{PreprocessCapacity, PreprocessConfig};
 use trav_core::voxel::{Slot, VoxelCoord};
-use trav_core::workspace::{NetworkCapacity, Workspace, lengths};
+use trav_core::workspace::{Lengths, NetworkCapacity, Workspace, lengths};
 use trav_weights_gen::quantize::load_plan_with;
 
 /// The int8 engine's buffers as `Vec`s.
@@ -36,7 +36,17 @@ pub struct HostWorkspace {
 impl HostWorkspace {
     /// Buffers for `config` at `cap`.
     pub fn new(config: MinkUNetConfig, cap: NetworkCapacity) -> Self {
-        let l = lengths(&config, &cap);
+        Self::with_lengths(config, cap, lengths(&config, &cap))
+    }
+
+    /// Buffers for [`trav_core::engine::Engine::run_sharing`]: the index arena also holds
+    /// the preprocessing of `cap.max_points` points and `max_cells` cells.
+    pub fn sharing(config: MinkUNetConfig, cap: NetworkCapacity, max_cells: u32) -> Self {
+        let l = trav_core::workspace::lengths_sharing(&config, &cap, max_cells);
+        Self::with_lengths(config, cap, l)
+    }
+
+    fn with_lengths(config: MinkUNetConfig, cap: NetworkCapacity, l: Lengths) -> Self {
         Self {
             config,
             cap,

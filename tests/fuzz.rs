@@ -1,6 +1,6 @@
 //! The bodies of the fuzz targets (`fuzz/`, cargo-fuzz on nightly) as plain functions, so
 //! that stable CI replays the committed corpus and proptest's random bytes through the very
-//! same code (`tests/tests/fuzz_replay.rs`). Each body must return normally for every input:
+//! same code (`tests/tests/suite/fuzz_replay.rs`). Each body must return normally for every input:
 //! a panic is the bug a fuzzer reports. Inputs that the code under test rejects are fine;
 //! the bodies check the invariants of what it accepts.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // a violated invariant must abort

@@ -13,7 +13,7 @@ script writes, into `expected_sklearn.json`, what scikit-learn computes at thres
   (np.argmax of F1 over the points that have a threshold).
 
 `zero_division=0` is passed explicitly: the value scikit-learn's default gives, without
-the warning. `tests/tests/eval.rs` checks `trav_host::eval` against these numbers.
+the warning. `tests/tests/suite/eval.rs` checks `trav_host::eval` against these numbers.
 
 Usage: /work/main/.venv-ref/bin/python tools/eval/sklearn_reference.py [--regenerate]
 (the venv: `python3 -m venv .venv-ref && .venv-ref/bin/pip install scikit-learn`).

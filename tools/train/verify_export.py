@@ -6,7 +6,7 @@ validation scans with the features `trav features` computes, recomputes the vali
 metrics of the *shipped* (f16-rounded) weights into the card (`validation_f16`), and
 writes per-point probabilities of every 8th kept point of the first validation scan to
 tests/fixtures/model/<name>_<scan>.npz-like pair of .npy files (indices, probabilities),
-so `tests/tests/default_model.rs` can check the Rust float path against the training tool.
+so `tests/tests/suite/default_model.rs` can check the Rust float path against the training tool.
 
   .venv-ref/bin/python tools/train/verify_export.py models/minkunet34c_v0.2 --backend me
 """

@@ -1,4 +1,4 @@
-"""Writes the small `.pth` fixtures of `tests/tests/weights_import.rs` into
+"""Writes the small `.pth` fixtures of `tests/tests/suite/weights_import.rs` into
 `tests/fixtures/weights/`, with `expected.json` holding every tensor's shape and values as
 torch itself reads them back (`torch.load`), so the Rust reader is checked against torch.
 

@@ -26,7 +26,7 @@
 //! `f64` sums here can differ from Open3D's in the last bits. Sorting every neighbourhood
 //! cost about a fifth of the whole preprocessing, and made no difference after the
 //! features' rounding to `f32`: on both bundled real scans every feature is bit-identical to
-//! Open3D's either way (`tests/tests/preprocess_open3d.rs` checks it).
+//! Open3D's either way (`tests/tests/suite/preprocess_open3d.rs` checks it).
 //!
 //! No scan is all-pairs: a query touches at most 27 buckets (hybrid) or the shells it needs
 //! (k nearest).

@@ -1,7 +1,7 @@
 //! `ffi/include/trav.h` is what cbindgen generates from `ffi/src` with `ffi/cbindgen.toml`.
 //!
 //! The header is committed (firmware builds use it without Rust); this test fails when it is
-//! stale. `TRAV_BLESS=1 cargo test -p trav-tests --test ffi_header_fresh` rewrites it.
+//! stale. `TRAV_BLESS=1 cargo test -p trav-tests --test suite ffi_header_fresh` rewrites it.
 //! cbindgen is used as a library (no pinned CLI to install); it parses the ffi sources, it
 //! does not depend on the `trav-ffi` crate.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
@@ -38,7 +38,7 @@ fn ffi_header_is_fresh() {
         let at = line.unwrap_or_else(|| committed.lines().count().min(fresh.lines().count()));
         panic!(
             "ffi/include/trav.h is stale (first difference at line {}: committed {:?}, \
-             generated {:?}); regenerate with TRAV_BLESS=1 cargo test -p trav-tests --test \
+             generated {:?}); regenerate with TRAV_BLESS=1 cargo test -p trav-tests --test suite \
              ffi_header_fresh",
             at + 1,
             committed.lines().nth(at),

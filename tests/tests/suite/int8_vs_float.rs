@@ -153,7 +153,9 @@ fn int8_output_bits_do_not_depend_on_threads() {
 fn int8_output_bits_do_not_depend_on_the_isa() {
     let model = &trav_core::weights::MODEL;
     let mut pts = read_points(&scans()[0]).unwrap();
-    pts.retain(|p| p.x.abs() < 20.0 && p.y.abs() < 20.0);
+    // A 24 m x 24 m window: every layer shape of the network, a third of the portable
+    // path's run time on the whole 40 m window.
+    pts.retain(|p| p.x.abs() < 12.0 && p.y.abs() < 12.0);
     let cfg = pre().config();
     let voxel = trav_core::weights::VOXEL_SIZE;
     let exec = trav_host::threads::Threads::new(2);

@@ -11,7 +11,7 @@
 //! input, same output bits).
 
 use crate::Error;
-use crate::exec::{Executor, MAX_WORKERS};
+use crate::exec::{Executor, MAX_TASKS, task_count};
 use crate::kernels::{
     ConvDims, Kernels, PerChannelQuant, add_s8, concat_channels_s8, conv1x1_s8, conv1x1_s8_s32,
     sigmoid_lut_u8, sparse_conv_s8,
@@ -168,7 +168,7 @@ fn conv(
     })
 }
 
-/// Splits the `n` rows of `width` elements in `output` into at most `exec.workers()` chunks
+/// Splits the `n` rows of `width` elements in `output` into [`task_count`] chunks
 /// of at least `min_rows` rows and runs `f(first_row, chunk)` for each through
 /// `exec` (serially when one chunk). Every row is written by `f` from its index alone, so the
 /// result does not depend on the split.
@@ -186,11 +186,7 @@ where
     let output = output
         .get_mut(..mul(n, width)?)
         .ok_or(Error::ShapeMismatch)?;
-    let w = exec
-        .workers()
-        .clamp(1, MAX_WORKERS)
-        .min(n.checked_div(min_rows).unwrap_or(n))
-        .max(1);
+    let w = task_count(exec, n, min_rows);
     if w == 1 || width == 0 {
         return f(0, output);
     }
@@ -207,12 +203,12 @@ where
     const NOT_RUN: Result<(), Error> = Err(Error::Internal {
         what: "executor: a task was not run",
     });
-    let mut results = [NOT_RUN; MAX_WORKERS];
+    let mut results = [NOT_RUN; MAX_TASKS];
     {
         let f = &f;
         let mut outs = output.chunks_mut(chunk_len);
         let mut res = results.iter_mut();
-        let mut tasks: [_; MAX_WORKERS] = core::array::from_fn(|i| {
+        let mut tasks: [_; MAX_TASKS] = core::array::from_fn(|i| {
             let mut out = outs.next();
             let mut r = res.next();
             // FnMut through `take`: a second call (a misbehaving executor) does nothing.

@@ -61,7 +61,7 @@ pub use normals::NormalStats;
 pub use status::PointStatus;
 
 use crate::Error;
-use crate::exec::{Executor, MAX_WORKERS, Serial};
+use crate::exec::{Executor, MAX_TASKS, MAX_WORKERS, Serial, task_count};
 use crate::point::PointSource;
 use config::MAX_NEIGHBOURS;
 use grid_hash::{BucketGrid, GridBuffers};
@@ -236,20 +236,19 @@ fn normals_parallel(
     max_nn: u32,
     nz: &mut [f32],
     n: usize,
-    workers: usize,
     exec: &dyn Executor,
 ) -> Result<NormalStats, Error> {
-    let parts = workers.min(n / MIN_CELLS_PER_TASK).clamp(1, MAX_WORKERS);
-    let mut bounds = [0usize; MAX_WORKERS + 1];
+    let parts = task_count(exec, n, MIN_CELLS_PER_TASK);
+    let mut bounds = [0usize; MAX_TASKS + 1];
     let parts = grid.split_buckets(parts, &mut bounds);
     const NOT_RUN: Result<NormalStats, Error> = Err(Error::Internal {
         what: "executor: a task was not run",
     });
-    let mut results = [NOT_RUN; MAX_WORKERS];
+    let mut results = [NOT_RUN; MAX_TASKS];
     {
         // Each part's slots, split off in order.
         let mut rest = nz.get_mut(..n).ok_or(Error::ShapeMismatch)?;
-        let mut chunks: [Option<(usize, &mut [f32])>; MAX_WORKERS] = Default::default();
+        let mut chunks: [Option<(usize, &mut [f32])>; MAX_TASKS] = [const { None }; MAX_TASKS];
         for (k, c) in chunks.iter_mut().enumerate().take(parts) {
             let (b0, b1) = match (bounds.get(k), bounds.get(k + 1)) {
                 (Some(&a), Some(&b)) => (a, b),
@@ -264,7 +263,7 @@ fn normals_parallel(
         }
         let mut res = results.iter_mut();
         let mut chunk_iter = chunks.iter_mut();
-        let mut tasks: [_; MAX_WORKERS] = core::array::from_fn(|k| {
+        let mut tasks: [_; MAX_TASKS] = core::array::from_fn(|k| {
             let mut chunk = chunk_iter.next().and_then(Option::take);
             let mut r = res.next();
             let range = match (bounds.get(k), bounds.get(k + 1)) {
@@ -536,7 +535,7 @@ impl<'a> PreprocessBuffers<'a> {
         )?;
         let workers = exec.workers().clamp(1, MAX_WORKERS);
         if let (Some((r2, max_nn)), true) = (search, workers > 1 && n >= MIN_CELLS_PER_TASK * 2) {
-            let stats = normals_parallel(&grid, r2, max_nn, &mut *self.cell_nz, n, workers, exec)?;
+            let stats = normals_parallel(&grid, r2, max_nn, &mut *self.cell_nz, n, exec)?;
             // Bucket order -> cell order (the grid's borrows end here).
             let (Some(nz), Some(order), Some(tmp)) = (
                 self.cell_nz.get_mut(..n),

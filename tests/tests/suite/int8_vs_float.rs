@@ -129,10 +129,23 @@ fn int8_output_bits_repeat() {
     assert!(a.probs.iter().any(|&p| p != a.probs[0]), "constant output");
 }
 
-/// The same bits for every worker count: each layer's output rows split 1, 2, 3 or 8 ways
-/// (the compiled-in model on a full KITTI scan, so layers are large enough to be split).
+/// The same bits for every worker count: each layer's output rows split into up to 4 chunks
+/// per worker for 1, 2, 3 or 8 workers, the chunks taken by whichever thread is free, and
+/// run in reverse order by a test executor (the compiled-in model on a full KITTI scan, so
+/// layers are large enough to be split).
 #[test]
 fn int8_output_bits_do_not_depend_on_threads() {
+    struct Reversed;
+    impl trav_core::exec::Executor for Reversed {
+        fn workers(&self) -> usize {
+            3
+        }
+        fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
+            for t in tasks.iter_mut().rev() {
+                t();
+            }
+        }
+    }
     let model = &trav_core::weights::MODEL;
     let pts = read_points(&scans()[0]).unwrap();
     let cfg = pre().config();
@@ -143,6 +156,8 @@ fn int8_output_bits_do_not_depend_on_threads() {
         let par = run_int8_with(model, &pts, &cfg, voxel, &exec, Kernels::detect()).unwrap();
         assert!(par == serial, "{workers} workers changed the output");
     }
+    let rev = run_int8_with(model, &pts, &cfg, voxel, &Reversed, Kernels::detect()).unwrap();
+    assert!(rev == serial, "chunks in reverse order changed the output");
     assert!(serial.voxels > 10_000, "layers too small to be split");
 }
 

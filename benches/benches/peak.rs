@@ -1,7 +1,8 @@
-//! Peak int8 MAC rate of each supported path's instruction mix on this machine
-//! (`trav_kernels_simd::peak`): register-only loops of 12 independent chains. The
-//! denominator of the efficiency figures in docs/BENCHMARKS.md; run it in the same session
-//! as the `kernels` bench. Must not assert on timings.
+//! Peak MAC rate of each supported path's int8 instruction mix on this machine, and of two
+//! f32 mixes (SSE2, FMA3) for the int8-against-float ratio (`trav_kernels_simd::peak`):
+//! register-only loops of 12 independent chains. The denominator of the efficiency figures
+//! in docs/BENCHMARKS.md; run it in the same session as the `kernels` bench. Must not
+//! assert on timings.
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
 #![allow(clippy::unwrap_used)]
 
@@ -22,7 +23,10 @@ fn bench(c: &mut Criterion) {
             eprintln!("skipped: {} (not supported by this CPU)", mix.name());
             continue;
         };
-        let (macs, _) = run(k, mix, 1).unwrap();
+        let Some((macs, _)) = run(k, mix, 1) else {
+            eprintln!("skipped: {} (this CPU has no FMA3)", mix.name());
+            continue;
+        };
         g.throughput(Throughput::Elements(macs * ITERS));
         g.bench_function(mix.name(), |b| {
             b.iter(|| black_box(run(k, mix, black_box(ITERS))))

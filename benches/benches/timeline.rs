@@ -63,8 +63,10 @@ struct Figures {
 /// An executor that times every section and task of `inner`.
 struct Recording<'e> {
     inner: &'e dyn Executor,
-    /// (section wall time, summed task time, tasks) per section.
-    log: Mutex<Vec<(f64, f64, usize)>>,
+    /// When the run began.
+    origin: Mutex<Instant>,
+    /// (start since `origin`, section wall time, summed task time, tasks) per section.
+    log: Mutex<Vec<(f64, f64, f64, usize)>>,
 }
 
 impl Executor for Recording<'_> {
@@ -93,7 +95,8 @@ impl Executor for Recording<'_> {
         self.inner.run(&mut refs);
         let wall = start.elapsed().as_secs_f64();
         let work: f64 = times.into_iter().map(|m| m.into_inner().unwrap()).sum();
-        self.log.lock().unwrap().push((wall, work, tasks.len()));
+        let at = (start - *self.origin.lock().unwrap()).as_secs_f64();
+        self.log.lock().unwrap().push((at, wall, work, tasks.len()));
     }
 }
 
@@ -150,6 +153,7 @@ fn main() {
             for (k, (_, exec)) in plans.iter().enumerate() {
                 let rec = Recording {
                     inner: *exec,
+                    origin: Mutex::new(Instant::now()),
                     log: Mutex::new(Vec::new()),
                 };
                 let engine = Engine::new(model)
@@ -158,6 +162,7 @@ fn main() {
                     .with_kernels(kern);
                 let mut w = hw.workspace().unwrap();
                 let t0 = Instant::now();
+                *rec.origin.lock().unwrap() = t0;
                 engine
                     .run(
                         &pts,
@@ -174,14 +179,47 @@ fn main() {
                 let workers = exec.workers() as f64;
                 let f = Figures {
                     total,
-                    serial: total - log.iter().map(|s| s.0).sum::<f64>(),
-                    task_work: log.iter().map(|s| s.1).sum(),
+                    serial: total - log.iter().map(|s| s.1).sum::<f64>(),
+                    task_work: log.iter().map(|s| s.2).sum(),
                     // a section's wall time beyond its work shared evenly by its workers
                     waiting: log
                         .iter()
-                        .map(|&(wall, work, n)| wall - work / workers.min(n as f64))
+                        .map(|&(_, wall, work, n)| wall - work / workers.min(n as f64))
                         .sum(),
                 };
+                if run == runs && k + 1 == plans.len() && cores > 1 {
+                    // the last run's sections that waited longest, with their position
+                    let mut w: Vec<(usize, f64, f64, usize)> = log
+                        .iter()
+                        .enumerate()
+                        .map(|(i, &(_, wall, work, n))| (i, wall, work, n))
+                        .collect();
+                    w.sort_by(|a, b| {
+                        let wait =
+                            |x: &(usize, f64, f64, usize)| x.1 - x.2 / workers.min(x.3 as f64);
+                        wait(b).total_cmp(&wait(a))
+                    });
+                    for &(i, wall, work, n) in w.iter().take(4) {
+                        eprintln!(
+                            "  {voxel} m, section {i} of {}: {n} tasks, {:.1} ms wall, {:.1} ms of work",
+                            log.len(),
+                            wall * 1e3,
+                            work * 1e3
+                        );
+                    }
+                    // and the longest serial gaps before a section (or the end)
+                    let mut gaps: Vec<(f64, usize)> = Vec::new();
+                    let mut prev = 0.0;
+                    for (i, &(at, wall, _, _)) in log.iter().enumerate() {
+                        gaps.push((at - prev, i));
+                        prev = at + wall;
+                    }
+                    gaps.push((total - prev, log.len()));
+                    gaps.sort_by(|a, b| b.0.total_cmp(&a.0));
+                    for &(g, i) in gaps.iter().take(5) {
+                        eprintln!("  {voxel} m, serial {:.1} ms before section {i}", g * 1e3);
+                    }
+                }
                 if run > 0 {
                     figs[k].push(f); // run 0 warms the pages and the caches
                 }

@@ -182,6 +182,19 @@ fn supported(isa: Isa) -> bool {
     compiled_in(isa)
 }
 
+/// Whether the CPU has FMA3 with the AVX registers saved (the float comparator of the peak
+/// bench, [`crate::peak::Mix::Avx2F32Fma`]; no int8 path needs it).
+pub(crate) fn has_fma() -> bool {
+    #[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
+    {
+        cfg!(all(target_arch = "x86_64", target_feature = "fma")) || cpu::has_fma()
+    }
+    #[cfg(not(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64")))]
+    {
+        cfg!(all(target_arch = "x86_64", target_feature = "fma"))
+    }
+}
+
 #[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
 #[allow(unsafe_code)]
 mod cpu {
@@ -210,6 +223,11 @@ mod cpu {
     unsafe fn xcr0() -> u64 {
         // SAFETY: `xgetbv` with ECX = 0 is valid whenever OSXSAVE is set (caller's contract).
         unsafe { _xgetbv(0) }
+    }
+
+    /// FMA3 (cpuid leaf 1, ECX bit 12) on a CPU that has the AVX2 path (its registers saved).
+    pub(super) fn has_fma() -> bool {
+        has(Isa::Avx2) && bit(cpuid(1, 0).ecx, 12)
     }
 
     /// Whether the CPU has `isa` and the OS saves its registers.

@@ -9,7 +9,12 @@
 //! - [`Mix::Avx2Saturating`]: `vpmaddubsw + vpmaddwd + vpaddd` without the sign step (the
 //!   usual, saturating, AVX2 int8 idiom: the upper bound no exact AVX2 kernel reaches);
 //! - [`Mix::AvxVnni`]: 256-bit `vpdpbusd` (32 MACs);
-//! - [`Mix::Avx512Vnni`]: 512-bit `vpdpbusd` (64 MACs).
+//! - [`Mix::Avx512Vnni`]: 512-bit `vpdpbusd` (64 MACs);
+//! - [`Mix::Sse2F32`]: `mulps + addps` on 128-bit f32 (4 MACs per 2 instructions), baseline
+//!   x86-64 float arithmetic (it runs wherever the portable path does);
+//! - [`Mix::Avx2F32Fma`]: 256-bit `vfmadd231ps` (8 MACs), what trav's float reference
+//!   reaches through `matrixmultiply`'s run-time FMA kernel: the denominator of the "int8
+//!   against trav float" ratio (on the AVX2 path, when the CPU has FMA3).
 //!
 //! Must not: be used for results (the sums are a checksum only).
 
@@ -26,23 +31,40 @@ pub enum Mix {
     AvxVnni,
     /// AVX-512 VNNI.
     Avx512Vnni,
+    /// Baseline x86-64 f32 (SSE2 multiply + add).
+    Sse2F32,
+    /// AVX2-era f32 fused multiply-add (FMA3).
+    Avx2F32Fma,
 }
 
 impl Mix {
     /// Every mix.
-    pub const ALL: [Mix; 4] = [
+    pub const ALL: [Mix; 6] = [
         Mix::Avx2Exact,
         Mix::Avx2Saturating,
         Mix::AvxVnni,
         Mix::Avx512Vnni,
+        Mix::Sse2F32,
+        Mix::Avx2F32Fma,
     ];
 
     /// The path whose instructions the mix uses.
     pub const fn isa(self) -> Isa {
         match self {
-            Mix::Avx2Exact | Mix::Avx2Saturating => Isa::Avx2,
+            Mix::Avx2Exact | Mix::Avx2Saturating | Mix::Avx2F32Fma => Isa::Avx2,
             Mix::AvxVnni => Isa::AvxVnni,
             Mix::Avx512Vnni => Isa::Avx512Vnni,
+            Mix::Sse2F32 => Isa::Portable,
+        }
+    }
+
+    /// Multiply-accumulates per chain and iteration.
+    pub const fn lanes(self) -> u64 {
+        match self {
+            Mix::Avx512Vnni => 64,
+            Mix::Sse2F32 => 4,
+            Mix::Avx2F32Fma => 8,
+            _ => 32,
         }
     }
 
@@ -53,6 +75,8 @@ impl Mix {
             Mix::Avx2Saturating => "avx2-saturating",
             Mix::AvxVnni => "avx-vnni",
             Mix::Avx512Vnni => "avx512-vnni",
+            Mix::Sse2F32 => "sse2-f32",
+            Mix::Avx2F32Fma => "avx2-f32-fma",
         }
     }
 }
@@ -62,16 +86,16 @@ impl Mix {
 const CHAINS: usize = 12;
 
 /// Runs `iters` iterations of `mix` on `k`'s CPU and returns (multiply-accumulates done, a
-/// checksum that keeps the work alive); `None` when `k` is not the mix's path.
+/// checksum that keeps the work alive); `None` when `k` is not the mix's path (or, for
+/// [`Mix::Avx2F32Fma`], the CPU has no FMA3).
 pub fn run(k: Kernels, mix: Mix, iters: u64) -> Option<(u64, i32)> {
-    if k.isa() != mix.isa() {
+    if k.isa() != mix.isa() || (mix == Mix::Avx2F32Fma && !crate::isa::has_fma()) {
         return None;
     }
     #[cfg(all(feature = "x86", target_arch = "x86_64"))]
     {
-        let lanes: u64 = if mix == Mix::Avx512Vnni { 64 } else { 32 };
         let sum = x86::run(mix, iters);
-        Some((iters * CHAINS as u64 * lanes, sum))
+        Some((iters * CHAINS as u64 * mix.lanes(), sum))
     }
     #[cfg(not(all(feature = "x86", target_arch = "x86_64")))]
     {
@@ -88,18 +112,57 @@ mod x86 {
     use core::hint::black_box;
 
     /// Only called by `super::run` after checking that its `Kernels` (which exists only for
-    /// supported paths) is the mix's path.
+    /// supported paths) is the mix's path, and FMA3 for the FMA mix.
     pub(super) fn run(mix: Mix, iters: u64) -> i32 {
         // SAFETY: `super::run` checked that the CPU has the mix's instructions (its Kernels
-        // is the mix's path).
+        // is the mix's path; `has_fma` for the FMA mix).
         unsafe {
             match mix {
                 Mix::Avx2Exact => avx2::<true>(iters),
                 Mix::Avx2Saturating => avx2::<false>(iters),
                 Mix::AvxVnni => avxvnni(iters),
                 Mix::Avx512Vnni => avx512(iters),
+                Mix::Sse2F32 => sse2_f32(iters),
+                Mix::Avx2F32Fma => fma_f32(iters),
             }
         }
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    fn fma_f32(iters: u64) -> i32 {
+        let a = black_box(_mm256_set1_ps(1.000_001));
+        let ws: [__m256; CHAINS] = core::array::from_fn(|i| _mm256_set1_ps(i as f32 * 1e-3));
+        let mut v = [_mm256_setzero_ps(); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                *x = _mm256_fmadd_ps(a, w, *x);
+            }
+        }
+        let mut t = _mm256_setzero_ps();
+        for &x in &v {
+            t = _mm256_add_ps(t, x);
+        }
+        _mm256_cvtss_f32(t) as i32
+    }
+
+    /// SSE2 is part of x86-64 (always present; named for the intrinsics' contract).
+    #[target_feature(enable = "sse2")]
+    fn sse2_f32(iters: u64) -> i32 {
+        let a = black_box(_mm_set1_ps(1.000_001));
+        let ws: [__m128; CHAINS] = core::array::from_fn(|i| _mm_set1_ps(i as f32 * 1e-3));
+        let mut v = [_mm_setzero_ps(); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                *x = _mm_add_ps(*x, _mm_mul_ps(a, w));
+            }
+        }
+        let mut t = _mm_setzero_ps();
+        for &x in &v {
+            t = _mm_add_ps(t, x);
+        }
+        _mm_cvtss_f32(t) as i32
     }
 
     #[target_feature(enable = "avx2")]
@@ -172,11 +235,15 @@ mod tests {
             let Some(k) = Kernels::new(mix.isa()) else {
                 continue;
             };
+            if mix == Mix::Avx2F32Fma && !crate::isa::has_fma() {
+                continue;
+            }
             let (macs, sum) = run(k, mix, 10).expect("the mix's own path");
-            let lanes = if mix == Mix::Avx512Vnni { 64 } else { 32 };
-            assert_eq!(macs, 10 * CHAINS as u64 * lanes, "{}", mix.name());
+            assert_eq!(macs, 10 * CHAINS as u64 * mix.lanes(), "{}", mix.name());
             let _ = sum;
-            assert!(run(Kernels::PORTABLE, mix, 1).is_none());
+            if mix.isa() != Isa::Portable {
+                assert!(run(Kernels::PORTABLE, mix, 1).is_none());
+            }
         }
     }
 }

@@ -118,10 +118,12 @@ head -c 48000 "$SCAN" >"$CROP"
 "$OUT/shared/trav_run" "$CROP" "$OUT/labels_crop_c_shared.u8" >/dev/null
 cmp "$OUT/labels_crop_c.u8" "$OUT/labels_crop_c_shared.u8"
 echo "trav_run: valgrind clean on $(($(stat -c %s "$CROP") / 16)) points; static and shared agree"
-# Two engines on two pthreads against serial runs: natively on 8 rotated frames, under
-# valgrind on 2 (the crop's first 3,000 points either way).
+# Two engines on two pthreads against serial runs: natively on 8 rotated frames (the threads
+# in opposite orders, really concurrent), under valgrind on 1 (valgrind runs the threads one
+# at a time anyway, so it checks the memory of the two-engine path, not the concurrency; each
+# frame costs about 45 s there). The crop's first 3,000 points either way.
 "$OUT/static/trav_threads" "$CROP" 8
-"${VALGRIND[@]}" "$OUT/shared/trav_threads" "$CROP" 2
+"${VALGRIND[@]}" "$OUT/shared/trav_threads" "$CROP" 1
 # The same crop through `trav infer`: the valgrind-checked run's labels must equal its own.
 "$OUT/static/trav_run" "$CROP" /dev/null >"$OUT/trav_run_crop.log"
 THR_CROP=$(sed -n 's/.*(u8 \([0-9]*\)).*/\1/p' "$OUT/trav_run_crop.log" | head -n 1)

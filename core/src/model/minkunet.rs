@@ -190,6 +190,23 @@ where
     if w == 1 || width == 0 {
         return f(0, output);
     }
+    par_rows_split(exec, output, n, width, w, &f)
+}
+
+/// The split of [`par_rows`] into `w > 1` chunks. Out of line, so that a serial run (the
+/// firmware's) never has the `MAX_TASKS`-long task arrays of this frame on its stack.
+#[inline(never)]
+fn par_rows_split<F>(
+    exec: &dyn Executor,
+    output: &mut [i8],
+    n: usize,
+    width: usize,
+    w: usize,
+    f: &F,
+) -> Result<(), Error>
+where
+    F: Fn(usize, &mut [i8]) -> Result<(), Error> + Sync,
+{
     // `ceil(a / b)` without a reachable divide-by-zero panic (the C ABI's link check).
     let div_ceil = |a: usize, b: usize| a.checked_add(b.wrapping_sub(1))?.checked_div(b);
     let (Some(rows), Some(chunks)) = (div_ceil(n, w), div_ceil(n, w).and_then(|r| div_ceil(n, r)))
@@ -205,7 +222,6 @@ where
     });
     let mut results = [NOT_RUN; MAX_TASKS];
     {
-        let f = &f;
         let mut outs = output.chunks_mut(chunk_len);
         let mut res = results.iter_mut();
         let mut tasks: [_; MAX_TASKS] = core::array::from_fn(|i| {

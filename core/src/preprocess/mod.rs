@@ -229,7 +229,9 @@ pub struct PreprocessBuffers<'a> {
 const MIN_CELLS_PER_TASK: usize = 4096;
 
 /// The hybrid normals of the first `n` cells on `exec`: `nz[slot]` gets the `n_z` of the
-/// cell at bucket-sorted `slot` (see [`PreprocessBuffers::normals_with`]).
+/// cell at bucket-sorted `slot` (see [`PreprocessBuffers::normals_with`]). Out of line, so
+/// that a serial run never has its `MAX_TASKS`-long arrays on the stack.
+#[inline(never)]
 fn normals_parallel(
     grid: &BucketGrid<'_>,
     r2: f64,

@@ -185,14 +185,10 @@ fn supported(isa: Isa) -> bool {
 /// Whether the CPU has FMA3 with the AVX registers saved (the float comparator of the peak
 /// bench, [`crate::peak::Mix::Avx2F32Fma`]; no int8 path needs it).
 pub(crate) fn has_fma() -> bool {
+    let compiled = cfg!(all(target_arch = "x86_64", target_feature = "fma"));
     #[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
-    {
-        cfg!(all(target_arch = "x86_64", target_feature = "fma")) || cpu::has_fma()
-    }
-    #[cfg(not(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64")))]
-    {
-        cfg!(all(target_arch = "x86_64", target_feature = "fma"))
-    }
+    let compiled = compiled || cpu::has_fma();
+    compiled
 }
 
 #[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]

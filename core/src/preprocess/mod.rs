@@ -61,7 +61,7 @@ pub use normals::NormalStats;
 pub use status::PointStatus;
 
 use crate::Error;
-use crate::exec::{Executor, MAX_TASKS, MAX_WORKERS, Serial, task_count};
+use crate::exec::{Executor, MAX_TASKS, Serial, task_count};
 use crate::point::PointSource;
 use config::MAX_NEIGHBOURS;
 use grid_hash::{BucketGrid, GridBuffers};
@@ -228,7 +228,7 @@ pub struct PreprocessBuffers<'a> {
 /// Fewest cells a normals task is given (below that the split costs more than it saves).
 const MIN_CELLS_PER_TASK: usize = 4096;
 
-/// The hybrid normals of the first `n` cells on `exec`: `nz[slot]` gets the `n_z` of the
+/// The hybrid normals of the first `n` cells on `exec` in `parts` tasks: `nz[slot]` gets the `n_z` of the
 /// cell at bucket-sorted `slot` (see [`PreprocessBuffers::normals_with`]). Out of line, so
 /// that a serial run never has its `MAX_TASKS`-long arrays on the stack.
 #[inline(never)]
@@ -238,9 +238,9 @@ fn normals_parallel(
     max_nn: u32,
     nz: &mut [f32],
     n: usize,
+    parts: usize,
     exec: &dyn Executor,
 ) -> Result<NormalStats, Error> {
-    let parts = task_count(exec, n, MIN_CELLS_PER_TASK);
     let mut bounds = [0usize; MAX_TASKS + 1];
     let parts = grid.split_buckets(parts, &mut bounds);
     const NOT_RUN: Result<NormalStats, Error> = Err(Error::Internal {
@@ -535,9 +535,10 @@ impl<'a> PreprocessBuffers<'a> {
                 sorted_pos: self.sorted_pos,
             },
         )?;
-        let workers = exec.workers().clamp(1, MAX_WORKERS);
-        if let (Some((r2, max_nn)), true) = (search, workers > 1 && n >= MIN_CELLS_PER_TASK * 2) {
-            let stats = normals_parallel(&grid, r2, max_nn, &mut *self.cell_nz, n, exec)?;
+        // More than one part only with several workers and at least two parts' worth of cells.
+        let parts = task_count(exec, n, MIN_CELLS_PER_TASK);
+        if let (Some((r2, max_nn)), true) = (search, parts > 1) {
+            let stats = normals_parallel(&grid, r2, max_nn, &mut *self.cell_nz, n, parts, exec)?;
             // Bucket order -> cell order (the grid's borrows end here).
             let (Some(nz), Some(order), Some(tmp)) = (
                 self.cell_nz.get_mut(..n),

@@ -12,7 +12,8 @@
 //! slow each other down), and the time the sections waited on their slowest worker.
 //!
 //! `cargo bench -p trav-benches --bench timeline [-- RUNS]` (default 7). Not criterion: it
-//! prints a breakdown, not one figure.
+//! prints a breakdown, not one figure. `TRAV_TIMELINE_SECTIONS=1` also lists every section of
+//! the last N-thread run in order (a per-layer profile: stem, then each layer and addition).
 #![allow(missing_docs)]
 #![allow(clippy::unwrap_used, clippy::expect_used)] // a bench aborts on bad bundled data
 
@@ -206,6 +207,17 @@ fn main() {
                             wall * 1e3,
                             work * 1e3
                         );
+                    }
+                    if std::env::var_os("TRAV_TIMELINE_SECTIONS").is_some() {
+                        // every section of the run, in order (the layer profile)
+                        for (i, &(at, wall, work, n)) in log.iter().enumerate() {
+                            eprintln!(
+                                "  {voxel} m, section {i:>3} at {:>7.1} ms: {n:>2} tasks, {:>6.1} ms wall, {:>6.1} ms of work",
+                                at * 1e3,
+                                wall * 1e3,
+                                work * 1e3
+                            );
+                        }
                     }
                     // and the longest serial gaps before a section (or the end)
                     let mut gaps: Vec<(f64, usize)> = Vec::new();

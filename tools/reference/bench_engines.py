@@ -1,13 +1,16 @@
 #!/usr/bin/env python3
 """MinkUNet34C per scan, side by side in one run: MinkowskiEngine 0.5.4 (float, CPU, 1
-thread), trav's float reference and trav's int8 core (both single-threaded), on the same
-KITTI scan, same machine, back to back.
+thread), spconv 2.3.8 (float, CPU, 1 thread; skipped, and said so, when not installed),
+trav's float reference and trav's int8 core (both single-threaded), on the same KITTI scan,
+same machine, back to back.
 
   OMP_NUM_THREADS=1 .venv-ref/bin/python tools/reference/bench_engines.py [--voxels 0.1,0.2,0.5] [--runs 3]
 
 What each time covers:
 - MinkowskiEngine: TensorField.sparse() + forward (kernel maps built inside) + slice +
   sigmoid (bench_minkowski.py; synthetic weights, features from Open3D);
+- spconv: voxelisation + forward (indice pairs built inside) + gather + sigmoid
+  (bench_spconv.py; random weights, the same features and voxel set);
 - trav float / int8: `trav infer --engine float|int8` wall time of preprocessing (crop,
   3 cm normals, features, ~0.1 s) + voxelisation + kernel maps + network + slice, with the
   shipped trained weights; preprocessing alone is reported on its own row. int8 runs with
@@ -43,6 +46,17 @@ def main():
     me = subprocess.run([sys.executable, os.path.join(REPO, "tools/reference/bench_minkowski.py"),
                          "--voxels", a.voxels, "--threads", "1", "--runs", str(a.runs)],
                         cwd=REPO, check=True, capture_output=True, text=True).stdout
+    sp_ms = {}
+    try:
+        sp = subprocess.run([sys.executable, os.path.join(REPO, "tools/reference/bench_spconv.py"),
+                             "--voxels", a.voxels, "--threads", "1", "--runs", str(a.runs)],
+                            cwd=REPO, check=True, capture_output=True, text=True).stdout
+        for line in sp.splitlines():
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if len(cells) == 3 and "(" in cells[2] and re.fullmatch(r"[0-9.]+", cells[0]):
+                sp_ms[float(cells[0])] = float(cells[2].split()[0])
+    except subprocess.CalledProcessError as e:
+        print(f"spconv skipped (`pip install spconv==2.3.8` into this venv to compare): {e.stderr.strip().splitlines()[-1:]}\n")
     me_ms, me_macs, me_vox = {}, {}, {}
     for line in me.splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
@@ -60,14 +74,15 @@ def main():
     print("Command: `OMP_NUM_THREADS=1 .venv-ref/bin/python tools/reference/bench_engines.py "
           f"--voxels {a.voxels} --runs {a.runs}`; median of {a.runs}; 1 thread each.\n")
     print(f"trav preprocessing alone (crop, 3 cm normals, features): {pre:.0f} ms\n")
-    print("| voxel m | voxels | GMACs | MinkowskiEngine float ms | trav float ms | trav int8 ms | int8 vs ME | int8 vs trav float | trav int8 ms, 2 threads |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| voxel m | voxels | GMACs | MinkowskiEngine float ms | spconv float ms | trav float ms | trav int8 ms | int8 vs ME | int8 vs spconv | int8 vs trav float | trav int8 ms, 2 threads |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for v in voxels:
         fl = statistics.median(trav_ms(["infer", SCAN, "--engine", "float", "--voxel", str(v), "--out", os.path.join(tmp, "f")])[0] for _ in range(a.runs))
         i8 = statistics.median(trav_ms(["infer", SCAN, "--engine", "int8", "--threads", "1", "--voxel", str(v), "--out", os.path.join(tmp, "i")])[0] for _ in range(a.runs))
         i8t = statistics.median(trav_ms(["infer", SCAN, "--engine", "int8", "--threads", "2", "--voxel", str(v), "--out", os.path.join(tmp, "i")])[0] for _ in range(a.runs))
-        print(f"| {v} | {me_vox.get(v, '')} | {me_macs.get(v, float('nan')):.1f} | {me_ms.get(v, float('nan')):.0f} | {fl:.0f} | {i8:.0f} | "
-              f"{me_ms.get(v, float('nan')) / i8:.1f}x | {fl / i8:.1f}x | {i8t:.0f} |", flush=True)
+        spv = sp_ms.get(v, float("nan"))
+        print(f"| {v} | {me_vox.get(v, '')} | {me_macs.get(v, float('nan')):.1f} | {me_ms.get(v, float('nan')):.0f} | {spv:.0f} | {fl:.0f} | {i8:.0f} | "
+              f"{me_ms.get(v, float('nan')) / i8:.1f}x | {spv / i8:.1f}x | {fl / i8:.1f}x | {i8t:.0f} |", flush=True)
     with open("/proc/loadavg") as f:
         print(f"\nLoad average at the end (2 shared CPUs): {f.read().split()[0]}")
 

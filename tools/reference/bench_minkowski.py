@@ -42,10 +42,7 @@ def main():
     voxels = [float(x) for x in a.voxels.split(",")]
     threads = [int(x) for x in a.threads.split(",")]
 
-    xyz = tr.load_bin(tr.SCANS[a.scan])[:, :3]
-    _, _, keep = tr.crop_masks(xyz)
-    pts = np.ascontiguousarray(xyz[keep])
-    feats = tr.normals_and_z(pts)
+    xyz, pts, feats = tr.cropped_scan(a.scan)
 
     rows = []
     for v in voxels:

@@ -3,7 +3,8 @@
 #   stage open3d : numpy + open3d-cpu                       (Task A, seconds)
 #   stage torch  : torch, ninja, wheel, safetensors          (about 3 GB, ~90 s)
 #   stage me     : MinkowskiEngine 0.5.4 CPU-only from sdist (~5-10 min on 2 cores)
-# Usage: bash tools/reference/setup.sh [open3d|torch|me|all]   (default: all)
+#   stage spconv : spconv 2.3.8 (CPU wheel, seconds; bench_spconv.py, the engine peer)
+# Usage: bash tools/reference/setup.sh [open3d|torch|me|spconv|all]   (default: all = me)
 # Idempotent: every stage checks whether it is already done. Needs root (or sudo) for
 # apt-get on a fresh Debian machine. MAX_JOBS (default 2) bounds the ME compile.
 set -euo pipefail
@@ -90,9 +91,17 @@ stage_me() {
   "$VENV/bin/pip" cache purge >/dev/null 2>&1 || true
 }
 
+stage_spconv() {
+  stage_torch
+  if "$PY" -c "import spconv.pytorch" 2>/dev/null; then echo "[setup] spconv: already installed"; return; fi
+  "$VENV/bin/pip" install $(req_lines spconv)
+  "$PY" -c "import spconv; print('[setup] spconv', spconv.__version__)"
+}
+
 case "$STAGE" in
   open3d) stage_open3d ;;
   torch) stage_torch ;;
   me|all) stage_me ;;
-  *) echo "usage: $0 [open3d|torch|me|all]"; exit 2 ;;
+  spconv) stage_spconv ;;
+  *) echo "usage: $0 [open3d|torch|me|spconv|all]"; exit 2 ;;
 esac

@@ -58,6 +58,15 @@ def crop_masks(xyz32, radius=CROP_RADIUS):
     return no_return, outside, keep
 
 
+def cropped_scan(name):
+    """Bench input: the scan `SCANS[name]`'s xyz, its points inside the crop and their
+    `(n_z, Z)` features (float32); returns (xyz, pts, feats)."""
+    xyz = load_bin(SCANS[name])[:, :3]
+    _, _, keep = crop_masks(xyz)
+    pts = np.ascontiguousarray(xyz[keep])
+    return xyz, pts, normals_and_z(pts).astype(np.float32)
+
+
 def open3d_version():
     import open3d as o3d
 

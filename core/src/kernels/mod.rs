@@ -29,7 +29,8 @@ mod tests;
 
 pub use conv::{conv1x1_s8, conv1x1_s8_s32, sparse_conv_s8};
 pub use pointwise::{
-    AddParams, ConcatParams, add_s8, concat_channels_s8, sigmoid_lut_u8, threshold_u8,
+    ADD_TABLE_LEN, AddParams, ConcatParams, add_s8, add_s8_table, add_table_s8, concat_channels_s8,
+    sigmoid_lut_u8, threshold_u8,
 };
 /// The packed weight layout (defined once in `trav-spec`).
 pub use trav_spec::layout::{NR, PackError, pack_conv_weights, packed_block_len, packed_conv_len};

@@ -3,7 +3,10 @@
 //!
 //! All of them are memory-bound streams; the "optimised" forms are the same arithmetic as
 //! [`super::reference`] written over zipped iterators (no per-element bounds checks), which
-//! LLVM vectorises where it can. The table and the u8 threshold are built offline by
+//! LLVM vectorises where it can. A residual add has fixed parameters and two `i8` inputs,
+//! so for large tensors its 65,536 possible results are tabulated first ([`add_table_s8`],
+//! by [`add_s8`] itself) and looked up ([`add_s8_table`]): the same bits, about 9x cheaper per
+//! element than its three requantisations on AVX2. The table and the u8 threshold are built offline by
 //! `trav_spec::sigmoid`. Must not: allocate, panic, or use float.
 
 use super::{INPUT_OFFSET_RANGE, Kernels, need};
@@ -148,6 +151,68 @@ pub fn add_s8(
             p.act_min,
             p.act_max,
         );
+    }
+    Ok(())
+}
+
+/// Bytes of a residual-add table ([`add_table_s8`]): one result per `(a, b)` pair of `i8`.
+pub const ADD_TABLE_LEN: usize = 256 * 256;
+
+/// Index of the pair `(a, b)` in an add table: `256 (a as u8) + (b as u8)`.
+#[inline(always)]
+fn add_table_index(a: i8, b: i8) -> usize {
+    (usize::from(a.to_ne_bytes()[0]) << 8) | usize::from(b.to_ne_bytes()[0])
+}
+
+/// Rows `first .. first + rows.len() / 256` of the residual-add table of `p`: entry
+/// `256 * (a as u8) + (b as u8)` holds [`add_s8`]'s output for the inputs `(a, b)`. The
+/// entries are computed by [`add_s8`] itself, so a lookup ([`add_s8_table`]) gives the same
+/// bits by construction. Row `r` (every pair whose `a` byte is `r`) is written from its index
+/// alone, so the table can be filled in parallel parts.
+///
+/// The residual additions of a network have fixed parameters, and one table costs as much as
+/// 65,536 additions: above a few hundred thousand elements, building it and looking the
+/// results up is several times faster than three requantisations per element.
+///
+/// # Errors
+/// As [`add_s8`] for bad parameters; `ShapeMismatch` when `rows` is not whole 256-byte rows
+/// or runs past row 255.
+pub fn add_table_s8(
+    kern: Kernels,
+    p: &AddParams,
+    first: usize,
+    rows: &mut [i8],
+) -> Result<(), Error> {
+    if !rows.len().is_multiple_of(256) || first.saturating_add(rows.len() / 256) > 256 {
+        return Err(Error::ShapeMismatch);
+    }
+    let b: [i8; 256] = core::array::from_fn(|i| i8::from_ne_bytes([i.to_ne_bytes()[0]]));
+    for (i, row) in rows.chunks_exact_mut(256).enumerate() {
+        let a = [i8::from_ne_bytes([(first + i).to_ne_bytes()[0]]); 256];
+        add_s8(kern, p, &a, &b, row)?;
+    }
+    Ok(())
+}
+
+/// Residual addition by table lookup: `output[i] = table[256 * (a[i] as u8) + (b[i] as u8)]`
+/// with `table` from [`add_table_s8`] (all 256 rows). Writes `output[..a.len()]`; the same
+/// bits as [`add_s8`] with the table's parameters.
+///
+/// # Errors
+/// `BufferTooSmall` for a table shorter than [`ADD_TABLE_LEN`] or a short `output`;
+/// `ShapeMismatch` if `a.len() != b.len()`.
+pub fn add_s8_table(table: &[i8], a: &[i8], b: &[i8], output: &mut [i8]) -> Result<(), Error> {
+    need("add table", table.len(), Some(ADD_TABLE_LEN))?;
+    if a.len() != b.len() {
+        return Err(Error::ShapeMismatch);
+    }
+    need("output", output.len(), Some(a.len()))?;
+    let Some(table) = table.first_chunk::<ADD_TABLE_LEN>() else {
+        return Err(Error::ShapeMismatch);
+    };
+    for ((y, &x1), &x2) in output.iter_mut().zip(a).zip(b) {
+        // The index is < 2^16 = the array's length: the check folds away.
+        *y = table.get(add_table_index(x1, x2)).copied().unwrap_or(0);
     }
     Ok(())
 }

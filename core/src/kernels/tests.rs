@@ -626,6 +626,61 @@ kernel_tests!(add_s8_vs_ref, Add, 256);
 kernel_tests!(concat_channels_s8_vs_ref, Concat, 256);
 kernel_tests!(sigmoid_lut_u8_vs_ref, Lut, 256);
 
+/// The add table gives the reference addition's bits for all 65,536 input pairs, on every
+/// path, built in two parts as a parallel run builds it; bad parameters fail the build.
+#[test]
+fn add_table_lookup_matches_the_reference_on_every_pair() {
+    let a_all: Vec<i8> = (0..ADD_TABLE_LEN).map(|i| (i >> 8) as u8 as i8).collect();
+    let b_all: Vec<i8> = (0..ADD_TABLE_LEN).map(|i| i as u8 as i8).collect();
+    let mut r = Rng(29);
+    let mut cases = Add::edge_cases();
+    cases.extend((0..4).map(|_| Add::random(&mut r, 0)));
+    for c in cases {
+        let mut direct = vec![0i8; ADD_TABLE_LEN];
+        let want = add_s8_ref(&c.p, &a_all, &b_all, &mut direct);
+        for k in supported() {
+            let mut table = vec![0i8; ADD_TABLE_LEN];
+            let (lo, hi) = table.split_at_mut(100 * 256);
+            let built = add_table_s8(k, &c.p, 0, lo).and_then(|()| add_table_s8(k, &c.p, 100, hi));
+            assert_eq!(built.is_ok(), want.is_ok(), "{}: {:?}", k.isa(), c.p);
+            if built.is_err() {
+                continue;
+            }
+            let mut looked = vec![0i8; ADD_TABLE_LEN];
+            add_s8_table(&table, &a_all, &b_all, &mut looked).unwrap();
+            assert_eq!(looked, direct, "{}: {:?}", k.isa(), c.p);
+        }
+    }
+}
+
+#[test]
+fn add_table_shapes_are_checked() {
+    let p = Add::random(&mut Rng(3), 0).p;
+    let k = Kernels::detect();
+    let mut t = vec![0i8; ADD_TABLE_LEN];
+    assert_eq!(
+        add_table_s8(k, &p, 0, &mut t[..255]),
+        Err(Error::ShapeMismatch)
+    );
+    assert_eq!(
+        add_table_s8(k, &p, 200, &mut t[..57 * 256]),
+        Err(Error::ShapeMismatch)
+    );
+    assert_eq!(add_table_s8(k, &p, 255, &mut t[..256]), Ok(()));
+    assert!(matches!(
+        add_s8_table(&t[..ADD_TABLE_LEN - 1], &[0], &[0], &mut [0]),
+        Err(Error::BufferTooSmall { .. })
+    ));
+    assert_eq!(
+        add_s8_table(&t, &[0, 1], &[0], &mut [0; 2]),
+        Err(Error::ShapeMismatch)
+    );
+    assert!(matches!(
+        add_s8_table(&t, &[0, 1], &[0, 1], &mut [0]),
+        Err(Error::BufferTooSmall { .. })
+    ));
+}
+
 // ---- hand-computed values (catch bugs both paths would share) ----
 
 /// The optimised sparse convolution on every supported path; they must agree.

@@ -13,8 +13,8 @@
 use crate::Error;
 use crate::exec::{Executor, MAX_TASKS, task_count};
 use crate::kernels::{
-    ConvDims, Kernels, PerChannelQuant, add_s8, concat_channels_s8, conv1x1_s8, conv1x1_s8_s32,
-    sigmoid_lut_u8, sparse_conv_s8,
+    ADD_TABLE_LEN, ConvDims, Kernels, PerChannelQuant, add_s8, add_s8_table, add_table_s8,
+    concat_channels_s8, conv1x1_s8, conv1x1_s8_s32, sigmoid_lut_u8, sparse_conv_s8,
 };
 use crate::model::quantized::{QConv, QuantizedModel};
 use crate::model::{ConvKind, ConvLayer, LayerId};
@@ -77,6 +77,12 @@ impl<'m, 'a> Cursor<'m, 'a> {
 
 /// Output rows below which an add or a concatenation is not split across workers.
 const MIN_ROWS_PER_TASK: usize = 256;
+
+/// Residual additions of at least this many elements go through a table of all 65,536
+/// results (`kernels::add_table_s8`, as costly as that many direct additions): twice the
+/// table's size, where the lookups (several times cheaper than three requantisations per
+/// element) repay it at least 1.5x. The bits are the same either way.
+const ADD_TABLE_MIN_ELEMENTS: usize = 2 * ADD_TABLE_LEN;
 
 /// Nominal multiply-accumulates (rows x kernel volume x channels in x out) below which a
 /// convolution task is not worth handing to another worker: the deep 256-channel layers,
@@ -260,15 +266,17 @@ fn pair<'b>(
     }
 }
 
-/// Two sources and a destination among the scratch buffers (all distinct).
+/// Two sources, a destination and a fourth buffer (free, for a table) among the scratch
+/// buffers (all distinct).
 #[allow(clippy::type_complexity)]
-fn triple<'b>(
+fn quad<'b>(
     s: &'b mut [&mut [i8]; 4],
     a: usize,
     b: usize,
     d: usize,
-) -> Result<(&'b [i8], &'b [i8], &'b mut [i8]), Error> {
-    let (mut x, mut y, mut z) = (None, None, None);
+    t: usize,
+) -> Result<(&'b [i8], &'b [i8], &'b mut [i8], &'b mut [i8]), Error> {
+    let (mut x, mut y, mut z, mut w) = (None, None, None, None);
     for (i, buf) in s.iter_mut().enumerate() {
         if i == a {
             x = Some(&**buf);
@@ -276,10 +284,12 @@ fn triple<'b>(
             y = Some(&**buf);
         } else if i == d {
             z = Some(&mut **buf);
+        } else if i == t {
+            w = Some(&mut **buf);
         }
     }
-    match (x, y, z) {
-        (Some(x), Some(y), Some(z)) => Ok((x, y, z)),
+    match (x, y, z, w) {
+        (Some(x), Some(y), Some(z), Some(w)) => Ok((x, y, z, w)),
         _ => Err(Error::ShapeMismatch),
     }
 }
@@ -393,8 +403,19 @@ impl Stage<'_, '_, '_> {
             let p = self.model.adds.get(self.add).ok_or(Error::ShapeMismatch)?;
             self.add += 1;
             let m = mul(n, c_mid)?;
-            let (ya, yb, out) = triple(s, b, res, a)?;
+            // The fourth scratch buffer is dead here (the block's input or its unused
+            // shortcut buffer): it holds the addition's table when the tensor is large.
+            let (ya, yb, out, spare) = quad(s, b, res, a, free(&[a, b, res]))?;
             let (ya, yb) = (part(ya, m)?, part(yb, m)?);
+            let table = match spare.get_mut(..ADD_TABLE_LEN) {
+                Some(t) if m >= ADD_TABLE_MIN_ELEMENTS => {
+                    par_rows(self.exec, t, 256, 256, 16, |r0, rows| {
+                        add_table_s8(self.kern, p, r0, rows)
+                    })?;
+                    Some(&*t)
+                }
+                _ => None,
+            };
             par_rows(
                 self.exec,
                 part_mut(out, m)?,
@@ -406,7 +427,10 @@ impl Stage<'_, '_, '_> {
                     let (Some(a), Some(b)) = (ya.get(span.clone()), yb.get(span)) else {
                         return Err(Error::ShapeMismatch);
                     };
-                    add_s8(self.kern, p, a, b, out)
+                    match table {
+                        Some(t) => add_s8_table(t, a, b, out),
+                        None => add_s8(self.kern, p, a, b, out),
+                    }
                 },
             )?;
             x = a;

@@ -68,9 +68,25 @@ fn mac_row(acc: &mut [i32; NR], row: &[i8], off: i16, groups: &[i8]) {
     }
 }
 
+/// Whether a convolution checks its packed weights for a -128 before running a path that
+/// needs weights in `[-127, 127]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum WeightCheck {
+    /// Scan the weights (the public kernels: any caller, any weights).
+    Scan,
+    /// `kern` was already chosen for these weights: the engine checks its whole model once
+    /// (`Engine::with_kernels`: a -128 anywhere and every layer runs the portable path), so
+    /// the scan of every layer's weights on every call (about 38 MB per run, 1.5-3 % of a
+    /// pass at 0.5 m) is left out.
+    Resolved,
+}
+
 /// `kern`, or the portable path when `kern` needs symmetric weights and `packed` holds a
-/// -128 (the scan runs only for such a path).
-fn kernels_for(kern: Kernels, packed: &[i8], c_in: usize) -> Kernels {
+/// -128 (the scan runs only for such a path, and only with [`WeightCheck::Scan`]).
+fn kernels_for(kern: Kernels, check: WeightCheck, packed: &[i8], c_in: usize) -> Kernels {
+    if check == WeightCheck::Resolved {
+        return kern;
+    }
     kern.for_weights(
         !kern.isa().needs_symmetric_weights() || packed_weights_symmetric(packed, c_in),
     )
@@ -203,6 +219,24 @@ pub fn sparse_conv_s8(
     input: &[i8],
     output: &mut [i8],
 ) -> Result<(), Error> {
+    let w = (packed, WeightCheck::Scan);
+    sparse_conv_s8_checked(kern, p, q, d, w, bias, nbr, input, output)
+}
+
+/// [`sparse_conv_s8`] with the weight check chosen by the caller (the engine's layers pass
+/// [`WeightCheck::Resolved`]).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn sparse_conv_s8_checked(
+    kern: Kernels,
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    (packed, check): (&[i8], WeightCheck),
+    bias: &[i32],
+    nbr: &[u32],
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
     validate_conv(p, Some(q), d, bias, Some(nbr), input.len(), output.len())?;
     need(
         "packed weights",
@@ -210,7 +244,7 @@ pub fn sparse_conv_s8(
         Some(packed_conv_len(d.k, d.c_in, d.c_out)),
     )?;
     let (k, c_in, c_out) = (d.k, d.c_in, d.c_out);
-    let kern = kernels_for(kern, packed, c_in);
+    let kern = kernels_for(kern, check, packed, c_in);
     let index = |o: usize, j: usize| {
         let idx = *nbr.get(o * k + j)?;
         (idx != NONE).then_some(idx as usize)
@@ -261,6 +295,22 @@ pub fn conv1x1_s8(
     input: &[i8],
     output: &mut [i8],
 ) -> Result<(), Error> {
+    let w = (packed, WeightCheck::Scan);
+    conv1x1_s8_checked(kern, p, q, d, w, bias, input, output)
+}
+
+/// [`conv1x1_s8`] with the weight check chosen by the caller.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv1x1_s8_checked(
+    kern: Kernels,
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    (packed, check): (&[i8], WeightCheck),
+    bias: &[i32],
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
     check_1x1(d)?;
     validate_conv(p, Some(q), d, bias, None, input.len(), output.len())?;
     need(
@@ -269,7 +319,7 @@ pub fn conv1x1_s8(
         Some(packed_conv_len(1, d.c_in, d.c_out)),
     )?;
     let (c_in, c_out) = (d.c_in, d.c_out);
-    let kern = kernels_for(kern, packed, c_in);
+    let kern = kernels_for(kern, check, packed, c_in);
     if let Some(e) = super::tiled::S8Epilogue::new(kern, p, q, bias, c_out) {
         let epi = |o, cb, acc: &[i32; NR]| e.store(output, o, cb, acc);
         if super::tiled::run(kern, d, packed, p.input_offset, input, |o, _| Some(o), epi) {

@@ -12,9 +12,10 @@
 
 use crate::Error;
 use crate::exec::{Executor, MAX_TASKS, task_count};
+use crate::kernels::conv::{WeightCheck, conv1x1_s8_checked, sparse_conv_s8_checked};
 use crate::kernels::{
     ADD_TABLE_LEN, ConvDims, Kernels, PerChannelQuant, add_s8, add_s8_table, add_table_s8,
-    concat_channels_s8, conv1x1_s8, conv1x1_s8_s32, sigmoid_lut_u8, sparse_conv_s8,
+    concat_channels_s8, conv1x1_s8_s32, sigmoid_lut_u8,
 };
 use crate::model::quantized::{QConv, QuantizedModel};
 use crate::model::{ConvKind, ConvLayer, LayerId};
@@ -129,7 +130,9 @@ fn conv_rows(
                 c_in,
                 c_out,
             };
-            sparse_conv_s8(kern, &q.params, &pq, &d, packed, q.bias, nbr, input, output)
+            // `kern` comes from Engine::with_kernels, chosen for the whole model's weights.
+            let w = (packed, WeightCheck::Resolved);
+            sparse_conv_s8_checked(kern, &q.params, &pq, &d, w, q.bias, nbr, input, output)
         }
         None => {
             let rows = input
@@ -142,7 +145,8 @@ fn conv_rows(
                 c_in,
                 c_out,
             };
-            conv1x1_s8(kern, &q.params, &pq, &d, packed, q.bias, rows, output)
+            let w = (packed, WeightCheck::Resolved);
+            conv1x1_s8_checked(kern, &q.params, &pq, &d, w, q.bias, rows, output)
         }
     }
 }

@@ -43,6 +43,11 @@ pub struct ModelCard {
     /// SHA-256 of the weights file.
     #[serde(default)]
     pub sha256: Option<String>,
+    /// File name of the int8 calibration, beside the card (default: the weights'
+    /// `<name>.calib.json`). Lets a card run shared weights at another voxel size with the
+    /// calibration measured there.
+    #[serde(default)]
+    pub calibration: Option<String>,
     /// Validation metrics, as written by the training tool.
     #[serde(default)]
     pub validation: serde_json::Value,

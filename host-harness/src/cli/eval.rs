@@ -78,6 +78,10 @@ pub struct Args {
     /// Also evaluate every model with a card in the model folder (Table 1 over voxel sizes).
     #[arg(long)]
     pub table: bool,
+    /// Folder of the cards `--table` evaluates (default: the model folder, `models/` or
+    /// `$TRAV_MODEL_DIR`).
+    #[arg(long)]
+    pub table_dir: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub no_progress: bool,
@@ -102,9 +106,19 @@ fn spec_for(path: &Path, voxel: Option<f64>, threshold: Option<f32>) -> Result<M
             default_model().display()
         );
     }
-    let card = ModelCard::beside(path)?;
+    spec_with(path, ModelCard::beside(path)?.as_ref(), voxel, threshold)
+}
+
+/// The settings of `card` (if any) for the weights at `path`, `voxel` and `threshold`
+/// overriding the card's.
+fn spec_with(
+    path: &Path,
+    card: Option<&ModelCard>,
+    voxel: Option<f64>,
+    threshold: Option<f32>,
+) -> Result<ModelSpec> {
     let mut pre = PreprocessConfig::default();
-    if let Some(c) = &card {
+    if let Some(c) = card {
         pre.crop_radius = c.preprocessing.crop_radius_m;
         pre.cell_size = c.preprocessing.cell_size_m;
         pre.normals = trav_core::preprocess::NormalSearch::Hybrid {
@@ -112,12 +126,12 @@ fn spec_for(path: &Path, voxel: Option<f64>, threshold: Option<f32>) -> Result<M
             max_nn: c.preprocessing.normal_max_nn,
         };
     }
-    let voxel = voxel.or(card.as_ref().map(|c| c.voxel_size)).unwrap_or(0.2);
+    let voxel = voxel.or(card.map(|c| c.voxel_size)).unwrap_or(0.2);
     if !(voxel.is_finite() && voxel > 0.0) {
         bail!("--voxel must be a positive number of metres");
     }
     let threshold = threshold
-        .or(card.as_ref().map(|c| c.threshold as f32))
+        .or(card.map(|c| c.threshold as f32))
         .unwrap_or(0.5);
     Ok(ModelSpec {
         path: path.to_path_buf(),
@@ -205,7 +219,7 @@ pub fn run(args: &Args) -> Result<()> {
     let model_name = spec.path.display().to_string();
     let mut table1 = Table1Row::from_evaluation(&ev, &model_name, spec.voxel);
     if args.table {
-        table1.extend(table_rows(args, &entries, &map, &spec.path, jobs)?);
+        table1.extend(table_rows(args, &entries, &map, &spec, jobs)?);
     }
     let run = RunInfo {
         dataset: args.dataset.clone(),
@@ -238,40 +252,50 @@ pub fn run(args: &Args) -> Result<()> {
     Ok(())
 }
 
-/// Table-1 rows of every other model with a card in the model folder.
+/// Table-1 rows of every other model with a card in the model folder (`*.json` but not
+/// the `*.calib.json` calibrations). Each row runs with its own card's voxel size,
+/// threshold, preprocessing and calibration (`calibration`, beside the card; by default the
+/// one beside the weights), so one set of weights can give rows at several voxel sizes. The
+/// main run's model at its voxel size is not repeated; a card whose weights are absent (the
+/// cards of models the repository does not carry) is skipped.
 fn table_rows(
     args: &Args,
     entries: &[crate::io::ScanEntry],
     map: &LabelMap,
-    done: &Path,
+    done: &ModelSpec,
     jobs: usize,
 ) -> Result<Vec<Table1Row>> {
-    let dir = model_dir();
+    let dir = args.table_dir.clone().unwrap_or_else(model_dir);
     let mut cards: Vec<PathBuf> = std::fs::read_dir(&dir)
         .with_context(|| format!("listing {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .filter(|p| {
+            !p.file_name()
+                .is_some_and(|n| n.to_string_lossy().ends_with(".calib.json"))
+        })
         .collect();
     cards.sort();
     let mut rows = Vec::new();
     for card_path in cards {
         let card = ModelCard::read(&card_path)?;
-        let weights =
+        let card_dir = card_path.parent().unwrap_or(Path::new("."));
+        let weights = card_dir.join(card.weights.clone().unwrap_or_else(|| {
             card_path
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join(card.weights.clone().unwrap_or_else(|| {
-                    card_path
-                        .with_extension("safetensors")
-                        .file_name()
-                        .map(|n| n.to_string_lossy().into_owned())
-                        .unwrap_or_default()
-                }));
-        if !weights.is_file() || same_file(&weights, done) {
+                .with_extension("safetensors")
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        }));
+        if !weights.is_file() {
             continue;
         }
-        let spec = spec_for(&weights, None, None)?;
-        let engines = network_engines(&args.engine, &spec, None, None)?;
+        let spec = spec_with(&weights, Some(&card), None, None)?;
+        if same_file(&weights, &done.path) && spec.voxel == done.voxel {
+            continue;
+        }
+        let calib = card.calibration.as_ref().map(|c| card_dir.join(c));
+        let engines = network_engines(&args.engine, &spec, calib.as_deref(), Some(spec.threshold))?;
         let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
         let opts = EvalOptions {
             range_m: args.range,
@@ -286,7 +310,7 @@ fn table_rows(
         let ev = evaluate(entries, map, &refs, &opts)?;
         rows.extend(Table1Row::from_evaluation(
             &ev,
-            &weights.display().to_string(),
+            &card_path.display().to_string(),
             spec.voxel,
         ));
     }

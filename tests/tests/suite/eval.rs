@@ -386,6 +386,7 @@ fn cli_args(dataset: &str, root: &str, out: &Path) -> trav_host::cli::eval::Args
         bev_scans: 1,
         baseline: None,
         table: false,
+        table_dir: None,
         no_progress: true,
         out: out.to_path_buf(),
     }
@@ -494,5 +495,62 @@ fn both_engines_side_by_side() {
             .count(),
         3
     );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `--table`: every card of the folder gives rows with its own voxel size, threshold and
+/// calibration, also a card that shares the main model's weights at another voxel size; the
+/// main model at its own voxel size is not repeated, a card without weights is skipped, and
+/// the `*.calib.json` files beside the cards are not read as cards.
+#[test]
+fn table_rows_follow_each_card() {
+    let out = tmp("table");
+    let cards = out.join("cards");
+    std::fs::create_dir_all(&cards).unwrap();
+    let weights = narrow_model();
+    let calib = trav_tests::repo_root().join("core/weights/narrow_os1_64_v0.2.calib.json");
+    let card = |voxel: f64, weights: &Path| {
+        serde_json::json!({
+            "architecture": "MinkUNet14A",
+            "voxel_size": voxel,
+            "threshold": 0.5,
+            "preprocessing": {"crop_radius_m": 45.0, "normal_radius_m": 0.15, "normal_max_nn": 40},
+            "weights": weights.display().to_string(),
+            "calibration": calib.display().to_string(),
+        })
+        .to_string()
+    };
+    std::fs::write(cards.join("narrow_v0.5.json"), card(0.5, &weights)).unwrap();
+    std::fs::write(cards.join("narrow_v0.2.json"), card(0.2, &weights)).unwrap();
+    std::fs::write(
+        cards.join("absent_v0.1.json"),
+        card(0.1, Path::new("absent.pth")),
+    )
+    .unwrap();
+    std::fs::copy(&calib, cards.join("narrow_v0.5.calib.json")).unwrap();
+    let mut a = cli_args("semantickitti", "semantickitti", &out);
+    a.engine = "both".into();
+    a.calib = Some(calib.clone());
+    a.max_scans = Some(1);
+    a.rotation_step = 0.0;
+    a.bev_scans = 0;
+    a.ply_scans = Some(0);
+    a.table = true;
+    a.table_dir = Some(cards);
+    trav_host::cli::eval::run(&a).unwrap();
+    let t = std::fs::read_to_string(out.join("table1.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = t.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let got: Vec<(&str, &str)> = rows.iter().map(|r| (r[1], r[3])).collect();
+    assert_eq!(
+        got,
+        [
+            ("0.2", "float"),
+            ("0.2", "int8"),
+            ("0.5", "float"),
+            ("0.5", "int8")
+        ],
+        "{t}"
+    );
+    assert!(rows[2][0].ends_with("narrow_v0.5.json"), "{t}");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -165,6 +165,7 @@ const fn compiled_in(isa: Isa) -> bool {
         Isa::Avx512Vnni => cfg!(all(
             feature = "x86",
             target_arch = "x86_64",
+            target_feature = "avx2",
             target_feature = "avx512f",
             target_feature = "avx512bw",
             target_feature = "avx512vnni"
@@ -247,7 +248,11 @@ mod cpu {
             Isa::Portable => true,
             Isa::Avx2 => avx2,
             Isa::AvxVnni => avx2 && bit(cpuid(7, 1).eax, 4),
-            Isa::Avx512Vnni => zmm_saved && bit(l7.ebx, 16) && bit(l7.ebx, 30) && bit(l7.ecx, 11),
+            // AVX2 as well: every AVX-512 VNNI CPU has it, and the path's stem kernel
+            // (`crate::pairs`) and epilogues use it.
+            Isa::Avx512Vnni => {
+                avx2 && zmm_saved && bit(l7.ebx, 16) && bit(l7.ebx, 30) && bit(l7.ecx, 11)
+            }
         }
     }
 }

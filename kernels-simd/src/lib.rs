@@ -34,6 +34,7 @@
 #[cfg(target_arch = "aarch64")]
 mod aarch64;
 pub mod isa;
+pub mod pairs;
 pub mod peak;
 mod portable;
 pub mod requant;
@@ -130,21 +131,27 @@ fn tile_fits(acc_len: usize, at: &[usize; MR], t: &Tile<'_>) -> bool {
             .all(|&a| matches!(a.checked_add(width), Some(e) if e <= acc_len))
 }
 
+/// The tests' xorshift generator (seeded, reproducible).
 #[cfg(test)]
-mod tests {
-    use super::*;
-    extern crate std;
-    use std::vec::Vec;
-
-    struct Rng(u64);
+pub(crate) mod test_rng {
+    pub(crate) struct Rng(pub(crate) u64);
     impl Rng {
-        fn next(&mut self) -> u64 {
+        pub(crate) fn next(&mut self) -> u64 {
             self.0 ^= self.0 << 13;
             self.0 ^= self.0 >> 7;
             self.0 ^= self.0 << 17;
             self.0
         }
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    extern crate std;
+    use std::vec::Vec;
+
+    use crate::test_rng::Rng;
 
     /// One random tile problem; `extreme` draws inputs and weights from the ends of their
     /// ranges only (the saturation cases of 16-bit paths).

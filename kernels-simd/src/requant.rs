@@ -487,14 +487,12 @@ mod avx2 {
 mod tests {
     use super::*;
 
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            self.0
-        }
+    use crate::test_rng::Rng;
+
+    trait I32 {
+        fn i32(&mut self) -> i32;
+    }
+    impl I32 for Rng {
         fn i32(&mut self) -> i32 {
             // extremes often
             match self.next() % 8 {

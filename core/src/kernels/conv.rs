@@ -245,6 +245,9 @@ pub(crate) fn sparse_conv_s8_checked(
     )?;
     let (k, c_in, c_out) = (d.k, d.c_in, d.c_out);
     let kern = kernels_for(kern, check, packed, c_in);
+    if super::stem::run(kern, p, q, d, packed, bias, nbr, input, output) {
+        return Ok(());
+    }
     let index = |o: usize, j: usize| {
         let idx = *nbr.get(o * k + j)?;
         (idx != NONE).then_some(idx as usize)

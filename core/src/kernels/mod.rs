@@ -22,6 +22,7 @@
 pub mod conv;
 pub mod pointwise;
 pub mod reference;
+mod stem;
 pub mod tiled;
 
 #[cfg(test)]

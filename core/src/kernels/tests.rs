@@ -693,6 +693,43 @@ fn run_sparse(c: &ConvCase) -> Result<Vec<i8>, Error> {
     first
 }
 
+/// The stem's shapes (2 input channels, 16 or 32 outputs: the pair driver `kernels::stem`)
+/// against the reference on every path, with -128 weights, extreme offsets and dense and
+/// sparse neighbourhoods; a 3-channel input (the tiled driver) alongside.
+#[test]
+fn stem_shapes_match_the_reference_on_every_path() {
+    let mut r = Rng(0x57e4);
+    for &(k, c_in, c_out) in &[
+        (125usize, 2usize, 32usize),
+        (27, 2, 16),
+        (125, 2, 16),
+        (8, 2, 32),
+        (27, 3, 32),
+    ] {
+        for round in 0..4 {
+            let mut c = ConvCase::random(&mut r, k, 40, 33, c_in, c_out);
+            if round == 1 {
+                c.weights.iter_mut().step_by(3).for_each(|w| *w = -128);
+                c.p.input_offset = 256;
+            }
+            if round == 2 {
+                c.input.iter_mut().for_each(|x| *x = -128);
+                c.p.input_offset = -256;
+            }
+            let s = SparseConv(c.clone());
+            let want = s.run_ref();
+            for kern in supported() {
+                assert_eq!(
+                    s.run_opt(kern),
+                    want,
+                    "{} k {k} c_in {c_in} c_out {c_out} round {round}",
+                    kern.isa()
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn sparse_conv_hand_computed() {
     // 3 inputs, 2 outputs, k = 3, c_in = 2, c_out = 2, identity requant.

@@ -36,7 +36,10 @@ pub const MAX_PADDED_CIN: usize = 64;
 /// input row of output `o` through offset `j` (`None`: absent), `epi(o, cb, acc)` storing
 /// one panel of finished accumulators. Returns `false`, having done nothing, when the shape
 /// is not covered or `packed` is too short (checked before any work; the later `false`
-/// returns guard bounds those checks already imply).
+/// returns guard bounds those checks already imply). Out of line (its tile buffers are
+/// about 18 KB), so that the stem's driver, which its caller tries first, never has them on
+/// the stack below its own 16 KB.
+#[inline(never)]
 pub fn run<I, E>(
     kern: Kernels,
     d: &ConvDims,

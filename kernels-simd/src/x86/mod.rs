@@ -10,8 +10,29 @@
 mod avx2;
 mod avx512;
 mod avxvnni;
+mod pairs;
 
+use crate::pairs::{PAIRS_COUT_MAX, PairConv};
 use crate::{Isa, MR, Tile};
+
+/// The AVX2 [`crate::pairs::conv_pairs`]. The caller (`crate::pairs::conv_pairs`) runs it
+/// only for an x86 path's [`crate::Kernels`] (each proves avx2, see `crate::isa`) and after
+/// `PairConv::fits`.
+#[inline]
+pub(crate) fn conv_pairs<E>(t: &PairConv<'_>, epi: E)
+where
+    E: FnMut(usize, &[i32; PAIRS_COUT_MAX]),
+{
+    // SAFETY: the caller's Kernels proves avx2 and fits() holds (its contract above); V
+    // matches c_out (16 or 32 channels: 2 or 4 vectors of 8).
+    unsafe {
+        if t.c_out == 16 {
+            pairs::conv_pairs::<E, 2>(t, epi);
+        } else {
+            pairs::conv_pairs::<E, 4>(t, epi);
+        }
+    }
+}
 
 /// Runs `isa`'s kernel. The caller guarantees `crate::tile_fits(acc.len(), at, t)` and
 /// that `isa` came from a [`crate::Kernels`] (the CPU supports it); `Portable` does nothing.

@@ -23,7 +23,8 @@ pub enum Isa {
     Avx2 = 1,
     /// x86-64 AVX-VNNI: 256-bit VEX `vpdpbusd` (Alder Lake and later, Zen 5).
     AvxVnni = 2,
-    /// x86-64 AVX-512 VNNI: 512-bit `vpdpbusd` (Ice Lake / Sapphire Rapids servers, Zen 4).
+    /// x86-64 AVX-512 VNNI: 512-bit `vpdpbusd` (Ice Lake / Sapphire Rapids servers, Zen 4);
+    /// detected together with AVX2, which its stem kernel and epilogues use.
     Avx512Vnni = 3,
 }
 

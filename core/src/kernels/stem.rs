@@ -46,7 +46,12 @@ pub(super) fn run(
     let blen = packed_block_len(2);
     let stride = 2 * d.c_out;
     let mut w = [0i8; PAIRS_K_MAX * 2 * PAIRS_COUT_MAX];
-    for (j, wj) in w.chunks_exact_mut(stride).take(d.k).enumerate() {
+    for j in 0..d.k {
+        // (a range, not `chunks_exact_mut(stride)`: its zero-size panic would stay
+        // reachable for the C ABI's no-panic link check)
+        let Some(wj) = w.get_mut(j * stride..(j + 1) * stride) else {
+            return false;
+        };
         for (co, pair) in wj.chunks_exact_mut(2).enumerate() {
             let block = (co / NR * d.k + j) * blen + (co % NR) * 4;
             for (ci, dst) in pair.iter_mut().enumerate() {

@@ -42,6 +42,11 @@ where
     E: FnMut(usize, &[i32; PAIRS_COUT_MAX]),
 {
     let stride = 2 * t.c_out;
+    // fits() has k >= 1; testing it here, where `chunks_exact` needs it, lets the optimiser
+    // drop that call's zero-size panic (the C ABI's no-panic link check).
+    if t.k == 0 {
+        return;
+    }
     for (o, row) in t.nbr.chunks_exact(t.k).enumerate() {
         let mut mask = mask_avx2(row);
         let mut v = [_mm256_setzero_si256(); V];

@@ -9,7 +9,12 @@ the mean |probability difference|, for:
     signed tensors asymmetric; the logit to 256 codes then the sigmoid table; the output
     probability to u8);
   - `only:<point>`: one point quantised, the rest float: its own contribution;
-  - `all-but:<point>`: every point but one: what keeping that point wider would buy.
+  - `all-but:<point>`: every point but one: what keeping that point wider would buy;
+  - `acts`: every activation point quantised, weights / input / output float;
+  - `--range-scale F`: every activation range widened F times (how much clipping costs);
+  - `--wide G1,G2`: one `all` row per group, with the group's points at 16 bits (65,536 codes
+    over the same range) instead of 8; a group is `+`-joined prefixes (`block1+block2`), or
+    `activations` for every activation point: what a 16-bit kernel path would buy.
 Point names are those of `<model>.calib.json` (trav_weights_gen::quantize::point_names),
 plus `weights` (all weights) and `output_u8` (the u8 probability).
 
@@ -37,14 +42,15 @@ import train  # noqa: E402
 LOGIT_CLAMP = 6.3  # trav_weights_gen::quantize::plan::LOGIT_CLAMP
 
 
-def fq(t, lo, hi):
-    """Quantise-dequantise to 256 codes over [lo, hi] (lo <= 0 <= hi), zero exact."""
+def fq(t, lo, hi, bits=8):
+    """Quantise-dequantise to 2^bits codes over [lo, hi] (lo <= 0 <= hi), zero exact."""
     lo, hi = min(lo, 0.0), max(hi, 0.0)
     if hi - lo <= 0:
         return torch.zeros_like(t)
-    s = (hi - lo) / 255.0
-    zp = float(np.clip(np.round(-128.0 - lo / s), -128, 127))
-    q = torch.clamp(torch.round(t / s) + zp, -128, 127)
+    qmin, qmax = -(2 ** (bits - 1)), 2 ** (bits - 1) - 1
+    s = (hi - lo) / float(qmax - qmin)
+    zp = float(np.clip(np.round(qmin - lo / s), qmin, qmax))
+    q = torch.clamp(torch.round(t / s) + zp, qmin, qmax)
     return (q - zp) * s
 
 
@@ -59,7 +65,8 @@ class FakeQuant:
     """Forward hooks on the MinkowskiEngine network at trav's quantisation points."""
 
     def __init__(self, net, ranges):
-        self.net, self.ranges, self.active = net, ranges, set()
+        self.net, self.ranges, self.active, self.wide = net, ranges, set(), set()
+        self.wide_scale = 1.0
         self.handles = []
         for name, mod in self.point_modules():
             self.handles.append(mod.register_forward_hook(self.hook(name)))
@@ -84,13 +91,17 @@ class FakeQuant:
                 return None
             import MinkowskiEngine as ME
             lo, hi = self.ranges[name]
-            return ME.SparseTensor(fq(out.F, lo, hi), coordinate_map_key=out.coordinate_map_key,
+            bits = 16 if name in self.wide else 8
+            if bits == 16:
+                lo, hi = lo * self.wide_scale, hi * self.wide_scale
+            return ME.SparseTensor(fq(out.F, lo, hi, bits), coordinate_map_key=out.coordinate_map_key,
                                    coordinate_manager=out.coordinate_manager)
         return f
 
 
-def run(model, fqm, scan, active, weights_q, float_sd, thr):
+def run(model, fqm, scan, active, weights_q, float_sd, thr, wide=frozenset()):
     fqm.active = {a for a in active if a not in ("weights", "output_u8", "input")}
+    fqm.wide = set(wide)
     if weights_q:
         model.net.load_state_dict({k: (fq_weights(v) if k.endswith("kernel") else v)
                                    for k, v in float_sd.items()})
@@ -113,15 +124,23 @@ def main():
     ap.add_argument("base", help="model path without extension (.safetensors, .json, .calib.json beside)")
     ap.add_argument("scans", nargs="+")
     ap.add_argument("--calib", default=None)
-    ap.add_argument("--points", default="all,only", help="all, only, all-but (comma-separated)")
+    ap.add_argument("--points", default="all,only", help="all, acts, only, all-but (comma-separated)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--select", default="", help="only:/all-but: rows for points starting with these (comma-separated)")
+    ap.add_argument("--wide", default="", help="groups (comma-separated) of +-joined point prefixes run at 16 bits in an all row")
+    ap.add_argument("--range-scale", type=float, default=1.0,
+                    help="multiply every activation range (not the input's or the logit's) by this")
+    ap.add_argument("--wide-range-scale", type=float, default=1.0,
+                    help="widen the ranges of the --wide (16-bit) points by this: room for unseen outliers")
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     card = json.load(open(a.base + ".json"))
     cal = json.load(open(a.calib or a.base + ".calib.json"))
     ranges = {k: (v["lo"], v["hi"]) for k, v in cal["tensors"].items()}
+    if a.range_scale != 1.0:  # widen every activation range (not the logit's): how much clipping costs
+        ranges = {k: (lo * a.range_scale, hi * a.range_scale) if k != "final" and not k.startswith("input")
+                  else (lo, hi) for k, (lo, hi) in ranges.items()}
     if "final" in ranges:  # the plan clamps the logit range (weights-gen LOGIT_CLAMP)
         lo, hi = ranges["final"]
         ranges["final"] = (max(lo, -LOGIT_CLAMP), min(hi, LOGIT_CLAMP))
@@ -130,6 +149,7 @@ def main():
     m.net.eval()
     float_sd = {k: v.clone() for k, v in m.net.state_dict().items()}
     fqm = FakeQuant(m.net, ranges)
+    fqm.wide_scale = a.wide_range_scale
     thr = card["threshold"]
     scans = []
     for p in a.scans:
@@ -141,17 +161,31 @@ def main():
     configs = []
     modes = a.points.split(",")
     if "all" in modes:
-        configs.append(("all", every))
+        configs.append(("all", every, frozenset()))
+    acts = [n for n, _ in fqm.point_modules() if n != "final"]
+    if "acts" in modes:
+        configs.append(("acts", set(acts), frozenset()))
+    for g in filter(None, a.wide.split(",")):
+        pre = acts if g == "activations" else g.split("+")
+        w = frozenset(n for n in acts if any(n.startswith(x) for x in pre))
+        configs.append((f"all,wide16:{g}", every, w))
+        if "acts" in modes:
+            configs.append((f"acts,wide16:{g}", set(acts), w))
     if "only" in modes:
-        configs += [(f"only:{p}", {p}) for p in points]
+        configs += [(f"only:{p}", {p}, frozenset()) for p in points]
     if "all-but" in modes:
-        configs += [(f"all-but:{p}", every - {p}) for p in points]
+        configs += [(f"all-but:{p}", every - {p}, frozenset()) for p in points]
     ref = [run(m, fqm, s, set(), False, float_sd, thr) for s in scans]
+    # How many points lie near the threshold: a flip needs |dp| at least their distance to it.
+    margin = np.concatenate([np.abs(r - thr) for r in ref])
+    near = {d: 100 * float(np.mean(margin < d)) for d in (0.002, 0.005, 0.01, 0.02, 0.05)}
+    print("float points within d of the threshold: "
+          + ", ".join(f"{d}: {v:.3f} %" for d, v in near.items()), flush=True)
     rows = []
-    for name, active in configs:
+    for name, active, wide in configs:
         flips, dps = [], []
         for s, r in zip(scans, ref):
-            p = run(m, fqm, s, active, "weights" in active, float_sd, thr)
+            p = run(m, fqm, s, active, "weights" in active, float_sd, thr, wide)
             flips.append(float(np.mean((p >= thr) != (r >= thr))))
             dps.append(float(np.mean(np.abs(p - r))))
         row = {"config": name, "flip_pct": 100 * float(np.mean(flips)), "mean_abs_dp": float(np.mean(dps))}
@@ -159,7 +193,7 @@ def main():
         print(f"{name:32s} flips {row['flip_pct']:.4f} %  mean|dp| {row['mean_abs_dp']:.5f}", flush=True)
     if a.json:
         json.dump({"model": a.base, "calibration": a.calib or a.base + ".calib.json",
-                   "scans": a.scans, "rows": rows}, open(a.json, "w"), indent=1)
+                   "scans": a.scans, "near_threshold_pct": near, "rows": rows}, open(a.json, "w"), indent=1)
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@
 //! blob per convolution (`include_bytes!`), which `trav_core::weights` includes.
 //!
 //! Model selection: `TRAV_MODEL=/path/M.safetensors` (or `.pth`) with `M.calib.json` and
-//! the optional card `M.json` beside it (`TRAV_CALIB` overrides the calibration path);
-//! otherwise the shipped `models/minkunet34c_v0.2.safetensors` when it and its calibration
+//! the optional card `M.json` beside it (`TRAV_CALIB` overrides the calibration path), or
+//! `TRAV_MODEL=/path/card.json`, a model card whose `weights` and `calibration` fields name
+//! the files beside it and whose voxel size and threshold are built in
+//! (`models/minkunet34c_v0.5.json`: the shipped weights at 0.5 m); otherwise the shipped `models/minkunet34c_v0.2.safetensors` when it and its calibration
 //! exist; otherwise the narrow MinkowskiEngine fixture with the calibration committed in
 //! `core/weights/`. No Python and no network.
 //!
@@ -21,7 +23,8 @@ use sha2::{Digest, Sha256};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use trav_spec::quant::Requant;
-use trav_weights_gen::quantize::{Plan, load_plan_with, sidecars};
+use trav_spec::sigmoid::prob_threshold_u8;
+use trav_weights_gen::quantize::{Plan, card_threshold, is_card, load_plan_with, sidecars};
 
 const SHIPPED: &str = "../models/minkunet34c_v0.2.safetensors";
 const FIXTURE: &str = "../tests/fixtures/minkowski/narrow_os1_64_v0.2/model.pth";
@@ -46,26 +49,73 @@ fn main() {
     }
 }
 
-/// The checkpoint and calibration to build, printing the `rerun-if` lines of the selection.
-fn select(manifest: &Path) -> (PathBuf, PathBuf) {
+/// What to build: the checkpoint, its calibration, and its card.
+struct Selection {
+    model: PathBuf,
+    calib: PathBuf,
+    card: PathBuf,
+    /// Whether the card was named (`TRAV_MODEL=card.json`): its threshold is built in, not
+    /// the one of the card beside the weights.
+    named_card: bool,
+}
+
+/// The weights and calibration a named card gives (`weights` / `calibration`, beside it).
+fn from_card(card: &Path) -> Result<(PathBuf, Option<PathBuf>), String> {
+    let v: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(card).map_err(|e| format!("{}: {e}", card.display()))?,
+    )
+    .map_err(|e| format!("{}: {e}", card.display()))?;
+    let dir = card.parent().unwrap_or(Path::new("."));
+    let field = |k: &str| {
+        v.get(k)
+            .and_then(serde_json::Value::as_str)
+            .map(|f| dir.join(f))
+    };
+    let model = field("weights").unwrap_or_else(|| card.with_extension("safetensors"));
+    Ok((model, field("calibration")))
+}
+
+/// The model to build, printing the `rerun-if` lines of the selection.
+fn select(manifest: &Path) -> Result<Selection, String> {
     println!("cargo:rerun-if-env-changed=TRAV_MODEL");
     if let Some(m) = std::env::var_os("TRAV_MODEL") {
         // TRAV_CALIB is read only with TRAV_MODEL.
         println!("cargo:rerun-if-env-changed=TRAV_CALIB");
         let m = PathBuf::from(m);
-        let c = std::env::var_os("TRAV_CALIB")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| sidecars(&m).0);
-        return (m, c);
+        let user_calib = std::env::var_os("TRAV_CALIB").map(PathBuf::from);
+        if is_card(&m) {
+            let (model, card_calib) = from_card(&m)?;
+            let calib = user_calib
+                .or(card_calib)
+                .unwrap_or_else(|| sidecars(&model).0);
+            return Ok(Selection {
+                model,
+                calib,
+                card: m,
+                named_card: true,
+            });
+        }
+        let (side_calib, card) = sidecars(&m);
+        return Ok(Selection {
+            calib: user_calib.unwrap_or(side_calib),
+            model: m,
+            card,
+            named_card: false,
+        });
     }
     println!(
         "cargo:rerun-if-changed={}",
         manifest.join("../models").display()
     );
     let shipped = manifest.join(SHIPPED);
-    let sc = sidecars(&shipped).0;
+    let (sc, card) = sidecars(&shipped);
     if shipped.exists() && sc.exists() {
-        return (shipped, sc);
+        return Ok(Selection {
+            model: shipped,
+            calib: sc,
+            card,
+            named_card: false,
+        });
     }
     if shipped.exists() {
         println!(
@@ -73,7 +123,14 @@ fn select(manifest: &Path) -> (PathBuf, PathBuf) {
             sc.display()
         );
     }
-    (manifest.join(FIXTURE), manifest.join(FIXTURE_CALIB))
+    let model = manifest.join(FIXTURE);
+    let card = sidecars(&model).1;
+    Ok(Selection {
+        model,
+        calib: manifest.join(FIXTURE_CALIB),
+        card,
+        named_card: false,
+    })
 }
 
 /// Lower-case hex SHA-256 of a file.
@@ -90,8 +147,12 @@ fn run() -> Result<(), String> {
     let t0 = std::time::Instant::now();
     let manifest = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").map_err(|e| e.to_string())?);
     let out = PathBuf::from(std::env::var("OUT_DIR").map_err(|e| e.to_string())?);
-    let (model, calib) = select(&manifest);
-    let card = sidecars(&model).1;
+    let Selection {
+        model,
+        calib,
+        card,
+        named_card,
+    } = select(&manifest)?;
     // A missing path would rerun the script on every build: for a model without a card,
     // watch the folder it would appear in.
     let card_watch = match card.parent() {
@@ -101,10 +162,15 @@ fn run() -> Result<(), String> {
     for f in [&model, &calib, &card_watch] {
         println!("cargo:rerun-if-changed={}", f.display());
     }
-    let p = load_plan_with(&model, Some(&calib)).map_err(|e| format!("{e:#}"))?;
+    let mut p = load_plan_with(&model, Some(&calib)).map_err(|e| format!("{e:#}"))?;
     let cardv: Option<serde_json::Value> = std::fs::read(&card)
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
+    if named_card {
+        // The plan took the threshold of the card beside the weights; the named card's wins.
+        p.threshold = card_threshold(cardv.as_ref());
+        p.threshold_u8 = prob_threshold_u8(p.threshold);
+    }
     // Voxel size of the model card (the fixture fallback has no card: it is the 0.2 m one).
     let voxel = cardv
         .as_ref()

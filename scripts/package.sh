@@ -17,7 +17,9 @@
 # time) unless TRAV_RUSTFLAGS says otherwise, e.g. a firmware build for one CPU:
 #   TRAV_RUSTFLAGS="-C target-cpu=native" bash scripts/package.sh /opt/trav
 # (outputs are bit-identical either way).
-# A model other than the shipped one is compiled in with TRAV_MODEL=/path/m.safetensors.
+# A model other than the shipped one is compiled in with TRAV_MODEL=/path/m.safetensors,
+# or a model card, TRAV_MODEL=models/minkunet34c_v0.5.json (its weights, calibration, voxel
+# size and threshold).
 #
 # Usage: scripts/package.sh PREFIX [--check]
 #   --check  also compile the example through `pkg-config --cflags --libs` against PREFIX

@@ -53,7 +53,9 @@ fn points_array<'py>(py: Python<'py>, pts: &[Point]) -> PyResult<Bound<'py, PyAr
 
 /// A loaded network: `Model()` is the shipped model on the int8 core (what `trav infer`
 /// runs); `Model(engine="float")` the float reference network; `model=` another
-/// checkpoint (`.safetensors` / `.pth`, with its card and, for int8, its `.calib.json`).
+/// checkpoint (`.safetensors` / `.pth`, with its card and, for int8, its `.calib.json`), or
+/// a model card (`.json`, e.g. `models/minkunet34c_v0.5.json`: its weights, voxel size,
+/// threshold and calibration).
 #[pyclass(frozen, module = "trav")]
 struct Model {
     net: Network,

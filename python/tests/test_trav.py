@@ -74,6 +74,18 @@ def test_model_properties():
         m.infer(np.zeros((5, 2), dtype=np.float32))
 
 
+def test_a_model_card_equals_the_cli_with_that_card(tmp_path):
+    card = REPO / "models/minkunet34c_v0.5.json"
+    m = trav.Model(model=card)
+    assert m.voxel == pytest.approx(0.5) and m.threshold == pytest.approx(0.714)
+    rows, f = crop(KITTI, 20000, tmp_path)
+    probs, labels = m.infer(rows)
+    cli("infer", f, "--model", card, "--out", tmp_path / "ref")
+    assert same_bits(probs, np.load(tmp_path / "ref.npy"))
+    p1 = probs[labels == 1]
+    assert len(p1) and p1.min() >= 0.714 - 1 / 255
+
+
 def test_infer_equals_cli_float(tmp_path):
     rows, f = crop(KITTI, 4000, tmp_path)
     m = trav.Model(engine="float")

@@ -25,7 +25,7 @@ pub mod plan;
 
 pub use plan::{
     Plan, QAdd, QConcat, QConv, Range, Ranges, TensorQuant, card_threshold, config_from_checkpoint,
-    plan, point_names, ranges_from_json, relu_after, sidecars,
+    is_card, plan, point_names, ranges_from_json, relu_after, sidecars,
 };
 
 use anyhow::{Context, Result, anyhow};

@@ -335,11 +335,12 @@ pub struct Args {
     /// Scans.
     #[arg(required = true)]
     pub scans: Vec<PathBuf>,
-    /// Checkpoint with its `.calib.json` (and optional `.json` card) beside it; default: the
+    /// Checkpoint with its `.calib.json` (and optional `.json` card) beside it, or a model
+    /// card (`.json`: its weights, voxel size, threshold and calibration); default: the
     /// shipped model.
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Calibration (default: `<model>.calib.json`).
+    /// Calibration (default: the card's `calibration`, else `<model>.calib.json`).
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// Voxel size, metres; default: the model card's.
@@ -355,19 +356,24 @@ pub struct Args {
 /// # Errors
 /// Unreadable model, calibration or scans; engine errors.
 pub fn run(args: &Args) -> Result<()> {
-    let model_path = args
-        .model
-        .clone()
-        .unwrap_or_else(crate::model_card::default_model);
-    let voxel = match (
-        args.voxel,
-        crate::model_card::ModelCard::beside(&model_path)?,
-    ) {
+    let mref = crate::model_card::ModelRef::resolve(
+        &args
+            .model
+            .clone()
+            .unwrap_or_else(crate::model_card::default_model),
+    )?;
+    let model_path = mref.weights.clone();
+    let voxel = match (args.voxel, &mref.card) {
         (Some(v), _) => v,
         (None, Some(card)) => card.voxel_size,
         (None, None) => anyhow::bail!("{} has no model card: give --voxel", model_path.display()),
     };
-    let plan = load_plan_with(&model_path, args.calib.as_deref())?;
+    let calib = args.calib.clone().or_else(|| mref.calibration.clone());
+    let mut plan = load_plan_with(&model_path, calib.as_deref())?;
+    if let Some(t) = mref.card_threshold() {
+        plan.threshold = f64::from(t);
+        plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
+    }
     let threshold = plan.threshold;
     let ck = trav_weights_gen::load(&model_path)?;
     let float = FloatModel::from_checkpoint(plan.config, &ck)?;

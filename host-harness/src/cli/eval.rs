@@ -12,7 +12,7 @@ use crate::eval::{
     BaselineEngine, Engine, EvalOptions, Evaluation, FloatEngine, Int8Engine, evaluate,
 };
 use crate::io::{LabelMap, SequenceFilter, walk};
-use crate::model_card::{ModelCard, default_model, model_dir};
+use crate::model_card::{ModelCard, ModelRef, default_model, is_card, model_dir};
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -42,7 +42,9 @@ pub struct Args {
     /// Calibration of the int8 engine (default: `<model>.calib.json` beside the model).
     #[arg(long)]
     pub calib: Option<PathBuf>,
-    /// Checkpoint (`.safetensors` / `.pth`); default: the shipped model.
+    /// Checkpoint (`.safetensors` / `.pth`), or a model card (`.json`: its weights, voxel
+    /// size, threshold and calibration, e.g. `models/minkunet34c_v0.5.json`); default: the
+    /// shipped model.
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Voxel size, metres; default: the model card's, else 0.2.
@@ -98,15 +100,15 @@ struct ModelSpec {
     pre: PreprocessConfig,
 }
 
-fn spec_for(path: &Path, voxel: Option<f64>, threshold: Option<f32>) -> Result<ModelSpec> {
-    if !path.is_file() {
+fn spec_for(model: &ModelRef, voxel: Option<f64>, threshold: Option<f32>) -> Result<ModelSpec> {
+    if !model.weights.is_file() {
         bail!(
             "model {} not found (give --model; the shipped default is {})",
-            path.display(),
+            model.weights.display(),
             default_model().display()
         );
     }
-    spec_with(path, ModelCard::beside(path)?.as_ref(), voxel, threshold)
+    spec_with(&model.weights, model.card.as_ref(), voxel, threshold)
 }
 
 /// The settings of `card` (if any) for the weights at `path`, `voxel` and `threshold`
@@ -187,9 +189,11 @@ pub fn run(args: &Args) -> Result<()> {
     if entries.is_empty() {
         bail!("no labelled scans under {}", args.root.display());
     }
-    let model_path = args.model.clone().unwrap_or_else(default_model);
-    let spec = spec_for(&model_path, args.voxel, args.threshold)?;
-    let mut engines = network_engines(&args.engine, &spec, args.calib.as_deref(), args.threshold)?;
+    let model = ModelRef::resolve(&args.model.clone().unwrap_or_else(default_model))?;
+    let spec = spec_for(&model, args.voxel, args.threshold)?;
+    let calib = args.calib.clone().or_else(|| model.calibration.clone());
+    let int8_threshold = args.threshold.or_else(|| model.card_threshold());
+    let mut engines = network_engines(&args.engine, &spec, calib.as_deref(), int8_threshold)?;
     let baseline_path = args
         .baseline
         .clone()
@@ -269,33 +273,25 @@ fn table_rows(
     let mut cards: Vec<PathBuf> = std::fs::read_dir(&dir)
         .with_context(|| format!("listing {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
-        .filter(|p| {
-            !p.file_name()
-                .is_some_and(|n| n.to_string_lossy().ends_with(".calib.json"))
-        })
+        .filter(|p| is_card(p))
         .collect();
     cards.sort();
     let mut rows = Vec::new();
     for card_path in cards {
-        let card = ModelCard::read(&card_path)?;
-        let card_dir = card_path.parent().unwrap_or(Path::new("."));
-        let weights = card_dir.join(card.weights.clone().unwrap_or_else(|| {
-            card_path
-                .with_extension("safetensors")
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default()
-        }));
-        if !weights.is_file() {
+        let model = ModelRef::resolve(&card_path)?;
+        if !model.weights.is_file() {
             continue;
         }
-        let spec = spec_with(&weights, Some(&card), None, None)?;
-        if same_file(&weights, &done.path) && spec.voxel == done.voxel {
+        let spec = spec_for(&model, None, None)?;
+        if same_file(&model.weights, &done.path) && spec.voxel == done.voxel {
             continue;
         }
-        let calib = card.calibration.as_ref().map(|c| card_dir.join(c));
-        let engines = network_engines(&args.engine, &spec, calib.as_deref(), Some(spec.threshold))?;
+        let engines = network_engines(
+            &args.engine,
+            &spec,
+            model.calibration.as_deref(),
+            Some(spec.threshold),
+        )?;
         let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
         let opts = EvalOptions {
             range_m: args.range,

@@ -35,7 +35,9 @@ pub struct Args {
     pub topic: Option<String>,
     /// Checkpoint: `.pth` (MinkowskiEngine `state_dict`) or `.safetensors`; default: the
     /// shipped model (`models/minkunet34c_v0.2.safetensors`). Its card (`<stem>.json`
-    /// beside it) gives the voxel size and threshold.
+    /// beside it) gives the voxel size and threshold. Or a model card (`.json`): its
+    /// weights, voxel size, threshold and int8 calibration (`models/minkunet34c_v0.5.json`:
+    /// the default weights at 0.5 m).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Architecture name (`MinkUNet34C`, `MinkUNet14A`, ...); detected from the keys if absent.
@@ -95,6 +97,11 @@ pub struct Resolved {
     pub source: &'static str,
     /// Whether the user gave the threshold.
     pub user_threshold: bool,
+    /// The int8 calibration a named card gives (`None`: the one beside the weights).
+    pub calibration: Option<PathBuf>,
+    /// Whether the int8 engine takes [`Self::threshold`] instead of its calibrated model's
+    /// own: the user gave it, or a named card did.
+    pub int8_takes_threshold: bool,
 }
 
 fn resolve(args: &Args) -> Result<Resolved> {
@@ -111,8 +118,10 @@ pub fn resolve_model(
     voxel: Option<f64>,
     threshold: Option<f32>,
 ) -> Result<Resolved> {
-    let model = model.map_or_else(crate::model_card::default_model, |m| m.to_path_buf());
-    let card = crate::model_card::ModelCard::beside(&model)?;
+    let named = model.map_or_else(crate::model_card::default_model, |m| m.to_path_buf());
+    let mref = crate::model_card::ModelRef::resolve(&named)?;
+    let card = mref.card.clone();
+    let model = mref.weights.clone();
     let voxel = match (voxel, &card) {
         (Some(v), _) => v,
         (None, Some(c)) => c.voxel_size,
@@ -124,6 +133,7 @@ pub fn resolve_model(
     let user_threshold = threshold.is_some();
     let (threshold, source) = match (threshold, &card) {
         (Some(t), _) => (t, "--threshold"),
+        (None, Some(c)) if mref.named_card => (c.threshold as f32, "the named model card"),
         (None, Some(c)) => (c.threshold as f32, "model card"),
         (None, None) => (0.5, "default 0.5, no model card"),
     };
@@ -136,6 +146,8 @@ pub fn resolve_model(
         threshold,
         source,
         user_threshold,
+        calibration: mref.calibration,
+        int8_takes_threshold: user_threshold || mref.named_card,
     })
 }
 
@@ -226,7 +238,11 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
     let kern = kernels(&args.isa)?;
     // The shipped model at its own threshold is compiled into the core (bit-identical to
     // the run-time quantiser, tests/int8_vs_float.rs): no quantisation at start-up.
-    let hm = predict::int8_model(&res.model, args.threshold.map(|_| res.threshold))?;
+    let hm = predict::int8_model(
+        &res.model,
+        res.calibration.as_deref(),
+        res.int8_takes_threshold.then_some(res.threshold),
+    )?;
     let compiled = hm.is_none();
     let points = read_points(&args.scan)?;
     let t0 = Instant::now();

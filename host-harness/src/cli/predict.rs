@@ -15,13 +15,13 @@ use trav_core::exec::Executor;
 use trav_core::model::MinkUNetConfig;
 use trav_core::preprocess::{PreprocessConfig, PreprocessStats};
 
-/// Quantises `model` with the calibration beside it (the int8 engine of `trav infer`);
-/// `threshold` replaces the model's own.
+/// Quantises `model` with `calib` (`None`: the calibration beside it; the int8 engine of
+/// `trav infer`); `threshold` replaces the model's own.
 ///
 /// # Errors
 /// Unreadable model or calibration, or a plan error.
-pub fn load_int8(model: &Path, threshold: Option<f32>) -> Result<HostModel> {
-    let mut plan = trav_weights_gen::quantize::load_plan(model)?;
+pub fn load_int8(model: &Path, calib: Option<&Path>, threshold: Option<f32>) -> Result<HostModel> {
+    let mut plan = trav_weights_gen::quantize::load_plan_with(model, calib)?;
     if let Some(t) = threshold {
         plan.threshold = f64::from(t);
         plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
@@ -122,17 +122,22 @@ pub fn int8_probs(probs: &[u8], labels: &[u8]) -> Vec<f32> {
         .collect()
 }
 
-/// The int8 model for `model` at `threshold`: `None` when it is the checkpoint compiled into
-/// the core at its own threshold (`trav_core::weights::MODEL`, bit-identical to the
-/// run-time quantiser: no quantisation at start-up), else quantised now.
+/// The int8 model for `model` with `calib` (`None`: the one beside it) at `threshold`:
+/// `None` when it is the checkpoint compiled into the core with its own calibration and
+/// threshold (`trav_core::weights::MODEL`, bit-identical to the run-time quantiser: no
+/// quantisation at start-up), else quantised now.
 ///
 /// # Errors
 /// As [`load_int8`].
-pub fn int8_model(model: &Path, threshold: Option<f32>) -> Result<Option<HostModel>> {
-    if threshold.is_none() && crate::model_card::is_compiled_in(model) {
+pub fn int8_model(
+    model: &Path,
+    calib: Option<&Path>,
+    threshold: Option<f32>,
+) -> Result<Option<HostModel>> {
+    if calib.is_none() && threshold.is_none() && crate::model_card::is_compiled_in(model) {
         return Ok(None);
     }
-    load_int8(model, threshold).map(Some)
+    load_int8(model, calib, threshold).map(Some)
 }
 
 /// Runs `f` on the int8 model `hm` describes (`None`: the compiled-in
@@ -190,7 +195,8 @@ pub struct Prediction {
 }
 
 impl Network {
-    /// Loads `engine` (`int8` or `float`) from `model`; `threshold` replaces the model's own
+    /// Loads `engine` (`int8` or `float`) from `model` (int8: with `calib`, `None` for the one
+    /// beside it); `threshold` replaces the model's own
     /// (for the float engine it is required: the card's when the user gave none).
     ///
     /// # Errors
@@ -198,12 +204,13 @@ impl Network {
     pub fn load(
         engine: &str,
         model: &Path,
+        calib: Option<&Path>,
         arch: Option<&str>,
         threshold: Option<f32>,
     ) -> Result<Self> {
         match engine {
             "int8" => Ok(Self::Int8(
-                int8_model(model, threshold)?,
+                int8_model(model, calib, threshold)?,
                 trav_core::kernels::Kernels::detect(),
             )),
             "float" => {
@@ -227,8 +234,8 @@ impl Network {
     /// # Errors
     /// As [`Self::load`].
     pub fn for_run(engine: &str, run: &Resolved, arch: Option<&str>) -> Result<Self> {
-        let t = (run.user_threshold || engine == "float").then_some(run.threshold);
-        Self::load(engine, &run.model, arch, t)
+        let t = (run.int8_takes_threshold || engine == "float").then_some(run.threshold);
+        Self::load(engine, &run.model, run.calibration.as_deref(), arch, t)
     }
 
     /// The same network with its int8 convolutions on `kern` (no effect on the float one).

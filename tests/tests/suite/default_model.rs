@@ -69,3 +69,64 @@ fn rust_float_path_matches_the_training_tool_on_the_held_out_scan() {
     );
     assert!(worst <= 1e-4, "max difference {worst}");
 }
+
+/// A card named as the model (`--model models/minkunet34c_v0.5.json`, the Python package's
+/// `model=`) runs the default weights with the card's voxel size, threshold and calibration,
+/// in both engines, and the int8 engine agrees with the float one there; the default weights
+/// named directly still take the model compiled into the core.
+#[test]
+fn the_0_5_m_card_runs_the_default_weights_with_its_own_settings() {
+    use trav_host::cli::infer::resolve_model;
+    use trav_host::cli::predict::{Network, int8_model};
+    let models = default_model().parent().unwrap().to_path_buf();
+    let card = models.join("minkunet34c_v0.5.json");
+    let run = resolve_model(Some(&card), None, None).unwrap();
+    assert_eq!(
+        run.model.canonicalize().unwrap(),
+        default_model().canonicalize().unwrap()
+    );
+    assert_eq!(run.voxel, 0.5);
+    assert_eq!(run.threshold, 0.714);
+    assert_eq!(
+        run.calibration,
+        Some(models.join("minkunet34c_v0.5.calib.json"))
+    );
+    assert!(run.int8_takes_threshold);
+
+    let int8 = Network::for_run("int8", &run, None).unwrap();
+    assert!(
+        matches!(int8, Network::Int8(Some(_), _)),
+        "a card with its own calibration is quantised at run time, not the compiled-in model"
+    );
+    assert!(
+        (int8.threshold() - 0.714).abs() < 1e-6,
+        "{}",
+        int8.threshold()
+    );
+    let float = Network::for_run("float", &run, None).unwrap();
+    assert_eq!(float.threshold(), 0.714);
+
+    let points = read_points(&data("semantickitti/sequences/00/velodyne/000002.bin")).unwrap();
+    let exec = trav_host::threads::Threads::new(2);
+    let pre = Default::default();
+    let a = int8.predict(&points, &pre, run.voxel, &exec).unwrap();
+    let b = float.predict(&points, &pre, run.voxel, &exec).unwrap();
+    let (mut same, mut kept) = (0usize, 0usize);
+    for (x, y) in a.labels.iter().zip(&b.labels) {
+        if *y != 255 {
+            kept += 1;
+            same += usize::from(x == y);
+        }
+    }
+    let agreement = same as f64 / kept as f64;
+    assert!(kept > 100_000 && agreement >= 0.995, "{same} / {kept}");
+    // The card's calibration, not the one beside the weights, made those probabilities.
+    let beside = Network::load("int8", &run.model, None, None, Some(0.714)).unwrap();
+    let c = beside.predict(&points, &pre, run.voxel, &exec).unwrap();
+    assert_ne!(a.probs_u8, c.probs_u8);
+
+    // The default weights by name: the compiled-in model, at its own threshold.
+    let default = resolve_model(None, None, None).unwrap();
+    assert!(!default.int8_takes_threshold && default.calibration.is_none());
+    assert!(int8_model(&default.model, None, None).unwrap().is_none());
+}

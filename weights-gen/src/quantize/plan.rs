@@ -620,6 +620,16 @@ pub fn sidecars(model: &std::path::Path) -> (std::path::PathBuf, std::path::Path
     (calib.into(), card.into())
 }
 
+/// Whether `path` names a model card (`*.json`, not a `*.calib.json` calibration): a card
+/// can be named in place of its weights (its `weights` and `calibration` fields name the
+/// files beside it).
+pub fn is_card(path: &std::path::Path) -> bool {
+    path.extension().is_some_and(|e| e == "json")
+        && !path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().ends_with(".calib.json"))
+}
+
 /// The decision threshold recorded in a model card (`{"threshold": t}`), 0.5 without one.
 pub fn card_threshold(card: Option<&serde_json::Value>) -> f64 {
     card.and_then(|c| c.get("threshold"))

@@ -23,7 +23,6 @@ use sha2::{Digest, Sha256};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use trav_spec::quant::Requant;
-use trav_spec::sigmoid::prob_threshold_u8;
 use trav_weights_gen::quantize::{Plan, card_threshold, is_card, load_plan_with, sidecars};
 
 const SHIPPED: &str = "../models/minkunet34c_v0.2.safetensors";
@@ -168,8 +167,7 @@ fn run() -> Result<(), String> {
         .and_then(|b| serde_json::from_slice(&b).ok());
     if named_card {
         // The plan took the threshold of the card beside the weights; the named card's wins.
-        p.threshold = card_threshold(cardv.as_ref());
-        p.threshold_u8 = prob_threshold_u8(p.threshold);
+        p.set_threshold(card_threshold(cardv.as_ref()));
     }
     // Voxel size of the model card (the fixture fallback has no card: it is the 0.2 m one).
     let voxel = cardv

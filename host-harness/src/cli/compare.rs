@@ -356,26 +356,16 @@ pub struct Args {
 /// # Errors
 /// Unreadable model, calibration or scans; engine errors.
 pub fn run(args: &Args) -> Result<()> {
-    let mref = crate::model_card::ModelRef::resolve(
-        &args
-            .model
-            .clone()
-            .unwrap_or_else(crate::model_card::default_model),
-    )?;
-    let model_path = mref.weights.clone();
-    let voxel = match (args.voxel, &mref.card) {
-        (Some(v), _) => v,
-        (None, Some(card)) => card.voxel_size,
-        (None, None) => anyhow::bail!("{} has no model card: give --voxel", model_path.display()),
-    };
-    let calib = args.calib.clone().or_else(|| mref.calibration.clone());
-    let mut plan = load_plan_with(&model_path, calib.as_deref())?;
-    if let Some(t) = mref.card_threshold() {
-        plan.threshold = f64::from(t);
-        plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
+    let run = crate::cli::infer::resolve_model(args.model.as_deref(), args.voxel, None)?;
+    let (model_path, voxel) = (&run.model, run.voxel);
+    let calib = args.calib.clone().or_else(|| run.calibration.clone());
+    let mut plan = load_plan_with(model_path, calib.as_deref())?;
+    if run.int8_takes_threshold {
+        // A named card's threshold (no --threshold here).
+        plan.set_threshold(f64::from(run.threshold));
     }
     let threshold = plan.threshold;
-    let ck = trav_weights_gen::load(&model_path)?;
+    let ck = trav_weights_gen::load(model_path)?;
     let float = FloatModel::from_checkpoint(plan.config, &ck)?;
     let hm = HostModel::new(plan);
     let convs = hm.convs();

@@ -23,8 +23,7 @@ use trav_core::preprocess::{PreprocessConfig, PreprocessStats};
 pub fn load_int8(model: &Path, calib: Option<&Path>, threshold: Option<f32>) -> Result<HostModel> {
     let mut plan = trav_weights_gen::quantize::load_plan_with(model, calib)?;
     if let Some(t) = threshold {
-        plan.threshold = f64::from(t);
-        plan.threshold_u8 = trav_core::kernels::prob_threshold_u8(plan.threshold);
+        plan.set_threshold(f64::from(t));
     }
     Ok(HostModel::new(plan))
 }

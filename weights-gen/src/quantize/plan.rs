@@ -182,6 +182,14 @@ pub struct Plan {
     pub threshold: f64,
 }
 
+impl Plan {
+    /// Replaces the decision threshold (a user's, or a named card's) and its u8 form.
+    pub fn set_threshold(&mut self, threshold: f64) {
+        self.threshold = threshold;
+        self.threshold_u8 = prob_threshold_u8(threshold);
+    }
+}
+
 /// Names of every quantisation point of `config`, in forward order: `input.0`, `input.1`,
 /// each conv's output (by its state-dict name; after BN, and after the ReLU for the stem,
 /// down, up and block `conv1`), each block's output `block{s}.{b}` (after add + ReLU), and

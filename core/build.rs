@@ -212,8 +212,8 @@ fn emit(
     w(
         &mut s,
         format!(
-            "/// Architecture.\npub const CONFIG: MinkUNetConfig = MinkUNetConfig {{ layers: {:?}, planes: {:?}, init_dim: {}, in_channels: {}, out_channels: {} }};\n",
-            c.layers, c.planes, c.init_dim, c.in_channels, c.out_channels
+            "/// Architecture.\npub const CONFIG: MinkUNetConfig = MinkUNetConfig {{ layers: {:?}, planes: {:?}, init_dim: {}, in_channels: {}, out_channels: {}, activation_bytes: {} }};\n",
+            c.layers, c.planes, c.init_dim, c.in_channels, c.out_channels, c.activation_bytes
         ),
     );
     w(

@@ -23,6 +23,10 @@ pub struct MinkUNetConfig {
     pub in_channels: u16,
     /// Output channels (1: the traversability logit).
     pub out_channels: u16,
+    /// Bytes per stored activation of the integer network: 1 (int8) or 2 (16-bit, stored as
+    /// two int8 planes: [`crate::quant::a16`]). The workspace sizes its activation buffers by
+    /// it; the float network and the weight loaders ignore it.
+    pub activation_bytes: u8,
 }
 
 const PLANES_A14: [u16; 8] = [32, 64, 128, 256, 128, 128, 96, 96];
@@ -43,6 +47,7 @@ impl MinkUNetConfig {
             init_dim: 32,
             in_channels: 2,
             out_channels: 1,
+            activation_bytes: 1,
         }
     }
 

@@ -263,11 +263,122 @@ pub fn requant_to_real(q: Requant) -> f64 {
     v
 }
 
+/// 16-bit activations ("A16"): the other activation format of the integer network.
+///
+/// A 16-bit code `q` in `[-32768, 32767]` is stored as two `i8` planes, `hi = q >> 8` and
+/// `lo = (q & 0xff) - 128`, so `q = 256 hi + lo + 128` ([`split16`], [`join16`]). A tensor of
+/// `n` rows and `C` channels holds, per row, the `C` high bytes and then the `C` low bytes:
+/// every int8 kernel runs on each plane unchanged, and a convolution's two `i32` plane sums
+/// are combined in `i64` (`256 acc_hi + acc_lo`), so no sum of 16-bit products can overflow.
+///
+/// Zero points are multiples of 256 (`zp = 256 zh`): the high plane's input offset is then
+/// `-zh` and the low plane's is `128`, both in the int8 kernels' range. The `i8` clamps of a
+/// convolution ([`clamp16`]) are high bytes: `[256 lo, 256 hi + 255]`, so a fused ReLU
+/// (`act_min = zh`) clamps at the zero point exactly.
+pub mod a16 {
+    use super::{MAX_SHIFT, MIN_SHIFT, Requant};
+
+    /// Offset of the low plane: `lo + 128` is the low byte's value.
+    pub const LO_OFFSET: i32 = 128;
+
+    /// Pre-shift of a residual addition's 16-bit inputs (`(x + offset) << 13` fits `i32` for
+    /// `|x + offset| <= 65536`).
+    pub const ADD_LEFT_SHIFT: u8 = 13;
+
+    /// The two stored bytes of the code `q` (clamped to 16 bits first).
+    #[inline(always)]
+    pub const fn split16(q: i32) -> (i8, i8) {
+        let q = if q > 32767 {
+            32767
+        } else if q < -32768 {
+            -32768
+        } else {
+            q
+        };
+        ((q >> 8) as i8, ((q & 0xff) - 128) as i8)
+    }
+
+    /// The code stored as `(hi, lo)`.
+    #[inline(always)]
+    pub const fn join16(hi: i8, lo: i8) -> i32 {
+        256 * hi as i32 + lo as i32 + LO_OFFSET
+    }
+
+    /// The 16-bit clamp range a convolution's `i8` clamps stand for.
+    #[inline(always)]
+    pub const fn clamp16(act_min: i8, act_max: i8) -> (i32, i32) {
+        (256 * act_min as i32, 256 * act_max as i32 + 255)
+    }
+
+    /// `round(x * multiplier * 2^shift / 2^31)` computed exactly in `i128`, ties rounded up
+    /// (towards +inf); the shift is clamped to `MIN_SHIFT..=MAX_SHIFT` and the result
+    /// saturates to `i64`. The requantisation of the `i64` sums of 16-bit convolutions.
+    #[inline(always)]
+    pub const fn requantize_wide(x: i64, q: Requant) -> i64 {
+        let shift = if q.shift < MIN_SHIFT {
+            MIN_SHIFT
+        } else if q.shift > MAX_SHIFT {
+            MAX_SHIFT
+        } else {
+            q.shift
+        };
+        // 31 - shift lies in 1..=62.
+        let right = (31 - shift as i32) as u32;
+        let p = x as i128 * q.multiplier as i128;
+        let r = (p + (1i128 << (right - 1))) >> right;
+        if r > i64::MAX as i128 {
+            i64::MAX
+        } else if r < i64::MIN as i128 {
+            i64::MIN
+        } else {
+            r as i64
+        }
+    }
+
+    /// `requantize_wide(acc, q) + offset`, clamped to `[lo, hi]` (16-bit codes).
+    #[inline(always)]
+    pub const fn requant_clamp_wide(acc: i64, q: Requant, offset: i32, lo: i32, hi: i32) -> i32 {
+        let v = requantize_wide(acc, q).saturating_add(offset as i64);
+        let v = if v < lo as i64 { lo as i64 } else { v };
+        (if v > hi as i64 { hi as i64 } else { v }) as i32
+    }
+}
+
 #[cfg(test)]
 mod tests {
     extern crate std;
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn a16_codes_round_trip_and_requantize_exactly() {
+        use super::a16::*;
+        for q in -32768..=32767 {
+            let (h, l) = split16(q);
+            assert_eq!(join16(h, l), q);
+        }
+        assert_eq!(split16(40000), split16(32767));
+        assert_eq!(clamp16(-128, 127), (-32768, 32767));
+        // scale 1.0 and 0.5 (ties up), a large sum beyond i32
+        assert_eq!(requantize_wide(1 << 40, Requant::IDENTITY), 1 << 40);
+        let half = quantize_multiplier(0.5);
+        assert_eq!(requantize_wide(3, half), 2);
+        assert_eq!(requantize_wide(-3, half), -1);
+        assert_eq!(
+            requantize_wide(
+                i64::MAX,
+                Requant {
+                    multiplier: i32::MAX,
+                    shift: 30
+                }
+            ),
+            i64::MAX
+        );
+        assert_eq!(
+            requant_clamp_wide(1 << 20, Requant::IDENTITY, 0, -5, 300),
+            300
+        );
+    }
 
     /// Exact model of the rounding rules with `i128`, written independently of the
     /// implementation (floor division instead of masks and nudges).

@@ -51,6 +51,7 @@ pub fn config_from_json(s: &str) -> Option<MinkUNetConfig> {
         init_dim: u16_of("init_dim")?,
         in_channels: u16_of("in_channels")?,
         out_channels: u16_of("out_channels")?,
+        activation_bytes: 1,
     })
 }
 

@@ -83,7 +83,12 @@ pub(crate) enum WeightCheck {
 
 /// `kern`, or the portable path when `kern` needs symmetric weights and `packed` holds a
 /// -128 (the scan runs only for such a path, and only with [`WeightCheck::Scan`]).
-fn kernels_for(kern: Kernels, check: WeightCheck, packed: &[i8], c_in: usize) -> Kernels {
+pub(crate) fn kernels_for(
+    kern: Kernels,
+    check: WeightCheck,
+    packed: &[i8],
+    c_in: usize,
+) -> Kernels {
     if check == WeightCheck::Resolved {
         return kern;
     }
@@ -95,7 +100,7 @@ fn kernels_for(kern: Kernels, check: WeightCheck, packed: &[i8], c_in: usize) ->
 /// Tile driver shared by all convolutions: `rows(o, j)` gives the input row of output `o`
 /// through offset `j` (or `None`), `epi(o, cb, acc)` stores one block of accumulators.
 #[inline(always)]
-fn run_tiles<'a, R, E>(d: &ConvDims, packed: &[i8], off: i32, rows: R, mut epi: E)
+pub(crate) fn run_tiles<'a, R, E>(d: &ConvDims, packed: &[i8], off: i32, rows: R, mut epi: E)
 where
     R: Fn(usize, usize) -> Option<&'a [i8]>,
     E: FnMut(usize, usize, &[i32; NR]),

@@ -15,6 +15,9 @@
 //! - the epilogue is always `requantize(acc + bias) + output_offset`, clamped to
 //!   `[act_min, act_max]` (fused ReLU: `act_min = output_offset`), see [`crate::quant`].
 //!
+//! - 16-bit activations (`trav_spec::quant::a16`) have their own entry points in [`wide`],
+//!   which run the same int8 drivers on each of their two byte planes.
+//!
 //! [`reference`](mod@reference) holds the naive kernels, the oracle the optimised ones are tested against
 //! bit for bit. Nothing here allocates or uses float (the host-side LUT builder in
 //! [`pointwise`] is the one `f64` function, documented as offline).
@@ -24,6 +27,7 @@ pub mod pointwise;
 pub mod reference;
 mod stem;
 pub mod tiled;
+pub mod wide;
 
 #[cfg(test)]
 mod tests;
@@ -37,6 +41,10 @@ pub use pointwise::{
 pub use trav_spec::layout::{NR, PackError, pack_conv_weights, packed_block_len, packed_conv_len};
 /// The head's table and threshold (defined once in `trav-spec`).
 pub use trav_spec::sigmoid::{build_sigmoid_lut, prob_threshold_u8};
+pub use wide::{
+    A16_OFFSET_MAX, InputPlanes, add_a16, concat_a16, conv1x1_a16, conv1x1_a16_logits,
+    sparse_conv_a16,
+};
 
 use crate::Error;
 use crate::quant::Requant;

@@ -5,11 +5,15 @@
 //! by eye. They are slow on purpose and must stay simple; they must not allocate, use float
 //! or panic (they validate exactly like the optimised kernels).
 
+use super::wide::{
+    InputPlanes, check_a16_shape, validate_a16, validate_add_a16, validate_concat_a16,
+};
 use super::{
     AddParams, ConcatParams, ConvDims, ConvParams, NONE, PerChannelQuant, need, validate_conv,
 };
 use crate::Error;
-use crate::quant::{clamp_i8, requantize, sat_i8};
+use crate::quant::a16::{clamp16, join16, requant_clamp_wide, split16};
+use crate::quant::{Requant, clamp_i8, requantize, sat_i8};
 
 fn at<T: Copy + Default>(s: &[T], i: usize) -> T {
     s.get(i).copied().unwrap_or_default()
@@ -207,6 +211,195 @@ pub fn sigmoid_lut_u8_ref(lut: &[u8; 256], logits: &[i8], probs: &mut [u8]) -> R
         let idx = (i32::from(at(logits, i)) + 128) as usize;
         if let Some(p) = probs.get_mut(i) {
             *p = at(lut, idx);
+        }
+    }
+    Ok(())
+}
+
+/// The 16-bit code of value `i` of a tensor of `c` channels per row stored as `planes`
+/// (one int8 plane, or the two planes of `trav_spec::quant::a16`).
+fn code_a16(input: &[i8], planes: InputPlanes, c: usize, i: usize) -> i64 {
+    let (row, ch) = (i / c.max(1), i % c.max(1));
+    match planes {
+        InputPlanes::One => i64::from(at(input, i)),
+        InputPlanes::Two => i64::from(join16(
+            at(input, 2 * row * c + ch),
+            at(input, (2 * row + 1) * c + ch),
+        )),
+    }
+}
+
+/// Stores the 16-bit code `v` as value `i` of a two-plane tensor of `c` channels.
+fn put_a16(output: &mut [i8], c: usize, i: usize, v: i32) {
+    let (row, ch) = (i / c.max(1), i % c.max(1));
+    let (h, l) = split16(v);
+    if let Some(y) = output.get_mut(2 * row * c + ch) {
+        *y = h;
+    }
+    if let Some(y) = output.get_mut((2 * row + 1) * c + ch) {
+        *y = l;
+    }
+}
+
+/// `bias + Σ_j Σ_ci (x + input_offset) w` in `i64` over present neighbours (16-bit codes).
+#[allow(clippy::too_many_arguments)]
+fn acc_a16_ref(
+    p: &ConvParams,
+    d: &ConvDims,
+    planes: InputPlanes,
+    weights: &[i8],
+    bias: &[i32],
+    nbr: Option<&[u32]>,
+    input: &[i8],
+    o: usize,
+    co: usize,
+) -> i64 {
+    let mut acc = i64::from(at(bias, co));
+    for j in 0..d.k {
+        let src = match nbr {
+            Some(nbr) => at(nbr, o * d.k + j),
+            None => o as u32,
+        };
+        if src == NONE {
+            continue;
+        }
+        for ci in 0..d.c_in {
+            let x = code_a16(input, planes, d.c_in, src as usize * d.c_in + ci);
+            let w = i64::from(at(weights, (j * d.c_in + ci) * d.c_out + co));
+            acc += (x + i64::from(p.input_offset)) * w;
+        }
+    }
+    acc
+}
+
+/// Reference 16-bit sparse convolution (see [`super::sparse_conv_a16`]); `weights` as
+/// `[K][C_in][C_out]`. `nbr = None`: the pointwise form ([`super::conv1x1_a16`]).
+///
+/// # Errors
+/// As [`super::sparse_conv_a16`] (its validation), plus `BufferTooSmall` for short weights.
+#[allow(clippy::too_many_arguments)]
+pub fn sparse_conv_a16_ref(
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    planes: InputPlanes,
+    weights: &[i8],
+    bias: &[i32],
+    nbr: Option<&[u32]>,
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    check_a16_shape(d)?;
+    if nbr.is_none() && (d.k != 1 || d.n_in != d.n_out || planes != InputPlanes::Two) {
+        return Err(Error::InvalidConfig {
+            what: "conv1x1: k must be 1 and n_in == n_out",
+        });
+    }
+    validate_a16(p, q, d, planes, bias, nbr, input.len(), output.len())?;
+    need(
+        "weights",
+        weights.len(),
+        d.k.checked_mul(d.c_in).and_then(|x| x.checked_mul(d.c_out)),
+    )?;
+    let (lo, hi) = clamp16(p.act_min, p.act_max);
+    for o in 0..d.n_out {
+        for co in 0..d.c_out {
+            let acc = acc_a16_ref(p, d, planes, weights, bias, nbr, input, o, co);
+            let v = requant_clamp_wide(acc, at(q.requant, co), p.output_offset, lo, hi);
+            put_a16(output, d.c_out, o * d.c_out + co, v);
+        }
+    }
+    Ok(())
+}
+
+/// Reference 16-bit head, see [`super::conv1x1_a16_logits`]; `weights` as `[C_in]`.
+///
+/// # Errors
+/// As [`super::conv1x1_a16_logits`].
+#[allow(clippy::too_many_arguments)]
+pub fn conv1x1_a16_logits_ref(
+    input_offset: i32,
+    d: &ConvDims,
+    weights: &[i8],
+    bias: &[i32],
+    requant: Requant,
+    logit_offset: i32,
+    input: &[i8],
+    logits: &mut [i8],
+) -> Result<(), Error> {
+    if d.k != 1 || d.c_out != 1 || d.n_in != d.n_out {
+        return Err(Error::InvalidConfig {
+            what: "a16 head: k and c_out must be 1 and n_in == n_out",
+        });
+    }
+    let p = ConvParams {
+        input_offset,
+        ..ConvParams::PLAIN
+    };
+    let q = PerChannelQuant {
+        requant: core::slice::from_ref(&requant),
+    };
+    let planes = InputPlanes::Two;
+    validate_a16(&p, &q, d, planes, bias, None, input.len(), 2 * logits.len())?;
+    need("weights", weights.len(), Some(d.c_in))?;
+    for o in 0..d.n_out {
+        let acc = acc_a16_ref(&p, d, planes, weights, bias, None, input, o, 0);
+        if let Some(y) = logits.get_mut(o) {
+            *y = requant_clamp_wide(acc, requant, logit_offset, -128, 127) as i8;
+        }
+    }
+    Ok(())
+}
+
+/// Reference 16-bit residual add, see [`super::add_a16`].
+///
+/// # Errors
+/// As [`super::add_a16`].
+pub fn add_a16_ref(
+    p: &AddParams,
+    c: usize,
+    a: &[i8],
+    b: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    validate_add_a16(p, c, a.len(), b.len(), output.len())?;
+    let (lo, hi) = clamp16(p.act_min, p.act_max);
+    for i in 0..a.len() / 2 {
+        let x = code_a16(a, InputPlanes::Two, c, i) as i32;
+        let y = code_a16(b, InputPlanes::Two, c, i) as i32;
+        let u = requantize((x + p.a_offset) << p.left_shift, p.a_requant);
+        let v = requantize((y + p.b_offset) << p.left_shift, p.b_requant);
+        let r = requantize(u.saturating_add(v), p.out_requant).saturating_add(p.output_offset);
+        put_a16(output, c, i, r.clamp(lo, hi));
+    }
+    Ok(())
+}
+
+/// Reference 16-bit concatenation, see [`super::concat_a16`].
+///
+/// # Errors
+/// As [`super::concat_a16`].
+pub fn concat_a16_ref(
+    p: &ConcatParams,
+    n: usize,
+    a: &[i8],
+    ca: usize,
+    b: &[i8],
+    cb: usize,
+    output: &mut [i8],
+) -> Result<(), Error> {
+    validate_concat_a16(p, n, a.len(), ca, b.len(), cb, output.len())?;
+    let c = ca + cb;
+    for v in 0..n {
+        for ch in 0..c {
+            let r = if ch < ca {
+                let x = code_a16(a, InputPlanes::Two, ca, v * ca + ch) as i32;
+                requantize(x + p.a_offset, p.a_requant)
+            } else {
+                let x = code_a16(b, InputPlanes::Two, cb, v * cb + ch - ca) as i32;
+                requantize(x + p.b_offset, p.b_requant)
+            };
+            put_a16(output, c, v * c + ch, r.saturating_add(p.output_offset));
         }
     }
     Ok(())

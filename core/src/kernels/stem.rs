@@ -19,7 +19,6 @@ use trav_spec::layout::{NR, packed_block_len};
 
 /// Runs the validated convolution `d` (`nbr` entries `< n_in`, `input` holding `n_in` rows)
 /// when `C_in = 2` and `C_out` is 16 or 32; `false` (nothing written) otherwise.
-#[inline(never)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn run(
     kern: Kernels,
@@ -32,12 +31,34 @@ pub(super) fn run(
     input: &[i8],
     output: &mut [i8],
 ) -> bool {
+    let Some(e) = S8Epilogue::new(kern, p, q, bias, d.c_out) else {
+        return false;
+    };
+    run_with(kern, d, packed, p.input_offset, nbr, input, |o, cb, a| {
+        e.store(output, o, cb, a);
+    })
+}
+
+/// [`run`] with the caller's epilogue: `store(o, cb, acc)` receives panel `cb` of output
+/// row `o`'s accumulators (the 16-bit epilogue of `kernels::wide` uses it too).
+#[inline(never)]
+pub(super) fn run_with<S>(
+    kern: Kernels,
+    d: &ConvDims,
+    packed: &[i8],
+    input_offset: i32,
+    nbr: &[u32],
+    input: &[i8],
+    mut store: S,
+) -> bool
+where
+    S: FnMut(usize, usize, &[i32; NR]),
+{
     if d.c_in != 2 || !(d.c_out == 16 || d.c_out == 32) || d.k > PAIRS_K_MAX {
         return false;
     }
-    let (Some(e), Ok(off), Some(nbr)) = (
-        S8Epilogue::new(kern, p, q, bias, d.c_out),
-        i16::try_from(p.input_offset),
+    let (Ok(off), Some(nbr)) = (
+        i16::try_from(input_offset),
         nbr.get(..d.n_out.saturating_mul(d.k)),
     ) else {
         return false;
@@ -70,7 +91,7 @@ pub(super) fn run(
     conv_pairs(kern, &t, |o, acc| {
         for (cb, lanes) in acc.chunks_exact(NR).take(d.c_out / NR).enumerate() {
             if let Ok(a) = <&[i32; NR]>::try_from(lanes) {
-                e.store(output, o, cb, a);
+                store(o, cb, a);
             }
         }
     })

@@ -1110,3 +1110,468 @@ fn few_input_channels_match_the_reference() {
         }
     }
 }
+
+// ---- 16-bit activations (`kernels::wide`) ----
+
+/// `n` random 16-bit codes stored as two planes of `c` channels per row.
+fn a16_tensor(r: &mut Rng, n: usize, c: usize) -> Vec<i8> {
+    let mut t = vec![0i8; 2 * n * c];
+    for i in 0..n * c {
+        let (row, ch) = (i / c, i % c);
+        let q = match r.below(8) {
+            0 => [-32768, 32767, 0, -1, 255, -256][r.below(6) as usize],
+            _ => r.range(-32768, 32767) as i32,
+        };
+        let (h, l) = crate::quant::a16::split16(q);
+        t[2 * row * c + ch] = h;
+        t[(2 * row + 1) * c + ch] = l;
+    }
+    t
+}
+
+#[derive(Clone, Debug)]
+struct A16Conv {
+    c: ConvCase,
+    planes: InputPlanes,
+    dense: bool,
+}
+
+impl A16Conv {
+    fn from_case(mut c: ConvCase, r: &mut Rng, planes: InputPlanes, dense: bool) -> Self {
+        if planes == InputPlanes::Two {
+            c.input = a16_tensor(r, c.d.n_in, c.d.c_in);
+            c.p.input_offset = 256 * r.range(-256, 256) as i32;
+        }
+        let zh = r.range(-128, 127) as i32;
+        c.p.output_offset = 256 * zh;
+        if r.below(2) == 0 {
+            // ReLU at the zero point
+            c.p.act_min = zh as i8;
+            c.p.act_max = 127;
+        }
+        // 16-bit outputs: 256x the int8 scale for int8 inputs; 16-bit inputs bring their
+        // own factor of 256.
+        let up = if planes == InputPlanes::One { 8 } else { 0 };
+        for q in c.requant.iter_mut() {
+            q.shift = (i32::from(q.shift) + up).clamp(-31, 30) as i8;
+        }
+        c.bias
+            .iter_mut()
+            .for_each(|b| *b = r.range(-(1 << 28), 1 << 28) as i32);
+        A16Conv { c, planes, dense }
+    }
+
+    fn out_buf(&self) -> Vec<i8> {
+        vec![SENTINEL; 2 * self.c.d.n_out * self.c.d.c_out + 3]
+    }
+
+    fn cases(ks: &'static [usize], dense: bool) -> Vec<Self> {
+        let mut r = Rng(16);
+        let mut v = Vec::new();
+        for &k in ks {
+            for c in conv_edge_cases(k) {
+                if c.d.c_out < 2 || (dense && c.d.n_in != c.d.n_out) {
+                    continue;
+                }
+                let planes = if !dense && c.d.c_in == 2 && r.below(2) == 0 {
+                    InputPlanes::One
+                } else {
+                    InputPlanes::Two
+                };
+                let mut a = Self::from_case(c, &mut r, planes, dense);
+                if v.len() % 5 == 0 && planes == InputPlanes::Two {
+                    // the rails: every code at one end, the largest offsets
+                    let x = if v.len() % 2 == 0 {
+                        (127, 127)
+                    } else {
+                        (-128, -128)
+                    };
+                    for (i, b) in a.c.input.iter_mut().enumerate() {
+                        let row_plane = i / a.c.d.c_in;
+                        *b = if row_plane % 2 == 0 { x.0 } else { x.1 };
+                    }
+                    a.c.p.input_offset = if x.0 > 0 { -65536 } else { 65536 };
+                }
+                v.push(a);
+            }
+        }
+        v
+    }
+
+    fn strategy(ks: &'static [usize], dense: bool) -> BoxedStrategy<Self> {
+        (conv_strategy(ks, dense), any::<u64>(), any::<bool>())
+            .prop_filter_map("c_out >= 2", move |(c, seed, one)| {
+                (c.d.c_out >= 2).then(|| {
+                    let mut r = Rng(seed);
+                    // the stem's form: int8 input features, 2 channels, 16 or 32 outputs
+                    let planes = if one && !dense {
+                        InputPlanes::One
+                    } else {
+                        InputPlanes::Two
+                    };
+                    A16Conv::from_case(c, &mut r, planes, dense)
+                })
+            })
+            .boxed()
+    }
+}
+
+impl KernelCase for A16Conv {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self, k: Kernels) -> Self::Out {
+        let c = &self.c;
+        let packed = c.packed()?;
+        let mut out = self.out_buf();
+        if self.dense {
+            conv1x1_a16(k, &c.p, &c.q(), &c.d, &packed, &c.bias, &c.input, &mut out)?;
+        } else {
+            sparse_conv_a16(
+                k,
+                &c.p,
+                &c.q(),
+                &c.d,
+                self.planes,
+                &packed,
+                &c.bias,
+                &c.nbr,
+                &c.input,
+                &mut out,
+            )?;
+        }
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let c = &self.c;
+        let mut out = self.out_buf();
+        let nbr = (!self.dense).then_some(c.nbr.as_slice());
+        sparse_conv_a16_ref(
+            &c.p,
+            &c.q(),
+            &c.d,
+            self.planes,
+            &c.weights,
+            &c.bias,
+            nbr,
+            &c.input,
+            &mut out,
+        )?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        Self::cases(&[1, 8, 27, 125], false)
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        Self::strategy(&[1, 8, 27, 125], false)
+    }
+}
+
+#[derive(Clone, Debug)]
+struct A16Conv1x1(A16Conv);
+
+impl KernelCase for A16Conv1x1 {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self, k: Kernels) -> Self::Out {
+        self.0.run_opt(k)
+    }
+    fn run_ref(&self) -> Self::Out {
+        self.0.run_ref()
+    }
+    fn edge_cases() -> Vec<Self> {
+        A16Conv::cases(&[1], true)
+            .into_iter()
+            .map(A16Conv1x1)
+            .collect()
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        A16Conv::strategy(&[1], true).prop_map(A16Conv1x1).boxed()
+    }
+}
+
+#[derive(Clone, Debug)]
+struct A16Head {
+    c: ConvCase,
+    requant: Requant,
+    offset: i32,
+}
+
+impl A16Head {
+    fn random(seed: u64, n: usize, c_in: usize) -> Self {
+        let mut r = Rng(seed);
+        let mut c = ConvCase::random(&mut r, 1, n, n, c_in, 1);
+        c.input = a16_tensor(&mut r, n, c_in);
+        c.p.input_offset = 256 * r.range(-256, 256) as i32;
+        let mut requant = random_requant(&mut r, c_in);
+        requant.shift = (i32::from(requant.shift) - 8).clamp(-31, 30) as i8;
+        A16Head {
+            c,
+            requant,
+            offset: r.range(-128, 127) as i32,
+        }
+    }
+}
+
+impl KernelCase for A16Head {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self, _k: Kernels) -> Self::Out {
+        let c = &self.c;
+        let packed = c.packed()?;
+        let mut out = vec![SENTINEL; c.d.n_out + 2];
+        let mut wide = vec![0i32; c.d.n_out];
+        conv1x1_a16_logits(
+            c.p.input_offset,
+            &c.d,
+            &packed,
+            &c.bias,
+            self.requant,
+            self.offset,
+            &c.input,
+            &mut wide,
+            &mut out,
+        )?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let c = &self.c;
+        let mut out = vec![SENTINEL; c.d.n_out + 2];
+        conv1x1_a16_logits_ref(
+            c.p.input_offset,
+            &c.d,
+            &c.weights,
+            &c.bias,
+            self.requant,
+            self.offset,
+            &c.input,
+            &mut out,
+        )?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        [(0, 1), (1, 1), (5, 96), (70, 33), (9, 384)]
+            .iter()
+            .enumerate()
+            .map(|(i, &(n, c))| Self::random(i as u64, n, c))
+            .collect()
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        (any::<u64>(), 0usize..=80, 1usize..=130)
+            .prop_map(|(s, n, c)| Self::random(s, n, c))
+            .boxed()
+    }
+}
+
+#[derive(Clone, Debug)]
+struct A16Add {
+    p: AddParams,
+    c: usize,
+    a: Vec<i8>,
+    b: Vec<i8>,
+}
+
+impl A16Add {
+    fn random(seed: u64, n: usize, c: usize) -> Self {
+        let mut r = Rng(seed);
+        let left_shift = r.range(0, 13) as u8;
+        let q = |r: &mut Rng, s: i64| Requant {
+            multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
+            shift: s.clamp(-31, 30) as i8,
+        };
+        let (sa, sb, so) = (r.range(-3, 0), r.range(-3, 0), r.range(-2, 2));
+        let (lo, hi) = (r.i8(), r.i8());
+        let zh = r.range(-128, 127) as i32;
+        A16Add {
+            p: AddParams {
+                a_offset: r.range(-65536, 65536) as i32,
+                a_requant: q(&mut r, sa),
+                b_offset: r.range(-65536, 65536) as i32,
+                b_requant: q(&mut r, sb),
+                left_shift,
+                out_requant: q(&mut r, -i64::from(left_shift) + so),
+                output_offset: 256 * zh,
+                act_min: if r.below(2) == 0 {
+                    lo.min(hi)
+                } else {
+                    zh as i8
+                },
+                act_max: if r.below(2) == 0 {
+                    lo.max(hi).max(zh as i8)
+                } else {
+                    127
+                },
+            },
+            c,
+            a: a16_tensor(&mut r, n, c),
+            b: a16_tensor(&mut r, n, c),
+        }
+    }
+}
+
+impl KernelCase for A16Add {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self, _k: Kernels) -> Self::Out {
+        let mut out = vec![SENTINEL; self.a.len() + 2];
+        add_a16(&self.p, self.c, &self.a, &self.b, &mut out)?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let mut out = vec![SENTINEL; self.a.len() + 2];
+        add_a16_ref(&self.p, self.c, &self.a, &self.b, &mut out)?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        [(0, 1), (1, 1), (7, 64), (3, 5)]
+            .iter()
+            .enumerate()
+            .map(|(i, &(n, c))| Self::random(100 + i as u64, n, c))
+            .collect()
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        (any::<u64>(), 0usize..=40, 1usize..=70)
+            .prop_map(|(s, n, c)| Self::random(s, n, c))
+            .boxed()
+    }
+}
+
+#[derive(Clone, Debug)]
+struct A16Concat {
+    p: ConcatParams,
+    n: usize,
+    ca: usize,
+    cb: usize,
+    a: Vec<i8>,
+    b: Vec<i8>,
+}
+
+impl A16Concat {
+    fn random(seed: u64, n: usize, ca: usize, cb: usize) -> Self {
+        let mut r = Rng(seed);
+        let q = |r: &mut Rng| Requant {
+            multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
+            shift: r.range(-2, 1) as i8,
+        };
+        A16Concat {
+            p: ConcatParams {
+                a_offset: r.range(-65536, 65536) as i32,
+                a_requant: q(&mut r),
+                b_offset: r.range(-65536, 65536) as i32,
+                b_requant: q(&mut r),
+                output_offset: 256 * r.range(-128, 127) as i32,
+            },
+            n,
+            ca,
+            cb,
+            a: a16_tensor(&mut r, n, ca),
+            b: a16_tensor(&mut r, n, cb),
+        }
+    }
+    fn out_len(&self) -> usize {
+        2 * self.n * (self.ca + self.cb) + 2
+    }
+}
+
+impl KernelCase for A16Concat {
+    type Out = Result<Vec<i8>, Error>;
+    fn run_opt(&self, _k: Kernels) -> Self::Out {
+        let mut out = vec![SENTINEL; self.out_len()];
+        concat_a16(
+            &self.p, self.n, &self.a, self.ca, &self.b, self.cb, &mut out,
+        )?;
+        Ok(out)
+    }
+    fn run_ref(&self) -> Self::Out {
+        let mut out = vec![SENTINEL; self.out_len()];
+        concat_a16_ref(
+            &self.p, self.n, &self.a, self.ca, &self.b, self.cb, &mut out,
+        )?;
+        Ok(out)
+    }
+    fn edge_cases() -> Vec<Self> {
+        [(0, 1, 1), (1, 1, 1), (5, 96, 32), (3, 7, 2)]
+            .iter()
+            .enumerate()
+            .map(|(i, &(n, a, b))| Self::random(200 + i as u64, n, a, b))
+            .collect()
+    }
+    fn strategy() -> BoxedStrategy<Self> {
+        (any::<u64>(), 0usize..=30, 1usize..=50, 1usize..=50)
+            .prop_map(|(s, n, a, b)| Self::random(s, n, a, b))
+            .boxed()
+    }
+}
+
+kernel_tests!(sparse_conv_a16_vs_ref, A16Conv, 64);
+kernel_tests!(conv1x1_a16_vs_ref, A16Conv1x1, 64);
+kernel_tests!(conv1x1_a16_logits_vs_ref, A16Head, 64);
+kernel_tests!(add_a16_vs_ref, A16Add, 128);
+kernel_tests!(concat_a16_vs_ref, A16Concat, 128);
+
+#[test]
+fn a16_hand_computed_values_and_errors() {
+    // One voxel sees itself and one neighbour; codes 1000 and -300, weights 2 and 3, input
+    // offset 0, bias 7, scale 1: 2 * 1000 + 3 * -300 + 7 = 1107.
+    let d = ConvDims {
+        n_in: 2,
+        n_out: 1,
+        k: 2,
+        c_in: 1,
+        c_out: 2,
+    };
+    let w = [2i8, 2, 3, 3]; // [K][C_in][C_out]
+    let mut packed = vec![0i8; packed_conv_len(2, 1, 2)];
+    pack_conv_weights(2, 1, 2, &w, &mut packed).unwrap();
+    let (h0, l0) = crate::quant::a16::split16(1000);
+    let (h1, l1) = crate::quant::a16::split16(-300);
+    let input = [h0, l0, h1, l1];
+    let rq = [Requant::IDENTITY; 2];
+    let q = PerChannelQuant { requant: &rq };
+    let mut out = [0i8; 4];
+    for k in supported() {
+        sparse_conv_a16(
+            k,
+            &ConvParams::PLAIN,
+            &q,
+            &d,
+            InputPlanes::Two,
+            &packed,
+            &[7, 7],
+            &[0, 1],
+            &input,
+            &mut out,
+        )
+        .unwrap();
+        let (h, l) = crate::quant::a16::split16(1107);
+        assert_eq!(out, [h, h, l, l], "{}", k.isa());
+    }
+    // an offset that is not a multiple of 256, one output channel
+    let bad = ConvParams {
+        input_offset: 3,
+        ..ConvParams::PLAIN
+    };
+    let k = Kernels::detect();
+    let args = |p: &ConvParams, d: &ConvDims, out: &mut [i8]| {
+        sparse_conv_a16(
+            k,
+            p,
+            &q,
+            d,
+            InputPlanes::Two,
+            &packed,
+            &[7, 7],
+            &[0, 1],
+            &input,
+            out,
+        )
+    };
+    assert!(matches!(
+        args(&bad, &d, &mut out),
+        Err(Error::InvalidConfig { .. })
+    ));
+    let one = ConvDims { c_out: 1, ..d };
+    assert!(matches!(
+        args(&ConvParams::PLAIN, &one, &mut out),
+        Err(Error::InvalidConfig { .. })
+    ));
+    assert!(matches!(
+        args(&ConvParams::PLAIN, &d, &mut out[..3]),
+        Err(Error::BufferTooSmall { .. })
+    ));
+}

@@ -53,12 +53,46 @@ where
     I: Fn(usize, usize) -> Option<usize>,
     E: FnMut(usize, usize, &[i32; NR]),
 {
+    run_planes::<1, _, _>(kern, d, packed, [off], input, index, |o, cb, acc| {
+        epi(o, cb, &acc[0]);
+    })
+}
+
+/// [`run`] over inputs of `P` int8 planes: input row `i` holds `P * c_in` bytes, plane `p`
+/// at `p * c_in`, and its values are offset by `offs[p]`. Every plane is multiplied by the
+/// same weights into its own `i32` accumulators (the gather of present neighbours is done
+/// once for all planes), and `epi(o, cb, acc)` receives one panel per plane: the 16-bit
+/// activations of `trav_spec::quant::a16` are `P = 2` (high and low bytes). Tiles hold
+/// `TILE_ROWS / P` outputs, so the stack stays the same.
+#[inline(never)]
+pub fn run_planes<const P: usize, I, E>(
+    kern: Kernels,
+    d: &ConvDims,
+    packed: &[i8],
+    offs: [i32; P],
+    input: &[i8],
+    index: I,
+    mut epi: E,
+) -> bool
+where
+    I: Fn(usize, usize) -> Option<usize>,
+    E: FnMut(usize, usize, &[[i32; NR]; P]),
+{
     let (k, c_in) = (d.k, d.c_in);
     let c_pad = c_in.next_multiple_of(4);
     let padded = c_pad != c_in;
-    if c_in == 0 || c_pad > MAX_CIN || (padded && c_in > MAX_PADDED_CIN) || k == 0 || d.c_out < 2 {
+    if P == 0
+        || c_in == 0
+        || c_pad > MAX_CIN
+        || (padded && c_in > MAX_PADDED_CIN)
+        || k == 0
+        || d.c_out < 2
+    {
         return false;
     }
+    let Some(row_len) = c_in.checked_mul(P) else {
+        return false;
+    };
     let blen = packed_block_len(c_in);
     let Some(per_cb) = k.checked_mul(blen) else {
         return false;
@@ -67,18 +101,22 @@ where
     if n_cb.checked_mul(per_cb).is_none_or(|n| n > packed.len()) {
         return false;
     }
-    let scale = off.wrapping_sub(kern.isa().input_bias());
+    let tile_rows = TILE_ROWS / P;
+    let scale = offs.map(|off| off.wrapping_sub(kern.isa().input_bias()));
     let zero_row = [0i8; MAX_CIN];
-    let mut acc = [0i32; (TILE_ROWS + 1) * NB_MAX * NR];
-    let mut corr = [0i32; NB_MAX * NR];
+    let mut acc = [0i32; (TILE_ROWS + 2) * NB_MAX * NR];
+    let mut corr = [[0i32; NB_MAX * NR]; P];
     let mut pad = [[0i8; MAX_PADDED_CIN]; MR];
-    let row_of = |i: usize| {
-        let s = i.saturating_mul(c_in);
+    let row_of = |i: usize, p: usize| {
+        let s = i.saturating_mul(row_len).saturating_add(p * c_in);
         input.get(s..s.saturating_add(c_in))
     };
-    // One `mac_tile` over the first `m` found rows (unaligned inputs copied into `pad`); the
-    // other rows are the zero row (their targets are the scratch row).
+    // One `mac_tile` of plane `p` over the first `m` found rows (unaligned inputs copied
+    // into `pad`), into the plane's part of `acc` (`base`); the other rows are the zero row
+    // (their targets are the scratch row).
     let mut flush = |acc: &mut [i32],
+                     p: usize,
+                     base: usize,
                      found: &[usize; MR],
                      at: &[usize; MR],
                      m: usize,
@@ -90,7 +128,7 @@ where
             for ((dr, pr), &i) in rows.iter_mut().zip(pad.iter_mut()).zip(found).take(m) {
                 // Element-wise (not copy_from_slice, whose length-mismatch panic the C ABI's
                 // link check finds reachable): both sides are c_in long.
-                if let (Some(src), Some(dst)) = (row_of(i), pr.get_mut(..c_in)) {
+                if let (Some(src), Some(dst)) = (row_of(i, p), pr.get_mut(..c_in)) {
                     for (d, &v) in dst.iter_mut().zip(src) {
                         *d = v;
                     }
@@ -99,7 +137,7 @@ where
             }
         } else {
             for (dr, &i) in rows.iter_mut().zip(found).take(m) {
-                *dr = row_of(i).unwrap_or(&zero_row);
+                *dr = row_of(i, p).unwrap_or(&zero_row);
             }
         }
         let t = Tile {
@@ -110,11 +148,12 @@ where
             nb,
             corr: corr.get(..nb * NR).unwrap_or(&[]),
         };
-        mac_tile(kern, acc, at, &t)
+        let at = at.map(|a| a + base);
+        mac_tile(kern, acc, &at, &t)
     };
     let mut o0 = 0;
     while o0 < d.n_out {
-        let o1 = d.n_out.min(o0 + TILE_ROWS);
+        let o1 = d.n_out.min(o0 + tile_rows);
         let rows_here = o1 - o0;
         // Panel blocks of equal size where possible (96 channels: 3 + 3 panels rather than
         // 4 + 2, whose second block keeps only 12 accumulators busy).
@@ -129,20 +168,24 @@ where
         while pb < n_cb {
             let nb = (n_cb - pb).min(per_block);
             let width = nb * NR;
+            // Plane p's accumulators: rows_here rows and a scratch row from p * region.
+            let region = (rows_here + 1) * width;
             let Some(wblock) = packed.get(pb * per_cb..) else {
                 return false;
             };
-            if let Some(used) = acc.get_mut(..(rows_here + 1) * width) {
+            if let Some(used) = acc.get_mut(..P * region) {
                 used.fill(0);
             }
             let scratch = rows_here * width;
             for j in 0..k {
-                for (p, dst) in corr.chunks_exact_mut(NR).take(nb).enumerate() {
-                    let sums = wblock
-                        .get(p * per_cb + j * blen..p * per_cb + (j + 1) * blen)
-                        .map_or([0; NR], block_sums);
-                    for (c, s) in dst.iter_mut().zip(sums) {
-                        *c = scale.wrapping_mul(s);
+                for (cp, &sc) in corr.iter_mut().zip(&scale) {
+                    for (p, dst) in cp.chunks_exact_mut(NR).take(nb).enumerate() {
+                        let sums = wblock
+                            .get(p * per_cb + j * blen..p * per_cb + (j + 1) * blen)
+                            .map_or([0; NR], block_sums);
+                        for (c, s) in dst.iter_mut().zip(sums) {
+                            *c = sc.wrapping_mul(s);
+                        }
                     }
                 }
                 let Some(weights) = wblock.get(j * blen..) else {
@@ -162,8 +205,10 @@ where
                     }
                     m += usize::from(hit.is_some());
                     if m == MR {
-                        if !flush(&mut acc, &found, &at, m, weights, nb, &corr) {
-                            return false;
+                        for (p, cp) in corr.iter().enumerate() {
+                            if !flush(&mut acc, p, p * region, &found, &at, m, weights, nb, cp) {
+                                return false;
+                            }
                         }
                         m = 0;
                     }
@@ -172,17 +217,22 @@ where
                     for a in at.iter_mut().skip(m) {
                         *a = scratch;
                     }
-                    if !flush(&mut acc, &found, &at, m, weights, nb, &corr) {
-                        return false;
+                    for (p, cp) in corr.iter().enumerate() {
+                        if !flush(&mut acc, p, p * region, &found, &at, m, weights, nb, cp) {
+                            return false;
+                        }
                     }
                 }
             }
             for (r, o) in (o0..o1).enumerate() {
                 for p in 0..nb {
-                    let mut a = [0i32; NR];
-                    if let Some(src) = acc.get(r * width + p * NR..r * width + (p + 1) * NR) {
-                        for (d, &v) in a.iter_mut().zip(src) {
-                            *d = v;
+                    let mut a = [[0i32; NR]; P];
+                    for (plane, dst) in a.iter_mut().enumerate() {
+                        let s = plane * region + r * width + p * NR;
+                        if let Some(src) = acc.get(s..s + NR) {
+                            for (d, &v) in dst.iter_mut().zip(src) {
+                                *d = v;
+                            }
                         }
                     }
                     epi(o, pb + p, &a);

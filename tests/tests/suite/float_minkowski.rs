@@ -46,6 +46,7 @@ fn config_of(meta: &serde_json::Value) -> MinkUNetConfig {
         init_dim: meta["init_dim"].as_u64().unwrap() as u16,
         in_channels: meta["in_channels"].as_u64().unwrap() as u16,
         out_channels: meta["out_channels"].as_u64().unwrap() as u16,
+        activation_bytes: 1,
     }
 }
 

@@ -153,6 +153,7 @@ fn tiny_minkunet_config() -> MinkUNetConfig {
         init_dim: c["init_dim"].as_u64().unwrap() as u16,
         in_channels: c["in_channels"].as_u64().unwrap() as u16,
         out_channels: c["out_channels"].as_u64().unwrap() as u16,
+        activation_bytes: 1,
     }
 }
 
@@ -276,6 +277,7 @@ fn config_of_meta(m: &Value) -> MinkUNetConfig {
         init_dim: u("init_dim"),
         in_channels: u("in_channels"),
         out_channels: u("out_channels"),
+        activation_bytes: 1,
     }
 }
 

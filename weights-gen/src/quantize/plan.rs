@@ -264,6 +264,7 @@ pub fn config_from_checkpoint(ck: &Checkpoint) -> Result<MinkUNetConfig, String>
         init_dim: u(init_dim)?,
         in_channels: u(in_channels)?,
         out_channels: u(out_channels)?,
+        activation_bytes: 1,
     })
 }
 

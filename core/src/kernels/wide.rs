@@ -1,0 +1,571 @@
+//! The kernels of 16-bit activations (`trav_spec::quant::a16`): sparse and pointwise
+//! convolutions, the logit head, residual add and channel concatenation of tensors whose
+//! rows hold `C` high bytes, then `C` low bytes.
+//!
+//! A convolution runs the int8 tile driver ([`super::tiled::run_planes`]) on both planes with
+//! the same weights (the high plane's offset `input_offset / 256`, the low plane's 128), so
+//! every instruction set of [`Kernels`] serves; the two `i32` sums are exact (each is an
+//! int8 convolution) and are combined in `i64`, `256 acc_hi + acc_lo + bias`, then
+//! requantised exactly (`requant_clamp_wide`) and split into the output's two planes. The
+//! stem reads the one-plane int8 input features and writes 16 bits. Additions and
+//! concatenations rebuild each 16-bit code, rescale it with the int8 kernels' `i32`
+//! requantisation and split it again.
+//!
+//! Every function validates its parameters and lengths at entry and returns an [`Error`];
+//! the optimised kernels are bit-exact with [`super::reference`]'s `*_a16_ref` oracles on
+//! every path. Must not: allocate, use float, index unchecked or panic.
+
+use super::conv::{WeightCheck, kernels_for, run_tiles};
+use super::{
+    AddParams, ConcatParams, ConvDims, ConvParams, INPUT_OFFSET_RANGE, Kernels, NONE,
+    PerChannelQuant, need, validate_conv,
+};
+use crate::Error;
+use crate::quant::Requant;
+use crate::quant::a16::{ADD_LEFT_SHIFT, LO_OFFSET, clamp16, join16, requant_clamp_wide, split16};
+use crate::quant::requantize;
+use trav_spec::layout::{NR, packed_conv_len};
+
+/// Largest `|input_offset|` of a 16-bit tensor (`-zero_point`, a multiple of 256).
+pub const A16_OFFSET_MAX: i32 = 65_536;
+
+/// How many int8 planes a convolution's input has: the stem reads the int8 features
+/// (`One`), every later layer 16-bit activations (`Two`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputPlanes {
+    /// One int8 plane; `input_offset` in [`INPUT_OFFSET_RANGE`].
+    One,
+    /// A 16-bit tensor; `input_offset` a multiple of 256 within `±A16_OFFSET_MAX`.
+    Two,
+}
+
+impl InputPlanes {
+    /// Bytes per input value.
+    pub const fn bytes(self) -> usize {
+        match self {
+            Self::One => 1,
+            Self::Two => 2,
+        }
+    }
+}
+
+/// The per-plane offsets of an input of `planes` with offset `input_offset`, checked.
+fn plane_offset(planes: InputPlanes, input_offset: i32) -> Result<i32, Error> {
+    match planes {
+        InputPlanes::One if INPUT_OFFSET_RANGE.contains(&input_offset) => Ok(input_offset),
+        InputPlanes::Two
+            if input_offset % 256 == 0 && input_offset.unsigned_abs() <= A16_OFFSET_MAX as u32 =>
+        {
+            Ok(input_offset / 256)
+        }
+        InputPlanes::One => Err(Error::InvalidConfig {
+            what: "input_offset outside -256..=256",
+        }),
+        InputPlanes::Two => Err(Error::InvalidConfig {
+            what: "a16: input_offset must be a multiple of 256 within ±65536",
+        }),
+    }
+}
+
+/// The checks every 16-bit convolution shares: the int8 plane convolution's own (bounds of
+/// the `i32` plane sums with the high plane's offset, which is at least the low plane's
+/// 128 in magnitude when it matters, kernel map, requantisation), and the two-byte lengths.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn validate_a16(
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    planes: InputPlanes,
+    bias: &[i32],
+    nbr: Option<&[u32]>,
+    input_len: usize,
+    output_len: usize,
+) -> Result<i32, Error> {
+    let off = plane_offset(planes, p.input_offset)?;
+    // The low plane's values lie in -128..=127 with offset 128: |x + 128| <= 255, which the
+    // bound `128 + |off|` covers once |off| >= 128; use the larger of the two.
+    let bound_off = if planes == InputPlanes::Two {
+        off.abs().max(LO_OFFSET)
+    } else {
+        off
+    };
+    let plane = ConvParams {
+        input_offset: bound_off,
+        ..*p
+    };
+    // The bias is added in i64, after the plane sums: it takes no part in their bound.
+    validate_conv(
+        &plane,
+        Some(q),
+        d,
+        bias,
+        nbr,
+        input_len / planes.bytes(),
+        output_len / 2,
+    )?;
+    Ok(off)
+}
+
+/// The shapes the 16-bit convolutions cover (those of the int8 tile driver): `C_out >= 2`,
+/// `C_in <= 512` and a multiple of 4 above 64. The one-output head has
+/// [`conv1x1_a16_logits`].
+pub(crate) fn check_a16_shape(d: &ConvDims) -> Result<(), Error> {
+    let aligned = d.c_in.is_multiple_of(4) || d.c_in <= super::tiled::MAX_PADDED_CIN;
+    if d.c_out < 2 || d.c_in > trav_kernels_simd::MAX_CIN || !aligned {
+        return Err(Error::InvalidConfig {
+            what: "a16 conv: needs C_out >= 2, C_in <= 512 and a multiple of 4 above 64",
+        });
+    }
+    Ok(())
+}
+
+/// Requantises finished plane sums into the two output planes: the 16-bit epilogue.
+struct A16Epilogue<'a> {
+    requant: &'a [Requant],
+    bias: &'a [i32],
+    c_out: usize,
+    offset: i32,
+    lo: i32,
+    hi: i32,
+}
+
+impl<'a> A16Epilogue<'a> {
+    fn new(p: &ConvParams, q: &PerChannelQuant<'a>, bias: &'a [i32], c_out: usize) -> Self {
+        let (lo, hi) = clamp16(p.act_min, p.act_max);
+        Self {
+            requant: q.requant,
+            bias,
+            c_out,
+            offset: p.output_offset,
+            lo,
+            hi,
+        }
+    }
+
+    /// Stores panel `cb` of output row `o`; `acc` holds one panel per input plane.
+    #[inline(always)]
+    fn store<const P: usize>(&self, output: &mut [i8], o: usize, cb: usize, acc: &[[i32; NR]; P]) {
+        let co0 = cb * NR;
+        let co1 = self.c_out.min(co0 + NR);
+        let row = o * 2 * self.c_out;
+        let Some(out) = output.get_mut(row..row + 2 * self.c_out) else {
+            return;
+        };
+        let (hi_plane, lo_plane) = out.split_at_mut(self.c_out);
+        let (Some(hs), Some(ls), Some(bs), Some(rs)) = (
+            hi_plane.get_mut(co0..co1),
+            lo_plane.get_mut(co0..co1),
+            self.bias.get(co0..co1),
+            self.requant.get(co0..co1),
+        ) else {
+            return;
+        };
+        for (lane, (((h, l), &b), &r)) in hs.iter_mut().zip(ls).zip(bs).zip(rs).enumerate() {
+            let sum = combine(acc, lane) + i64::from(b);
+            let v = requant_clamp_wide(sum, r, self.offset, self.lo, self.hi);
+            (*h, *l) = split16(v);
+        }
+    }
+}
+
+/// `256 acc[0] + acc[1]` for two planes, `acc[0]` for one, at `lane`.
+#[inline(always)]
+fn combine<const P: usize>(acc: &[[i32; NR]; P], lane: usize) -> i64 {
+    let at = |p: usize| {
+        acc.get(p)
+            .and_then(|a| a.get(lane))
+            .copied()
+            .map_or(0, i64::from)
+    };
+    if P == 2 { 256 * at(0) + at(1) } else { at(0) }
+}
+
+/// Sparse convolution into a 16-bit tensor:
+///
+/// `out[o][co] = clamp(requant_wide(bias[co] + Σ_j Σ_ci (x[nbr[o][j]][ci] + input_offset) *
+/// w[j][ci][co]) + output_offset, 256 act_min, 256 act_max + 255)`, with `x` the input's
+/// int8 values (`InputPlanes::One`) or 16-bit codes (`Two`), the sum exact in `i64`, and the
+/// result stored as two planes (`trav_spec::quant::a16`). Bit-exact with
+/// [`super::reference::sparse_conv_a16_ref`] on every [`Kernels`].
+///
+/// # Errors
+/// As [`super::sparse_conv_s8`], with the offset rules of [`InputPlanes`], and
+/// `InvalidConfig` for shapes the tile driver does not cover (`C_out = 1`, `C_in > 512`; the
+/// head has [`conv1x1_a16_logits`]).
+#[allow(clippy::too_many_arguments)]
+pub fn sparse_conv_a16(
+    kern: Kernels,
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    planes: InputPlanes,
+    packed: &[i8],
+    bias: &[i32],
+    nbr: &[u32],
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    let w = (packed, WeightCheck::Scan);
+    sparse_conv_a16_checked(kern, p, q, d, planes, w, bias, nbr, input, output)
+}
+
+/// [`sparse_conv_a16`] with the weight check chosen by the caller.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn sparse_conv_a16_checked(
+    kern: Kernels,
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    planes: InputPlanes,
+    (packed, check): (&[i8], WeightCheck),
+    bias: &[i32],
+    nbr: &[u32],
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    check_a16_shape(d)?;
+    let off = validate_a16(p, q, d, planes, bias, Some(nbr), input.len(), output.len())?;
+    need(
+        "packed weights",
+        packed.len(),
+        Some(packed_conv_len(d.k, d.c_in, d.c_out)),
+    )?;
+    let kern = kernels_for(kern, check, packed, d.c_in);
+    let k = d.k;
+    let e = A16Epilogue::new(p, q, bias, d.c_out);
+    let index = |o: usize, j: usize| {
+        let idx = *nbr.get(o * k + j)?;
+        (idx != NONE).then_some(idx as usize)
+    };
+    let done = match planes {
+        InputPlanes::One => {
+            super::stem::run_with(kern, d, packed, off, nbr, input, |o, cb, a| {
+                e.store::<1>(output, o, cb, &[*a]);
+            }) || super::tiled::run_planes::<1, _, _>(
+                kern,
+                d,
+                packed,
+                [off],
+                input,
+                index,
+                |o, cb, a| {
+                    e.store(output, o, cb, a);
+                },
+            )
+        }
+        InputPlanes::Two => super::tiled::run_planes::<2, _, _>(
+            kern,
+            d,
+            packed,
+            [off, LO_OFFSET],
+            input,
+            index,
+            |o, cb, a| {
+                e.store(output, o, cb, a);
+            },
+        ),
+    };
+    if done {
+        Ok(())
+    } else {
+        Err(Error::InvalidConfig {
+            what: "a16 conv: needs C_out >= 2, C_in <= 512 and a multiple of 4 above 64",
+        })
+    }
+}
+
+/// Pointwise convolution (`K = 1`, output row `o` reads input row `o`) between 16-bit
+/// tensors: the block downsample branches. As [`sparse_conv_a16`] with the identity map.
+///
+/// # Errors
+/// As [`sparse_conv_a16`], plus `InvalidConfig` unless `d.k == 1` and `d.n_in == d.n_out`.
+#[allow(clippy::too_many_arguments)]
+pub fn conv1x1_a16(
+    kern: Kernels,
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    packed: &[i8],
+    bias: &[i32],
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    let w = (packed, WeightCheck::Scan);
+    conv1x1_a16_checked(kern, p, q, d, w, bias, input, output)
+}
+
+/// [`conv1x1_a16`] with the weight check chosen by the caller.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv1x1_a16_checked(
+    kern: Kernels,
+    p: &ConvParams,
+    q: &PerChannelQuant<'_>,
+    d: &ConvDims,
+    (packed, check): (&[i8], WeightCheck),
+    bias: &[i32],
+    input: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    if d.k != 1 || d.n_in != d.n_out {
+        return Err(Error::InvalidConfig {
+            what: "conv1x1: k must be 1 and n_in == n_out",
+        });
+    }
+    check_a16_shape(d)?;
+    let planes = InputPlanes::Two;
+    let off = validate_a16(p, q, d, planes, bias, None, input.len(), output.len())?;
+    need(
+        "packed weights",
+        packed.len(),
+        Some(packed_conv_len(1, d.c_in, d.c_out)),
+    )?;
+    let kern = kernels_for(kern, check, packed, d.c_in);
+    let e = A16Epilogue::new(p, q, bias, d.c_out);
+    let done = super::tiled::run_planes::<2, _, _>(
+        kern,
+        d,
+        packed,
+        [off, LO_OFFSET],
+        input,
+        |o, _| Some(o),
+        |o, cb, a| e.store(output, o, cb, a),
+    );
+    if done {
+        Ok(())
+    } else {
+        Err(Error::InvalidConfig {
+            what: "a16 conv: needs C_out >= 2, C_in <= 512 and a multiple of 4 above 64",
+        })
+    }
+}
+
+/// The one-output head on a 16-bit tensor: `logits[o] = clamp(requant_wide(bias[0] + Σ_ci
+/// (x[o][ci] + input_offset) w[ci]) + logit_offset, -128, 127)`, an int8 logit per row.
+/// `wide` (at least `n` entries) holds the high plane's sums between the two passes. Bit-exact
+/// with [`super::reference::conv1x1_a16_logits_ref`].
+///
+/// # Errors
+/// `InvalidConfig` unless `d.k == 1`, `d.c_out == 1`, `d.n_in == d.n_out`, for an offset
+/// outside the rules of [`InputPlanes::Two`] or an invalid requant; `BufferTooSmall` for
+/// short slices.
+#[allow(clippy::too_many_arguments)]
+pub fn conv1x1_a16_logits(
+    input_offset: i32,
+    d: &ConvDims,
+    packed: &[i8],
+    bias: &[i32],
+    requant: Requant,
+    logit_offset: i32,
+    input: &[i8],
+    wide: &mut [i32],
+    logits: &mut [i8],
+) -> Result<(), Error> {
+    if d.k != 1 || d.c_out != 1 || d.n_in != d.n_out {
+        return Err(Error::InvalidConfig {
+            what: "a16 head: k and c_out must be 1 and n_in == n_out",
+        });
+    }
+    let p = ConvParams {
+        input_offset,
+        ..ConvParams::PLAIN
+    };
+    let q = PerChannelQuant {
+        requant: core::slice::from_ref(&requant),
+    };
+    let off = validate_a16(
+        &p,
+        &q,
+        d,
+        InputPlanes::Two,
+        bias,
+        None,
+        input.len(),
+        2 * logits.len(),
+    )?;
+    need("wide", wide.len(), Some(d.n_out))?;
+    need(
+        "packed weights",
+        packed.len(),
+        Some(packed_conv_len(1, d.c_in, 1)),
+    )?;
+    let c_in = d.c_in;
+    let b = i64::from(bias.first().copied().unwrap_or(0));
+    let plane = |p: usize| {
+        move |o: usize, _j: usize| {
+            let s = (2 * o + p) * c_in;
+            input.get(s..s + c_in)
+        }
+    };
+    run_tiles(d, packed, off, plane(0), |o, _, acc| {
+        if let Some(w) = wide.get_mut(o) {
+            *w = acc[0];
+        }
+    });
+    run_tiles(d, packed, LO_OFFSET, plane(1), |o, _, acc| {
+        if let (Some(&h), Some(y)) = (wide.get(o), logits.get_mut(o)) {
+            let sum = 256 * i64::from(h) + i64::from(acc[0]) + b;
+            *y = requant_clamp_wide(sum, requant, logit_offset, -128, 127) as i8;
+        }
+    });
+    Ok(())
+}
+
+/// The checks of a 16-bit addition or concatenation input offset.
+fn check_a16_offset(off: i32, what: &'static str) -> Result<(), Error> {
+    if off.unsigned_abs() <= A16_OFFSET_MAX as u32 {
+        Ok(())
+    } else {
+        Err(Error::InvalidConfig { what })
+    }
+}
+
+/// The checks of [`add_a16`] (lengths in bytes).
+pub(crate) fn validate_add_a16(
+    p: &AddParams,
+    c: usize,
+    a: usize,
+    b: usize,
+    out: usize,
+) -> Result<(), Error> {
+    check_a16_offset(p.a_offset, "a16 add: input offset outside ±65536")?;
+    check_a16_offset(p.b_offset, "a16 add: input offset outside ±65536")?;
+    if p.left_shift > ADD_LEFT_SHIFT {
+        return Err(Error::InvalidConfig {
+            what: "a16 add: left_shift > 13",
+        });
+    }
+    if !(p.a_requant.is_valid() && p.b_requant.is_valid() && p.out_requant.is_valid()) {
+        return Err(Error::InvalidConfig {
+            what: "requant shift outside -31..=30",
+        });
+    }
+    if p.act_min > p.act_max || c == 0 {
+        return Err(Error::InvalidConfig {
+            what: "a16 add: act_min > act_max or no channels",
+        });
+    }
+    if a != b || !a.is_multiple_of(2 * c) {
+        return Err(Error::ShapeMismatch);
+    }
+    need("output", out, Some(a))
+}
+
+/// Residual addition of two 16-bit tensors of `c` channels per row (`2 c` bytes), with
+/// [`AddParams`]' arithmetic on the 16-bit codes (offsets within `±65536`, `left_shift <=
+/// a16::ADD_LEFT_SHIFT`) and the clamp `[256 act_min, 256 act_max + 255]`. Writes
+/// `output[..a.len()]`. Bit-exact with [`super::reference::add_a16_ref`].
+///
+/// # Errors
+/// `InvalidConfig` for offsets, shifts or clamps out of range or `c == 0`; `ShapeMismatch`
+/// if the lengths differ or are not whole rows; `BufferTooSmall` for a short `output`.
+pub fn add_a16(
+    p: &AddParams,
+    c: usize,
+    a: &[i8],
+    b: &[i8],
+    output: &mut [i8],
+) -> Result<(), Error> {
+    validate_add_a16(p, c, a.len(), b.len(), output.len())?;
+    let (lo, hi) = clamp16(p.act_min, p.act_max);
+    let ls = u32::from(p.left_shift);
+    let one = |x: i32, y: i32| {
+        let u = (x + p.a_offset) << ls;
+        let v = (y + p.b_offset) << ls;
+        let s = requantize(u, p.a_requant).saturating_add(requantize(v, p.b_requant));
+        requantize(s, p.out_requant)
+            .saturating_add(p.output_offset)
+            .clamp(lo, hi)
+    };
+    let (mut out, mut a, mut b) = (output, a, b);
+    while let (Some((ro, out_rest)), Some((ra, a_rest)), Some((rb, b_rest))) = (
+        out.split_at_mut_checked(2 * c),
+        a.split_at_checked(2 * c),
+        b.split_at_checked(2 * c),
+    ) {
+        let (oh, ol) = ro.split_at_mut(c);
+        let ((ah, al), (bh, bl)) = (ra.split_at(c), rb.split_at(c));
+        for ((((yh, yl), (&xah, &xal)), &xbh), &xbl) in
+            oh.iter_mut().zip(ol).zip(ah.iter().zip(al)).zip(bh).zip(bl)
+        {
+            (*yh, *yl) = split16(one(join16(xah, xal), join16(xbh, xbl)));
+        }
+        (out, a, b) = (out_rest, a_rest, b_rest);
+    }
+    Ok(())
+}
+
+/// The checks of [`concat_a16`] (lengths in bytes).
+pub(crate) fn validate_concat_a16(
+    p: &ConcatParams,
+    n: usize,
+    a: usize,
+    ca: usize,
+    b: usize,
+    cb: usize,
+    out: usize,
+) -> Result<(), Error> {
+    check_a16_offset(p.a_offset, "a16 concat: input offset outside ±65536")?;
+    check_a16_offset(p.b_offset, "a16 concat: input offset outside ±65536")?;
+    if !(p.a_requant.is_valid() && p.b_requant.is_valid()) {
+        return Err(Error::InvalidConfig {
+            what: "requant shift outside -31..=30",
+        });
+    }
+    if ca == 0 || cb == 0 {
+        return Err(Error::InvalidConfig {
+            what: "concat: channel counts must be >= 1",
+        });
+    }
+    let width = ca.checked_add(cb).ok_or(Error::ShapeMismatch)?;
+    need("a", a, n.checked_mul(2 * ca))?;
+    need("b", b, n.checked_mul(2 * cb))?;
+    need("output", out, n.checked_mul(2 * width))
+}
+
+/// Concatenates the 16-bit tensors `a` (`[n][ca]`) and `b` (`[n][cb]`) along channels into
+/// `output` (`[n][ca + cb]`), each code rescaled with [`ConcatParams`]' arithmetic (offsets
+/// within `±65536`) and saturated to 16 bits. Bit-exact with
+/// [`super::reference::concat_a16_ref`].
+///
+/// # Errors
+/// As [`super::concat_channels_s8`], with the 16-bit offset range.
+pub fn concat_a16(
+    p: &ConcatParams,
+    n: usize,
+    a: &[i8],
+    ca: usize,
+    b: &[i8],
+    cb: usize,
+    output: &mut [i8],
+) -> Result<(), Error> {
+    validate_concat_a16(p, n, a.len(), ca, b.len(), cb, output.len())?;
+    let width = ca + cb;
+    let rescale = |x: i32, off: i32, q: Requant| {
+        requantize(x + off, q)
+            .saturating_add(p.output_offset)
+            .clamp(-32768, 32767)
+    };
+    let (mut out, mut a, mut b) = (output, a, b);
+    for _ in 0..n {
+        let (Some((ro, out_rest)), Some((ra, a_rest)), Some((rb, b_rest))) = (
+            out.split_at_mut_checked(2 * width),
+            a.split_at_checked(2 * ca),
+            b.split_at_checked(2 * cb),
+        ) else {
+            return Err(Error::ShapeMismatch);
+        };
+        let (oh, ol) = ro.split_at_mut(width);
+        let ((oah, obh), (oal, obl)) = (oh.split_at_mut(ca), ol.split_at_mut(ca));
+        for (src, (dh, dl), off, q, c) in [
+            (ra, (oah, oal), p.a_offset, p.a_requant, ca),
+            (rb, (obh, obl), p.b_offset, p.b_requant, cb),
+        ] {
+            let (sh, sl) = src.split_at(c.min(src.len()));
+            for (((yh, yl), &xh), &xl) in dh.iter_mut().zip(dl.iter_mut()).zip(sh).zip(sl) {
+                (*yh, *yl) = split16(rescale(join16(xh, xl), off, q));
+            }
+        }
+        (out, a, b) = (out_rest, a_rest, b_rest);
+    }
+    Ok(())
+}

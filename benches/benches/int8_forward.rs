@@ -2,7 +2,9 @@
 //! the bundled SemanticKITTI 00/000000 scan at the model's voxel size: kernel maps, every
 //! convolution, adds, concats, the sigmoid. Preprocessing and voxelisation run once outside
 //! the timed loop. Prints the voxel count and the network's MACs (present neighbour pairs
-//! only) so GMAC/s can be read off the median.
+//! only) so GMAC/s can be read off the median. The same pass with 16-bit activations (the
+//! shipped weights with `models/minkunet34c_v0.2-a16.calib.json`, quantised at start-up)
+//! runs beside it on every instruction set at 1 thread (`a16/...`).
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
 #![allow(clippy::unwrap_used)] // a bench aborts on bad bundled data
 
@@ -59,6 +61,30 @@ fn bench(c: &mut Criterion) {
         group.bench_function(format!("kitti_{voxel}m/{isa}/threads={threads}"), |b| {
             b.iter(|| {
                 let mut ws = hw.workspace().unwrap();
+                let p = engine
+                    .forward_voxels(black_box(&vox.coords), black_box(&vox.features), &mut ws)
+                    .unwrap();
+                black_box(p.first().copied())
+            })
+        });
+    }
+    // 16-bit activations: the shipped weights, the shipped ranges widened 4x.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let plan = trav_weights_gen::quantize::load_plan_with(
+        &root.join("models/minkunet34c_v0.2.safetensors"),
+        Some(&root.join("models/minkunet34c_v0.2-a16.calib.json")),
+    )
+    .unwrap();
+    let hm = trav_host::int8::HostModel::new(plan);
+    let convs = hm.convs();
+    let a16 = hm.model(&convs);
+    let mut hw16 = HostWorkspace::new(a16.config, cap);
+    for kern in trav_benches::bench_kernels() {
+        let engine = Engine::new(&a16).unwrap().with_kernels(kern);
+        let isa = engine.kernels().isa();
+        group.bench_function(format!("kitti_{voxel}m/a16/{isa}/threads=1"), |b| {
+            b.iter(|| {
+                let mut ws = hw16.workspace().unwrap();
                 let p = engine
                     .forward_voxels(black_box(&vox.coords), black_box(&vox.features), &mut ws)
                     .unwrap();

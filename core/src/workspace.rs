@@ -1,7 +1,8 @@
 //! Memory of one integer forward pass: capacities, the buffer lengths they imply (`const
 //! fn`s), a [`Workspace`] over caller-provided slices and an owning [`StaticWorkspace`].
 //!
-//! Layout: six typed arenas (hash slots, coordinates, `u32` index tables, `i8` activations,
+//! Layout: six typed arenas (hash slots, coordinates, `u32` index tables, `i8` activations
+//! (int8, or the two byte planes of 16-bit activations: `MinkUNetConfig::activation_bytes`),
 //! `i32` logits, `f32` feature pairs) plus the `u8` voxel probabilities. They are typed
 //! rather than one byte arena because the crate forbids `unsafe`, and `Slot` / `VoxelCoord`
 //! cannot be reinterpreted from bytes safely; [`workspace_bytes`] still gives the total a C
@@ -151,7 +152,13 @@ impl Lengths {
     };
 }
 
-/// Size of one scratch activation buffer: `max_l max_voxels[l] * level_channels(l)`.
+/// Bytes per stored activation: `c.activation_bytes`, 1 (int8) or 2 (16-bit).
+const fn act_bytes(c: &MinkUNetConfig) -> usize {
+    if c.activation_bytes == 2 { 2 } else { 1 }
+}
+
+/// Size of one scratch activation buffer in bytes: `max_l max_voxels[l] *
+/// level_channels(l)` times the bytes per activation.
 pub const fn scratch_len(c: &MinkUNetConfig, cap: &NetworkCapacity) -> usize {
     let mut m = 0;
     let mut l = 0;
@@ -159,7 +166,7 @@ pub const fn scratch_len(c: &MinkUNetConfig, cap: &NetworkCapacity) -> usize {
         m = max(m, cap.v(l).saturating_mul(level_channels(c, l)));
         l += 1;
     }
-    m
+    m.saturating_mul(act_bytes(c))
 }
 
 /// Words of the region shared by the stem's kernel map (`125` entries per level-0 voxel) and
@@ -204,7 +211,11 @@ pub const fn lengths(c: &MinkUNetConfig, cap: &NetworkCapacity) -> Lengths {
         slots = slots.saturating_add(slots_for(cap.v(l) as u32));
         coords = coords.saturating_add(cap.v(l));
         if l + 1 < LEVELS {
-            skips = skips.saturating_add(cap.v(l).saturating_mul(skip_channels(c, l)));
+            skips = skips.saturating_add(
+                cap.v(l)
+                    .saturating_mul(skip_channels(c, l))
+                    .saturating_mul(act_bytes(c)),
+            );
         }
         l += 1;
     }
@@ -218,7 +229,7 @@ pub const fn lengths(c: &MinkUNetConfig, cap: &NetworkCapacity) -> Lengths {
             .saturating_add(p)
             .saturating_add(other_map_words(cap))
             .saturating_add(shared_words(c, cap)),
-        // input + skips + i8 logits
+        // int8 input features + skips (int8 or 16-bit) + i8 logits
         act: (2 * n0).saturating_add(skips).saturating_add(n0),
         wide: n0.saturating_mul(c.out_channels as usize),
         feats: p.saturating_add(n0),

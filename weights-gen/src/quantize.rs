@@ -5,7 +5,9 @@
 //!   `w' = w * gamma / sqrt(var + eps)`, `b' = beta - mean * gamma / sqrt(var + eps)`.
 //! - Weights: int8, symmetric, one scale per output channel (`max|w'| / 127`).
 //! - Biases: int32 in the accumulator scale `s_in * s_w[c]`.
-//! - Activations: int8 per tensor. Post-ReLU tensors (stem, down, up, block `conv1`, block
+//! - Activations: int8 per tensor, or, where the calibration file asks for it
+//!   (`"activations": {"bits": 16}`), 16 bits over ranges widened 4x
+//!   (`trav_spec::quant::a16`; the input features and the logit stay int8). Post-ReLU tensors (stem, down, up, block `conv1`, block
 //!   outputs) use zero point -128, so the fused ReLU is the lower clamp and all 256 codes
 //!   cover `[0, hi]`; signed tensors (block `conv2`, downsample branches, logits) use an
 //!   asymmetric range with its own zero point. Residual additions and concatenations get
@@ -24,14 +26,16 @@
 pub mod plan;
 
 pub use plan::{
-    Plan, QAdd, QConcat, QConv, Range, Ranges, TensorQuant, card_threshold, config_from_checkpoint,
-    is_card, plan, point_names, ranges_from_json, relu_after, sidecars,
+    ActivationFormat, Plan, QAdd, QConcat, QConv, Range, Ranges, TensorQuant,
+    activation_format_from_json, card_threshold, config_from_checkpoint, is_card, plan,
+    plan_with_format, point_names, ranges_from_json, relu_after, sidecars,
 };
 
 use anyhow::{Context, Result, anyhow};
 use std::path::Path;
 
-/// Loads `model` with the calibration and card beside it ([`sidecars`]) and quantises it.
+/// Loads `model` with the calibration and card beside it ([`sidecars`]) and quantises it,
+/// in the activation format the calibration asks for ([`activation_format_from_json`]).
 ///
 /// # Errors
 /// Unreadable files, a missing calibration, any [`plan()`] error.
@@ -53,10 +57,12 @@ pub fn load_plan_with(model: &Path, calib: Option<&Path>) -> Result<Plan> {
             .with_context(|| format!("reading calibration {}", calib.display()))?,
     )?;
     let ranges = ranges_from_json(&cal).map_err(|e| anyhow!("{}: {e}", calib.display()))?;
+    let fmt = activation_format_from_json(&cal).map_err(|e| anyhow!("{}: {e}", calib.display()))?;
     let card: Option<serde_json::Value> = std::fs::read(&card)
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
-    plan(&ck, &config, &ranges, card_threshold(card.as_ref())).map_err(|e| anyhow!("{e}"))
+    plan_with_format(&ck, &config, &ranges, card_threshold(card.as_ref()), fmt)
+        .map_err(|e| anyhow!("{e}"))
 }
 
 #[cfg(test)]
@@ -93,5 +99,49 @@ mod tests {
             TensorQuant::signed(Range { lo: 1.0, hi: 2.0 }).zero_point,
             -128
         );
+    }
+
+    #[test]
+    fn sixteen_bit_tensor_quant_and_the_calibration_format_field() {
+        let r = TensorQuant::relu16(Range {
+            lo: 0.0,
+            hi: 6.5535,
+        });
+        assert_eq!(r.zero_point, -32768);
+        assert!((r.scale - 1e-4).abs() < 1e-12);
+        // zero points of signed 16-bit tensors are multiples of 256, and 0 stays in range
+        for (lo, hi) in [(-1.0, 3.0), (-3.0, 0.01), (0.5, 2.0), (-2.0, 2.0)] {
+            let t = TensorQuant::signed16(Range { lo, hi });
+            assert_eq!(t.zero_point % 256, 0, "{lo}..{hi}");
+            let zero_code = f64::from(t.zero_point);
+            assert!((-32768.0..=32767.0).contains(&zero_code));
+            let lo_real = (-32768.0 - zero_code) * t.scale;
+            let hi_real = (32767.0 - zero_code) * t.scale;
+            // the range is covered up to the 128-code shift of the rounded zero point
+            assert!(
+                lo_real <= lo.min(0.0) + 129.0 * t.scale,
+                "{lo}..{hi}: {lo_real}"
+            );
+            assert!(
+                hi_real >= hi.max(0.0) - 129.0 * t.scale,
+                "{lo}..{hi}: {hi_real}"
+            );
+        }
+        let v = |j: &str| serde_json::from_str::<serde_json::Value>(j).unwrap();
+        assert_eq!(
+            activation_format_from_json(&v(r#"{"tensors": {}}"#)).unwrap(),
+            ActivationFormat::INT8
+        );
+        let a = activation_format_from_json(&v(r#"{"activations": {"bits": 16}}"#)).unwrap();
+        assert_eq!(a, ActivationFormat::a16(ActivationFormat::A16_RANGE_SCALE));
+        let b = v(r#"{"activations": {"bits": 16, "range_scale": 2.5}}"#);
+        assert_eq!(activation_format_from_json(&b).unwrap().range_scale, 2.5);
+        for bad in [
+            r#"{"activations": {"bits": 12}}"#,
+            r#"{"activations": {"bits": 16, "range_scale": -1}}"#,
+            r#"{"activations": {"bits": 16, "range_scale": "x"}}"#,
+        ] {
+            assert!(activation_format_from_json(&v(bad)).is_err(), "{bad}");
+        }
     }
 }

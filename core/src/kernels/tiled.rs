@@ -15,6 +15,10 @@
 //! are copied, zero-padded to the next multiple of 4, into a small stack buffer per
 //! microtile; the packed weights of the padding channels are zero.
 //!
+//! [`run_planes`] runs the same loop over inputs of several int8 planes (the 16-bit
+//! activations of `trav_spec::quant::a16`): one gather per offset, one `mac_tile` per plane
+//! into the plane's own accumulators.
+//!
 //! Must not: allocate, panic, or run on shapes it does not cover: [`run`] returns `false`
 //! (and does nothing) for `C_in > MAX_CIN`, an unaligned `C_in` above [`MAX_PADDED_CIN`] or
 //! `C_out == 1`, and the caller falls back to the output-stationary loop of `conv`. Stack: about 18 KB (the

@@ -151,7 +151,10 @@ impl<'a> A16Epilogue<'a> {
         let Some(out) = output.get_mut(row..row + 2 * self.c_out) else {
             return;
         };
-        let (hi_plane, lo_plane) = out.split_at_mut(self.c_out);
+        // (checked splits throughout: the C ABI's no-panic link check)
+        let Some((hi_plane, lo_plane)) = out.split_at_mut_checked(self.c_out) else {
+            return;
+        };
         let (Some(hs), Some(ls), Some(bs), Some(rs)) = (
             hi_plane.get_mut(co0..co1),
             lo_plane.get_mut(co0..co1),
@@ -482,8 +485,13 @@ pub fn add_a16(
         a.split_at_checked(2 * c),
         b.split_at_checked(2 * c),
     ) {
-        let (oh, ol) = ro.split_at_mut(c);
-        let ((ah, al), (bh, bl)) = (ra.split_at(c), rb.split_at(c));
+        let (Some((oh, ol)), Some((ah, al)), Some((bh, bl))) = (
+            ro.split_at_mut_checked(c),
+            ra.split_at_checked(c),
+            rb.split_at_checked(c),
+        ) else {
+            return Err(Error::ShapeMismatch);
+        };
         for ((((yh, yl), (&xah, &xal)), &xbh), &xbl) in
             oh.iter_mut().zip(ol).zip(ah.iter().zip(al)).zip(bh).zip(bl)
         {
@@ -554,13 +562,21 @@ pub fn concat_a16(
         ) else {
             return Err(Error::ShapeMismatch);
         };
-        let (oh, ol) = ro.split_at_mut(width);
-        let ((oah, obh), (oal, obl)) = (oh.split_at_mut(ca), ol.split_at_mut(ca));
+        let Some((oh, ol)) = ro.split_at_mut_checked(width) else {
+            return Err(Error::ShapeMismatch);
+        };
+        let (Some((oah, obh)), Some((oal, obl))) =
+            (oh.split_at_mut_checked(ca), ol.split_at_mut_checked(ca))
+        else {
+            return Err(Error::ShapeMismatch);
+        };
         for (src, (dh, dl), off, q, c) in [
             (ra, (oah, oal), p.a_offset, p.a_requant, ca),
             (rb, (obh, obl), p.b_offset, p.b_requant, cb),
         ] {
-            let (sh, sl) = src.split_at(c.min(src.len()));
+            let Some((sh, sl)) = src.split_at_checked(c) else {
+                return Err(Error::ShapeMismatch);
+            };
             for (((yh, yl), &xh), &xl) in dh.iter_mut().zip(dl.iter_mut()).zip(sh).zip(sl) {
                 (*yh, *yl) = split16(rescale(join16(xh, xl), off, q));
             }

@@ -3,7 +3,10 @@
 //! stages of transposed k2 s2, concatenation decoder-first and BasicBlocks, `final` k1)
 //! walked over a [`QuantizedModel`], every layer a `crate::kernels` call.
 //!
-//! From the int8 input features to the u8 probabilities everything is integer. Geometry
+//! From the int8 input features to the u8 probabilities everything is integer. The
+//! activations after the stem are int8, or 16 bits (`config.activation_bytes == 2`: two int8
+//! planes per tensor, `trav_spec::quant::a16`, run by `crate::kernels::wide`); the buffers
+//! are the same, twice as long. Geometry
 //! (levels and kernel maps) and activations live in buffers carved from a
 //! [`crate::workspace::Workspace`]; nothing is allocated, nothing panics, every short buffer
 //! or over-full level is an [`Error`]. Must not: use float after the input quantisation,
@@ -13,9 +16,11 @@
 use crate::Error;
 use crate::exec::{Executor, MAX_TASKS, task_count};
 use crate::kernels::conv::{WeightCheck, conv1x1_s8_checked, sparse_conv_s8_checked};
+use crate::kernels::wide::{conv1x1_a16_checked, sparse_conv_a16_checked};
 use crate::kernels::{
-    ADD_TABLE_LEN, ConvDims, Kernels, PerChannelQuant, add_s8, add_s8_table, add_table_s8,
-    concat_channels_s8, conv1x1_s8_s32, sigmoid_lut_u8,
+    ADD_TABLE_LEN, ConvDims, InputPlanes, Kernels, PerChannelQuant, add_a16, add_s8, add_s8_table,
+    add_table_s8, concat_a16, concat_channels_s8, conv1x1_a16_logits, conv1x1_s8_s32,
+    sigmoid_lut_u8,
 };
 use crate::model::quantized::{QConv, QuantizedModel};
 use crate::model::{ConvKind, ConvLayer, LayerId};
@@ -99,10 +104,48 @@ fn conv_min_rows(q: &QConv<'_>) -> usize {
     (MIN_MACS_PER_TASK / per_row).clamp(16, MIN_ROWS_PER_TASK)
 }
 
-/// Output rows `o0..o0 + n` of a convolution (`n = output.len() / c_out`): the sparse map's
-/// rows `o0..` against the whole input, or, for a 1x1 (no map), input rows `o0..` as well.
+/// The activation format of one convolution: int8 in and out, or 16-bit out with an int8
+/// (the stem's features) or 16-bit input.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Act {
+    S8,
+    A16(InputPlanes),
+}
+
+impl Act {
+    /// The format of every layer after the stem of `model`.
+    fn of(model: &QuantizedModel<'_>) -> Self {
+        if model.config.activation_bytes == 2 {
+            Self::A16(InputPlanes::Two)
+        } else {
+            Self::S8
+        }
+    }
+
+    /// Bytes per output value.
+    fn out_bytes(self) -> usize {
+        match self {
+            Self::S8 => 1,
+            Self::A16(_) => 2,
+        }
+    }
+
+    /// Bytes per input value.
+    fn in_bytes(self) -> usize {
+        match self {
+            Self::S8 => 1,
+            Self::A16(p) => p.bytes(),
+        }
+    }
+}
+
+/// Output rows `o0..o0 + n` of a convolution (`n = output.len() / (c_out * bytes)`): the
+/// sparse map's rows `o0..` against the whole input, or, for a 1x1 (no map), input rows
+/// `o0..` as well.
+#[allow(clippy::too_many_arguments)]
 fn conv_rows(
     kern: Kernels,
+    act: Act,
     q: &QConv<'_>,
     map: Option<&KernelMap<'_>>,
     n_in: usize,
@@ -114,7 +157,7 @@ fn conv_rows(
     let (k, c_in, c_out) = (q.k as usize, usize::from(q.c_in), usize::from(q.c_out));
     let n = output
         .len()
-        .checked_div(c_out)
+        .checked_div(mul(c_out, act.out_bytes())?)
         .ok_or(Error::ShapeMismatch)?;
     let pq = PerChannelQuant { requant: q.requant };
     match map {
@@ -132,11 +175,19 @@ fn conv_rows(
             };
             // `kern` comes from Engine::with_kernels, chosen for the whole model's weights.
             let w = (packed, WeightCheck::Resolved);
-            sparse_conv_s8_checked(kern, &q.params, &pq, &d, w, q.bias, nbr, input, output)
+            match act {
+                Act::S8 => {
+                    sparse_conv_s8_checked(kern, &q.params, &pq, &d, w, q.bias, nbr, input, output)
+                }
+                Act::A16(planes) => sparse_conv_a16_checked(
+                    kern, &q.params, &pq, &d, planes, w, q.bias, nbr, input, output,
+                ),
+            }
         }
         None => {
+            let row = mul(c_in, act.in_bytes())?;
             let rows = input
-                .get(mul(o0, c_in)?..mul(o0 + n, c_in)?)
+                .get(mul(o0, row)?..mul(o0 + n, row)?)
                 .ok_or(Error::ShapeMismatch)?;
             let d = ConvDims {
                 n_in: n,
@@ -146,16 +197,23 @@ fn conv_rows(
                 c_out,
             };
             let w = (packed, WeightCheck::Resolved);
-            conv1x1_s8_checked(kern, &q.params, &pq, &d, w, q.bias, rows, output)
+            match act {
+                Act::S8 => conv1x1_s8_checked(kern, &q.params, &pq, &d, w, q.bias, rows, output),
+                Act::A16(_) => {
+                    conv1x1_a16_checked(kern, &q.params, &pq, &d, w, q.bias, rows, output)
+                }
+            }
         }
     }
 }
 
 /// One convolution over `n_out` output rows, split into chunks of rows for `exec` (each
 /// row's bits do not depend on the split).
+#[allow(clippy::too_many_arguments)]
 fn conv(
     exec: &dyn Executor,
     kern: Kernels,
+    act: Act,
     q: &QConv<'_>,
     map: Option<&KernelMap<'_>>,
     n_in: usize,
@@ -163,7 +221,7 @@ fn conv(
     input: &[i8],
     output: &mut [i8],
 ) -> Result<(), Error> {
-    let c_out = usize::from(q.c_out);
+    let c_out = mul(usize::from(q.c_out), act.out_bytes())?;
     let output = output
         .get_mut(..mul(n_out, c_out)?)
         .ok_or(Error::BufferTooSmall {
@@ -174,7 +232,7 @@ fn conv(
         return Err(Error::ShapeMismatch);
     }
     par_rows(exec, output, n_out, c_out, conv_min_rows(q), |o0, out| {
-        conv_rows(kern, q, map, n_in, o0, input, out)
+        conv_rows(kern, act, q, map, n_in, o0, input, out)
     })
 }
 
@@ -322,6 +380,8 @@ fn part_mut(s: &mut [i8], n: usize) -> Result<&mut [i8], Error> {
 struct Stage<'g, 'm, 'a> {
     exec: &'g dyn Executor,
     kern: Kernels,
+    /// The format of every layer after the stem.
+    act: Act,
     model: &'g QuantizedModel<'a>,
     cur: Cursor<'m, 'a>,
     add: usize,
@@ -354,13 +414,16 @@ impl Stage<'_, '_, '_> {
             let a = free(&[x]);
             let b = free(&[x, a]);
             let c = free(&[x, a, b]);
-            let c_in = usize::from(l1.c_in);
-            let c_mid = usize::from(l1.c_out);
+            // Row widths in bytes.
+            let ab = self.act.out_bytes();
+            let c_in = mul(usize::from(l1.c_in), ab)?;
+            let c_mid = mul(usize::from(l1.c_out), ab)?;
             {
                 let (src, dst) = pair(s, x, a)?;
                 conv(
                     self.exec,
                     self.kern,
+                    self.act,
                     q1,
                     Some(k3),
                     n,
@@ -379,6 +442,7 @@ impl Stage<'_, '_, '_> {
                 conv(
                     self.exec,
                     self.kern,
+                    self.act,
                     q2,
                     Some(k3),
                     n,
@@ -393,6 +457,7 @@ impl Stage<'_, '_, '_> {
                 conv(
                     self.exec,
                     self.kern,
+                    self.act,
                     qd,
                     None,
                     n,
@@ -412,7 +477,7 @@ impl Stage<'_, '_, '_> {
             let (ya, yb, out, spare) = quad(s, b, res, a, free(&[a, b, res]))?;
             let (ya, yb) = (part(ya, m)?, part(yb, m)?);
             let table = match spare.get_mut(..ADD_TABLE_LEN) {
-                Some(t) if m >= ADD_TABLE_MIN_ELEMENTS => {
+                Some(t) if m >= ADD_TABLE_MIN_ELEMENTS && self.act == Act::S8 => {
                     par_rows(self.exec, t, 256, 256, 16, |r0, rows| {
                         add_table_s8(self.kern, p, r0, rows)
                     })?;
@@ -431,9 +496,10 @@ impl Stage<'_, '_, '_> {
                     let (Some(a), Some(b)) = (ya.get(span.clone()), yb.get(span)) else {
                         return Err(Error::ShapeMismatch);
                     };
-                    match table {
-                        Some(t) => add_s8_table(t, a, b, out),
-                        None => add_s8(self.kern, p, a, b, out),
+                    match (self.act, table) {
+                        (Act::A16(_), _) => add_a16(p, usize::from(l1.c_out), a, b, out),
+                        (Act::S8, Some(t)) => add_s8_table(t, a, b, out),
+                        (Act::S8, None) => add_s8(self.kern, p, a, b, out),
                     }
                 },
             )?;
@@ -575,12 +641,15 @@ pub(crate) fn forward(
     let (k3, dn, up) = rest_res?;
     // Activations that live for the whole pass (the scratch comes after the stem).
     let mut act = p.act;
+    // Bytes per activation after the stem (1: int8, 2: the 16-bit planes of `a16`).
+    let fmt = Act::of(model);
+    let ab = fmt.out_bytes();
     let input = take(&mut act, 2 * capv(0), "workspace act")?;
     let mut skips: [&mut [i8]; 4] = [&mut [], &mut [], &mut [], &mut []];
     for (l, sk) in skips.iter_mut().enumerate() {
         *sk = take(
             &mut act,
-            mul(capv(l), skip_channels(cfg, l))?,
+            mul(capv(l), mul(skip_channels(cfg, l), ab)?)?,
             "workspace act",
         )?;
     }
@@ -596,6 +665,7 @@ pub(crate) fn forward(
     let mut st = Stage {
         exec,
         kern,
+        act: fmt,
         model,
         cur: Cursor {
             layers: cfg.conv_layers(),
@@ -603,19 +673,24 @@ pub(crate) fn forward(
         },
         add: 0,
     };
-    // Stem.
+    // Stem: int8 features in (one plane), the network's format out.
+    let stem_act = match fmt {
+        Act::S8 => Act::S8,
+        Act::A16(_) => Act::A16(InputPlanes::One),
+    };
     let (ls, qs) = st.cur.next(LayerId::Stem)?;
     {
         let [s0, ..] = &mut skips;
         conv(
             st.exec,
             st.kern,
+            stem_act,
             qs,
             Some(&k5),
             n0,
             n0,
             part(input, mul(n0, 2)?)?,
-            part_mut(s0, mul(n0, usize::from(ls.c_out))?)?,
+            part_mut(s0, mul(n0, mul(usize::from(ls.c_out), ab)?)?)?,
         )?;
     }
     // The stem's map is dead: its words become the activation scratch.
@@ -631,7 +706,7 @@ pub(crate) fn forward(
     for s in 1..=4u8 {
         let l = usize::from(s);
         let (ld, qd) = st.cur.next(LayerId::Down(s))?;
-        let c = usize::from(ld.c_in);
+        let c = mul(usize::from(ld.c_in), ab)?;
         let (nf, nc) = (n(l - 1)?, n(l)?);
         {
             let src = skips.get(l - 1).ok_or(Error::ShapeMismatch)?;
@@ -639,6 +714,7 @@ pub(crate) fn forward(
             conv(
                 st.exec,
                 st.kern,
+                fmt,
                 qd,
                 Some(&get(&dn, l - 1)?),
                 nf,
@@ -649,7 +725,7 @@ pub(crate) fn forward(
         }
         x = st.blocks(s, nc, &get(&k3, l)?, &mut scratch, 0)?;
         if l < 4 {
-            let m = mul(nc, skip_channels(cfg, l))?;
+            let m = mul(nc, mul(skip_channels(cfg, l), ab)?)?;
             let src = scratch.get(x).ok_or(Error::ShapeMismatch)?;
             let dst = skips.get_mut(l).ok_or(Error::ShapeMismatch)?;
             part_mut(dst, m)?.copy_from_slice(part(src, m)?);
@@ -664,20 +740,22 @@ pub(crate) fn forward(
         let u = free(&[x]);
         {
             let (src, dst) = pair(&mut scratch, x, u)?;
-            let cu = usize::from(lu.c_out);
+            let cu = mul(usize::from(lu.c_out), ab)?;
             conv(
                 st.exec,
                 st.kern,
+                fmt,
                 qu,
                 Some(&get(&up, lf)?),
                 nc,
                 nf,
-                part(src, mul(nc, usize::from(lu.c_in))?)?,
+                part(src, mul(nc, mul(usize::from(lu.c_in), ab)?)?)?,
                 part_mut(dst, mul(nf, cu)?)?,
             )?;
         }
-        let ca = usize::from(lu.c_out);
-        let cb = skip_channels(cfg, lf);
+        // Channels, and bytes per row, of the two halves.
+        let (ca, cb) = (usize::from(lu.c_out), skip_channels(cfg, lf));
+        let (wa, wb) = (mul(ca, ab)?, mul(cb, ab)?);
         let cat = free(&[u]);
         {
             let cp = model
@@ -686,8 +764,8 @@ pub(crate) fn forward(
                 .ok_or(Error::ShapeMismatch)?;
             let (a, dst) = pair(&mut scratch, u, cat)?;
             let b = skips.get(lf).ok_or(Error::ShapeMismatch)?;
-            let (a, b) = (part(a, mul(nf, ca)?)?, part(b, mul(nf, cb)?)?);
-            let width = ca + cb;
+            let (a, b) = (part(a, mul(nf, wa)?)?, part(b, mul(nf, wb)?)?);
+            let width = wa + wb;
             par_rows(
                 st.exec,
                 part_mut(dst, mul(nf, width)?)?,
@@ -697,12 +775,15 @@ pub(crate) fn forward(
                 |r0, out| {
                     let rows = out.len() / width.max(1);
                     let (Some(ra), Some(rb)) = (
-                        a.get(mul(r0, ca)?..mul(r0 + rows, ca)?),
-                        b.get(mul(r0, cb)?..mul(r0 + rows, cb)?),
+                        a.get(mul(r0, wa)?..mul(r0 + rows, wa)?),
+                        b.get(mul(r0, wb)?..mul(r0 + rows, wb)?),
                     ) else {
                         return Err(Error::ShapeMismatch);
                     };
-                    concat_channels_s8(cp, rows, ra, ca, rb, cb, out)
+                    match fmt {
+                        Act::S8 => concat_channels_s8(cp, rows, ra, ca, rb, cb, out),
+                        Act::A16(_) => concat_a16(cp, rows, ra, ca, rb, cb, out),
+                    }
                 },
             )?;
         }
@@ -719,6 +800,8 @@ pub(crate) fn forward(
         what: "workspace wide",
         needed: n0 as u32,
     })?;
+    let rq = *model.logit_requant.first().ok_or(Error::ShapeMismatch)?;
+    let logit8 = part_mut(logit8, n0)?;
     {
         let src = scratch.get(x).ok_or(Error::ShapeMismatch)?;
         let d = ConvDims {
@@ -729,19 +812,26 @@ pub(crate) fn forward(
             c_out: 1,
         };
         let packed: &[i8] = bytemuck::cast_slice(qf.packed);
-        conv1x1_s8_s32(
-            qf.params.input_offset,
-            &d,
-            packed,
-            qf.bias,
-            part(src, mul(n0, usize::from(qf.c_in))?)?,
-            wide,
-        )?;
-    }
-    let rq = *model.logit_requant.first().ok_or(Error::ShapeMismatch)?;
-    let logit8 = part_mut(logit8, n0)?;
-    for (q, &acc) in logit8.iter_mut().zip(wide.iter()) {
-        *q = requant_clamp(acc, rq, model.logit_zero_point, -128, 127);
+        let src = part(src, mul(n0, mul(usize::from(qf.c_in), ab)?)?)?;
+        match fmt {
+            Act::S8 => {
+                conv1x1_s8_s32(qf.params.input_offset, &d, packed, qf.bias, src, wide)?;
+                for (q, &acc) in logit8.iter_mut().zip(wide.iter()) {
+                    *q = requant_clamp(acc, rq, model.logit_zero_point, -128, 127);
+                }
+            }
+            Act::A16(_) => conv1x1_a16_logits(
+                qf.params.input_offset,
+                &d,
+                packed,
+                qf.bias,
+                rq,
+                model.logit_zero_point,
+                src,
+                wide,
+                logit8,
+            )?,
+        }
     }
     let probs = p.probs.get_mut(..n0).ok_or(Error::BufferTooSmall {
         what: "workspace probs",

@@ -78,6 +78,9 @@ impl QuantizedModel<'_> {
         if self.config.in_channels != 2 {
             return bad("quantized model: 2 input channels required");
         }
+        if !matches!(self.config.activation_bytes, 1 | 2) {
+            return bad("quantized model: activation_bytes must be 1 (int8) or 2 (16-bit)");
+        }
         if self.convs.len() != self.config.conv_count() {
             return bad("quantized model: conv count differs from the configuration");
         }

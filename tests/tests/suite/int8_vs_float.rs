@@ -31,6 +31,21 @@ fn scans() -> Vec<PathBuf> {
     ]
 }
 
+/// A test executor with `self.0` workers that runs its tasks in reverse order on the
+/// calling thread.
+struct Reversed(usize);
+
+impl trav_core::exec::Executor for Reversed {
+    fn workers(&self) -> usize {
+        self.0
+    }
+    fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
+        for t in tasks.iter_mut().rev() {
+            t();
+        }
+    }
+}
+
 fn pre() -> PreprocessArgs {
     use trav_core::preprocess::config as c;
     PreprocessArgs {
@@ -100,7 +115,7 @@ fn trained_model_meets_the_targets() {
     let all = compare_all(&m, &c, 0.2);
     // Issue 12's model (calibrated on KITTI 00-07 and the Ouster scan, none of these four):
     // 99.82-99.86 % on the KITTI scans, 99.50 % on RELLIS-3D (another sensor). The goal of
-    // 99.9 % is not reached yet (docs/QUANTISATION.md says where the error comes from).
+    // 99.9 % needs 16-bit activations (`a16_model_meets_the_agreement_goal`).
     let mean = all.iter().map(|r| r.agreement).sum::<f64>() / all.len() as f64;
     assert!(mean >= 0.997, "mean agreement {mean}");
     for r in all {
@@ -135,17 +150,6 @@ fn int8_output_bits_repeat() {
 /// layers are large enough to be split).
 #[test]
 fn int8_output_bits_do_not_depend_on_threads() {
-    struct Reversed;
-    impl trav_core::exec::Executor for Reversed {
-        fn workers(&self) -> usize {
-            3
-        }
-        fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
-            for t in tasks.iter_mut().rev() {
-                t();
-            }
-        }
-    }
     let model = &trav_core::weights::MODEL;
     let pts = read_points(&scans()[0]).unwrap();
     let cfg = pre().config();
@@ -156,7 +160,7 @@ fn int8_output_bits_do_not_depend_on_threads() {
         let par = run_int8_with(model, &pts, &cfg, voxel, &exec, Kernels::detect()).unwrap();
         assert!(par == serial, "{workers} workers changed the output");
     }
-    let rev = run_int8_with(model, &pts, &cfg, voxel, &Reversed, Kernels::detect()).unwrap();
+    let rev = run_int8_with(model, &pts, &cfg, voxel, &Reversed(3), Kernels::detect()).unwrap();
     assert!(rev == serial, "chunks in reverse order changed the output");
     assert!(serial.voxels > 10_000, "layers too small to be split");
 }
@@ -195,17 +199,6 @@ fn int8_output_bits_do_not_depend_on_the_isa() {
 /// bit, on a full KITTI scan.
 #[test]
 fn preprocessing_bits_do_not_depend_on_threads() {
-    struct Reversed(usize);
-    impl trav_core::exec::Executor for Reversed {
-        fn workers(&self) -> usize {
-            self.0
-        }
-        fn run(&self, tasks: &mut [&mut (dyn FnMut() + Send)]) {
-            for t in tasks.iter_mut().rev() {
-                t();
-            }
-        }
-    }
     let pts = read_points(&scans()[0]).unwrap();
     let cfg = pre().config();
     let run = |exec: &dyn trav_core::exec::Executor| {
@@ -304,4 +297,62 @@ fn generated_model_equals_the_runtime_quantiser() {
     );
     assert_eq!(g.logit_requant, h.logit_requant);
     assert_eq!(g.weight_bytes(), trav_core::weights::WEIGHT_BYTES);
+}
+
+/// The shipped weights with 16-bit activations (`models/minkunet34c_v0.2-a16.calib.json`:
+/// the shipped ranges widened 4x, `trav_spec::quant::a16`) meet issue 12's agreement goal
+/// on a KITTI scan and the RELLIS-3D scan (another sensor), none of them calibration scans:
+/// agreement >= 99.9 %, |dF1| <= 0.001 (measured: docs/QUANTISATION.md).
+#[test]
+fn a16_model_meets_the_agreement_goal() {
+    let m = root().join("models/minkunet34c_v0.2.safetensors");
+    let c = root().join("models/minkunet34c_v0.2-a16.calib.json");
+    let plan = load_plan_with(&m, Some(&c)).unwrap();
+    assert_eq!(plan.config.activation_bytes, 2);
+    let thr = plan.threshold;
+    let ck = trav_weights_gen::load(&m).unwrap();
+    let float = FloatModel::from_checkpoint(plan.config, &ck).unwrap();
+    let hm = HostModel::new(plan);
+    let convs = hm.convs();
+    let model = hm.model(&convs);
+    for s in [&scans()[0], &scans()[3]] {
+        let r = compare_scan(&float, thr, &model, s, 0.2, &pre()).unwrap();
+        eprintln!("{}: a16 agreement {:.5}", s.display(), r.agreement);
+        assert!(r.agreement >= 0.999, "agreement {}", r.agreement);
+        let (a, b) = (r.f1_int8.unwrap(), r.f1_float.unwrap());
+        assert!((a - b).abs() <= 0.001, "F1 a16 {a} float {b}");
+    }
+}
+
+/// The 16-bit network gives the same bits on every instruction set this CPU has and for
+/// any worker count (chunks run in reverse order too), on a 16 m window of a KITTI scan
+/// (every layer shape; the portable serial run is the slow part).
+#[test]
+fn a16_output_bits_do_not_depend_on_the_isa_or_threads() {
+    let m = root().join("models/minkunet34c_v0.2.safetensors");
+    let c = root().join("models/minkunet34c_v0.2-a16.calib.json");
+    let hm = HostModel::new(load_plan_with(&m, Some(&c)).unwrap());
+    let convs = hm.convs();
+    let model = hm.model(&convs);
+    let mut pts = read_points(&scans()[0]).unwrap();
+    pts.retain(|p| p.x.abs() < 8.0 && p.y.abs() < 8.0);
+    let cfg = pre().config();
+    let serial = trav_core::exec::Serial;
+    let want = run_int8_with(&model, &pts, &cfg, 0.2, &serial, Kernels::PORTABLE).unwrap();
+    assert!(
+        want.probs.iter().any(|&p| p != want.probs[0]),
+        "constant output"
+    );
+    for (isa, k) in Kernels::each() {
+        let Some(k) = k else {
+            eprintln!("SKIPPED: the {isa} kernels (this CPU does not support them)");
+            continue;
+        };
+        let got = run_int8_with(&model, &pts, &cfg, 0.2, &Reversed(3), k).unwrap();
+        assert_eq!(got.isa, isa, "the engine ran another path");
+        assert!(
+            got.probs == want.probs && got.labels == want.labels,
+            "{isa} (3 workers, reversed) differs from portable serial"
+        );
+    }
 }

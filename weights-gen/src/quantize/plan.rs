@@ -75,6 +75,29 @@ impl TensorQuant {
         }
     }
 
+    /// A post-ReLU 16-bit tensor `[0, hi]`: zero point -32768, all 65,536 codes used.
+    pub fn relu16(r: Range) -> Self {
+        let hi = r.hi.max(1e-6);
+        Self {
+            scale: hi / 65535.0,
+            zero_point: -32768,
+        }
+    }
+
+    /// A signed 16-bit tensor: asymmetric over `[lo, hi]` (extended to contain 0), the zero
+    /// point rounded to a multiple of 256 (`trav_spec::quant::a16`; a shift of at most 128
+    /// codes, 0.2 % of the range).
+    pub fn signed16(r: Range) -> Self {
+        let r = r.with_zero();
+        let scale = (r.hi - r.lo) / 65535.0;
+        let zp = libm::round(-32768.0 - r.lo / scale);
+        let zp = (libm::round(zp / 256.0) * 256.0).clamp(-32768.0, 32512.0) as i32;
+        Self {
+            scale,
+            zero_point: zp,
+        }
+    }
+
     /// A signed tensor: asymmetric over `[lo, hi]` (extended to contain 0).
     pub fn signed(r: Range) -> Self {
         let r = r.with_zero();
@@ -84,6 +107,75 @@ impl TensorQuant {
             scale,
             zero_point: zp,
         }
+    }
+}
+
+/// The number format of the network's activations after the input features.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActivationFormat {
+    /// 8 (int8) or 16 (`trav_spec::quant::a16`: two int8 planes).
+    pub bits: u8,
+    /// Every calibrated range is widened this many times before quantisation (room for
+    /// the outliers of unseen scenes, which 16 bits can afford: docs/QUANTISATION.md).
+    pub range_scale: f64,
+}
+
+impl ActivationFormat {
+    /// int8 activations over the calibrated ranges (the shipped format).
+    pub const INT8: Self = Self {
+        bits: 8,
+        range_scale: 1.0,
+    };
+
+    /// The range widening of 16-bit activations that the simulation measured best
+    /// (`tools/reference/quant_sensitivity.py --wide activations --wide-range-scale 4`).
+    pub const A16_RANGE_SCALE: f64 = 4.0;
+
+    /// 16-bit activations over ranges widened `range_scale` times.
+    pub const fn a16(range_scale: f64) -> Self {
+        Self {
+            bits: 16,
+            range_scale,
+        }
+    }
+
+    fn wide(&self) -> bool {
+        self.bits == 16
+    }
+
+    /// The quantisation of a post-ReLU tensor of calibrated range `r`.
+    fn relu(&self, r: Range) -> TensorQuant {
+        if self.wide() {
+            TensorQuant::relu16(self.scaled(r))
+        } else {
+            TensorQuant::relu(self.scaled(r))
+        }
+    }
+
+    /// The quantisation of a signed tensor of calibrated range `r`.
+    fn signed(&self, r: Range) -> TensorQuant {
+        if self.wide() {
+            TensorQuant::signed16(self.scaled(r))
+        } else {
+            TensorQuant::signed(self.scaled(r))
+        }
+    }
+
+    fn scaled(&self, r: Range) -> Range {
+        let f = if self.range_scale.is_finite() && self.range_scale > 0.0 {
+            self.range_scale
+        } else {
+            1.0
+        };
+        Range {
+            lo: r.lo * f,
+            hi: r.hi * f,
+        }
+    }
+
+    /// Lowest code (the zero point of post-ReLU tensors).
+    fn min_code(&self) -> i32 {
+        if self.wide() { -32768 } else { -128 }
     }
 }
 
@@ -268,6 +360,46 @@ pub fn config_from_checkpoint(ck: &Checkpoint) -> Result<MinkUNetConfig, String>
     })
 }
 
+/// The activation format a calibration file asks for: its optional `activations` object,
+/// `{"bits": 16, "range_scale": 4.0}` (`range_scale` defaults to 1 for 8 bits and to
+/// [`ActivationFormat::A16_RANGE_SCALE`] for 16); int8 without one.
+///
+/// # Errors
+/// Bits other than 8 or 16, or a range scale that is not a positive number.
+pub fn activation_format_from_json(v: &serde_json::Value) -> Result<ActivationFormat, String> {
+    let Some(a) = v.get("activations") else {
+        return Ok(ActivationFormat::INT8);
+    };
+    let bits = a
+        .get("bits")
+        .and_then(serde_json::Value::as_u64)
+        .unwrap_or(8);
+    let default_scale = if bits == 16 {
+        ActivationFormat::A16_RANGE_SCALE
+    } else {
+        1.0
+    };
+    let range_scale = match a.get("range_scale") {
+        None => default_scale,
+        Some(x) => x
+            .as_f64()
+            .ok_or("`activations.range_scale` is not a number")?,
+    };
+    if !(range_scale.is_finite() && range_scale > 0.0) {
+        return Err(format!(
+            "`activations.range_scale` {range_scale}: a positive number"
+        ));
+    }
+    match bits {
+        8 => Ok(ActivationFormat {
+            bits: 8,
+            range_scale,
+        }),
+        16 => Ok(ActivationFormat::a16(range_scale)),
+        b => Err(format!("`activations.bits` {b}: 8 or 16")),
+    }
+}
+
 /// Parses the `tensors` object of a calibration JSON (`{"name": {"lo": .., "hi": ..}}`).
 pub fn ranges_from_json(v: &serde_json::Value) -> Result<Ranges, String> {
     let t = v
@@ -365,15 +497,21 @@ fn fold(ck: &Checkpoint, l: &ConvLayer) -> Result<Folded, String> {
     Ok(Folded { w, b })
 }
 
+#[allow(clippy::too_many_arguments)]
 fn quant_conv(
     ck: &Checkpoint,
     l: &ConvLayer,
+    fmt: &ActivationFormat,
     input: TensorQuant,
     in_channel_scale: Option<&[f64]>,
     output: TensorQuant,
     relu: bool,
     s32_out: bool,
 ) -> Result<QConv, String> {
+    // Biases stay well inside i32: below 2^28 (int8: 2^26, the accumulator also bounds the
+    // sums), clamped at 2^29 (2^28); 16-bit sums are combined in i64, after the int8 plane
+    // sums whose bound the kernels check.
+    let (floor_bits, clamp_bits) = if fmt.wide() { (28, 29) } else { (26, 28) };
     let mut f = fold(ck, l)?;
     let c_in = usize::from(l.c_in);
     let c_out = usize::from(l.c_out);
@@ -390,7 +528,7 @@ fn quant_conv(
                 .map(|r| r[c].abs())
                 .fold(0.0f64, f64::max);
         // Large enough that the bias fits well inside i32 even for a dead channel.
-        let floor = f.b[c].abs() / (input.scale * f64::from(1u32 << 26));
+        let floor = f.b[c].abs() / (input.scale * f64::from(1u32 << floor_bits));
         weight_scale[c] = (maxabs / 127.0).max(floor).max(1e-12);
     }
     let mut weights = vec![0i8; f.w.len()];
@@ -400,7 +538,7 @@ fn quant_conv(
     let bias: Vec<i32> = (0..c_out)
         .map(|c| {
             libm::round(f.b[c] / (input.scale * weight_scale[c]))
-                .clamp(-(2f64.powi(28)), 2f64.powi(28)) as i32
+                .clamp(-(2f64.powi(clamp_bits)), 2f64.powi(clamp_bits)) as i32
         })
         .collect();
     let requant = (0..c_out)
@@ -410,6 +548,12 @@ fn quant_conv(
     let packed = pack(k, c_in, c_out, &weights).map_err(|e| format!("packing {}: {e:?}", l.id))?;
     let (output_offset, act_min) = if s32_out {
         (0, -128)
+    } else if relu && fmt.wide() {
+        // a16 clamps are high bytes: the zero point is a multiple of 256
+        (
+            output.zero_point,
+            (output.zero_point >> 8).clamp(-128, 127) as i8,
+        )
     } else if relu {
         (output.zero_point, output.zero_point.clamp(-128, 127) as i8)
     } else {
@@ -448,12 +592,39 @@ pub fn plan(
     ranges: &Ranges,
     threshold: f64,
 ) -> Result<Plan, String> {
+    plan_with_format(ck, config, ranges, threshold, ActivationFormat::INT8)
+}
+
+/// [`plan`] with the activations in `fmt`: int8, or 16-bit over widened ranges (the
+/// network's `activation_bytes` becomes 2). The input features and the logit stay int8.
+///
+/// # Errors
+/// As [`plan`], and a format other than 8 or 16 bits.
+#[allow(clippy::type_complexity)]
+pub fn plan_with_format(
+    ck: &Checkpoint,
+    config: &MinkUNetConfig,
+    ranges: &Ranges,
+    threshold: f64,
+    fmt: ActivationFormat,
+) -> Result<Plan, String> {
+    if !matches!(fmt.bits, 8 | 16) {
+        return Err(format!("activations of {} bits: 8 or 16 only", fmt.bits));
+    }
+    let mut config = *config;
+    config.activation_bytes = if fmt.wide() { 2 } else { 1 };
+    let config = &config;
     if config.in_channels != 2 {
         return Err(format!(
             "the integer engine takes 2 input channels, the model {}",
             config.in_channels
         ));
     }
+    let add_shift = if fmt.wide() {
+        trav_spec::quant::a16::ADD_LEFT_SHIFT
+    } else {
+        ADD_LEFT_SHIFT
+    };
     let layers: Vec<ConvLayer> = config.conv_layers().collect();
     let mut convs = Vec::with_capacity(layers.len());
     let mut adds = Vec::new();
@@ -487,8 +658,17 @@ pub fn plan(
         zero_point: in_zp,
     };
     let l = next(&|id| id == LayerId::Stem)?;
-    let out = TensorQuant::relu(range(ranges, "conv0p1s1")?);
-    convs.push(quant_conv(ck, &l, input, Some(&cs), out, true, false)?);
+    let out = fmt.relu(range(ranges, "conv0p1s1")?);
+    convs.push(quant_conv(
+        ck,
+        &l,
+        &fmt,
+        input,
+        Some(&cs),
+        out,
+        true,
+        false,
+    )?);
     let mut skips = vec![out];
     let stage = |stage_no: u8,
                  mut x: TensorQuant,
@@ -509,8 +689,8 @@ pub fn plan(
                     conv: 1,
                 }
             })?;
-            let h1 = TensorQuant::relu(range(ranges, &l1.id.to_string())?);
-            convs.push(quant_conv(ck, &l1, x, None, h1, true, false)?);
+            let h1 = fmt.relu(range(ranges, &l1.id.to_string())?);
+            convs.push(quant_conv(ck, &l1, &fmt, x, None, h1, true, false)?);
             let l2 = next(&|id| {
                 id == LayerId::BlockConv {
                     stage: stage_no,
@@ -518,8 +698,8 @@ pub fn plan(
                     conv: 2,
                 }
             })?;
-            let h2 = TensorQuant::signed(range(ranges, &l2.id.to_string())?);
-            convs.push(quant_conv(ck, &l2, h1, None, h2, false, false)?);
+            let h2 = fmt.signed(range(ranges, &l2.id.to_string())?);
+            convs.push(quant_conv(ck, &l2, &fmt, h1, None, h2, false, false)?);
             let needs_ds = block == 0 && l1.c_in != l1.c_out;
             let res = if needs_ds {
                 let ld = next(&|id| {
@@ -528,14 +708,14 @@ pub fn plan(
                         block,
                     }
                 })?;
-                let r = TensorQuant::signed(range(ranges, &ld.id.to_string())?);
-                convs.push(quant_conv(ck, &ld, x, None, r, false, false)?);
+                let r = fmt.signed(range(ranges, &ld.id.to_string())?);
+                convs.push(quant_conv(ck, &ld, &fmt, x, None, r, false, false)?);
                 r
             } else {
                 x
             };
             let name = format!("block{stage_no}.{block}");
-            let o = TensorQuant::relu(range(ranges, &name)?);
+            let o = fmt.relu(range(ranges, &name)?);
             let twice = 2.0 * h2.scale.max(res.scale);
             adds.push(QAdd {
                 name,
@@ -543,10 +723,8 @@ pub fn plan(
                 a_requant: quantize_multiplier(h2.scale / twice),
                 b_offset: -res.zero_point,
                 b_requant: quantize_multiplier(res.scale / twice),
-                left_shift: ADD_LEFT_SHIFT,
-                out_requant: quantize_multiplier(
-                    twice / (f64::from(1u32 << ADD_LEFT_SHIFT) * o.scale),
-                ),
+                left_shift: add_shift,
+                out_requant: quantize_multiplier(twice / (f64::from(1u32 << add_shift) * o.scale)),
                 output_offset: o.zero_point,
             });
             x = o;
@@ -556,20 +734,20 @@ pub fn plan(
     for s in 1..=4u8 {
         let prev = *skips.last().ok_or("no skip")?;
         let l = next(&|id| id == LayerId::Down(s))?;
-        let d = TensorQuant::relu(range(ranges, &l.id.to_string())?);
-        convs.push(quant_conv(ck, &l, prev, None, d, true, false)?);
+        let d = fmt.relu(range(ranges, &l.id.to_string())?);
+        convs.push(quant_conv(ck, &l, &fmt, prev, None, d, true, false)?);
         let x = stage(s, d, &mut next, &mut convs, &mut adds)?;
         skips.push(x);
     }
     let mut x = skips.pop().ok_or("no encoder output")?;
     for s in 4..=7u8 {
         let l = next(&|id| id == LayerId::Up(s))?;
-        let up = TensorQuant::relu(range(ranges, &l.id.to_string())?);
-        convs.push(quant_conv(ck, &l, x, None, up, true, false)?);
+        let up = fmt.relu(range(ranges, &l.id.to_string())?);
+        convs.push(quant_conv(ck, &l, &fmt, x, None, up, true, false)?);
         let skip = skips.pop().ok_or("no skip")?;
         let cat = TensorQuant {
             scale: up.scale.max(skip.scale),
-            zero_point: -128,
+            zero_point: fmt.min_code(),
         };
         concats.push(QConcat {
             a_offset: -up.zero_point,
@@ -590,7 +768,7 @@ pub fn plan(
         hi: lr.hi.min(LOGIT_CLAMP),
     };
     let logit = TensorQuant::signed(lr);
-    let fc = quant_conv(ck, &l, x, None, logit, false, true)?;
+    let fc = quant_conv(ck, &l, &fmt, x, None, logit, false, true)?;
     let logit_requant = fc
         .weight_scale
         .iter()

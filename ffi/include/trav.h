@@ -12,7 +12,10 @@
  *
  * ABI 2.2: trav_level_capacities sizes each coarse voxel level for its own count
  * (trav_workspace_size_levels(), trav_engine_init_levels(); `trav capacity` measures them);
- * trav_engine_last_overflow() names what an ERR_CAPACITY run overflowed. */
+ * trav_engine_last_overflow() names what an ERR_CAPACITY run overflowed.
+ *
+ * ABI 2.3: trav_model_info.activation_bits (8, or 16 for a model built with 16-bit
+ * activations), in what was reserved space: the struct's size is unchanged. */
 
 #ifndef TRAV_H
 #define TRAV_H
@@ -23,7 +26,7 @@
 #include <stddef.h>
 #include <stdint.h>
 /* (major << 16) | minor of the ABI this header describes; compare with trav_abi_version(). */
-#define TRAV_ABI_VERSION 0x00020002u
+#define TRAV_ABI_VERSION 0x00020003u
 
 // Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
 #define TRAV_WORKSPACE_ALIGN 16
@@ -300,8 +303,12 @@ typedef struct trav_model_info {
   uint64_t weights_fnv1a64;
   // The `TRAV_ISA_*` path `TRAV_ISA_AUTO` selects on this CPU (the fastest it has).
   uint32_t isa;
+  // Bits per activation of the compiled-in network: 8 (int8), or 16 (two int8 planes, a
+  // model built with 16-bit activations: about twice the activation workspace, which
+  // `trav_workspace_size*` already counts). (ABI 2.3.)
+  uint32_t activation_bits;
   // Zero (room for fields added later without changing the struct's size).
-  uint32_t reserved[3];
+  uint32_t reserved[2];
 } trav_model_info;
 
 // Geometry of an occupancy grid (`nav_msgs/OccupancyGrid`): `width` x `height` cells of

@@ -581,6 +581,7 @@ pub fn model_info() -> trav_model_info {
         weight_bytes: trav_core::weights::WEIGHT_BYTES as u64,
         weights_fnv1a64: weights_fnv1a64(),
         isa: crate::types::isa_code(trav_core::kernels::Kernels::detect().isa()),
-        reserved: [0; 3],
+        activation_bits: 8 * u32::from(m.config.activation_bytes),
+        reserved: [0; 2],
     }
 }

@@ -469,8 +469,12 @@ pub struct trav_model_info {
     pub weights_fnv1a64: u64,
     /// The `TRAV_ISA_*` path `TRAV_ISA_AUTO` selects on this CPU (the fastest it has).
     pub isa: u32,
+    /// Bits per activation of the compiled-in network: 8 (int8), or 16 (two int8 planes, a
+    /// model built with 16-bit activations: about twice the activation workspace, which
+    /// `trav_workspace_size*` already counts). (ABI 2.3.)
+    pub activation_bits: u32,
     /// Zero (room for fields added later without changing the struct's size).
-    pub reserved: [u32; 3],
+    pub reserved: [u32; 2],
 }
 
 /// The opaque engine: it lives at the start of the caller's workspace. Obtain one from

@@ -301,7 +301,11 @@ fn model_info_describes_the_compiled_in_model() {
         (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
     });
     assert_eq!(info.weights_fnv1a64, fnv);
-    assert_eq!(info.reserved, [0; 3]);
+    assert_eq!(info.reserved, [0; 2]);
+    assert_eq!(
+        info.activation_bits,
+        8 * u32::from(trav_core::weights::MODEL.config.activation_bytes)
+    );
     let best = trav_core::kernels::Kernels::detect().isa();
     assert_eq!(info.isa, crate::types::isa_code(best));
 }

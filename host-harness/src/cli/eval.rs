@@ -223,7 +223,13 @@ pub fn run(args: &Args) -> Result<()> {
     let model_name = spec.path.display().to_string();
     let mut table1 = Table1Row::from_evaluation(&ev, &model_name, spec.voxel);
     if args.table {
-        table1.extend(table_rows(args, &entries, &map, &spec, jobs)?);
+        table1.extend(table_rows(
+            args,
+            &entries,
+            &map,
+            (&spec, calib.as_deref()),
+            jobs,
+        )?);
     }
     let run = RunInfo {
         dataset: args.dataset.clone(),
@@ -259,14 +265,15 @@ pub fn run(args: &Args) -> Result<()> {
 /// Table-1 rows of every other model with a card in the model folder (`*.json` but not
 /// the `*.calib.json` calibrations). Each row runs with its own card's voxel size,
 /// threshold, preprocessing and calibration (`calibration`, beside the card; by default the
-/// one beside the weights), so one set of weights can give rows at several voxel sizes. The
-/// main run's model at its voxel size is not repeated; a card whose weights are absent (the
-/// cards of models the repository does not carry) is skipped.
+/// one beside the weights), so one set of weights can give rows at several voxel sizes or
+/// number formats (the 16-bit card). The main run's model at its voxel size with its
+/// calibration is not repeated; a card whose weights are absent (the cards of models the
+/// repository does not carry) is skipped.
 fn table_rows(
     args: &Args,
     entries: &[crate::io::ScanEntry],
     map: &LabelMap,
-    done: &ModelSpec,
+    (done, done_calib): (&ModelSpec, Option<&Path>),
     jobs: usize,
 ) -> Result<Vec<Table1Row>> {
     let dir = args.table_dir.clone().unwrap_or_else(model_dir);
@@ -283,7 +290,12 @@ fn table_rows(
             continue;
         }
         let spec = spec_for(&model, None, None)?;
-        if same_file(&model.weights, &done.path) && spec.voxel == done.voxel {
+        let same_calib = match (model.calibration.as_deref(), done_calib) {
+            (None, None) => true,
+            (Some(a), Some(b)) => same_file(a, b),
+            _ => false,
+        };
+        if same_file(&model.weights, &done.path) && spec.voxel == done.voxel && same_calib {
             continue;
         }
         let engines = network_engines(

@@ -250,7 +250,7 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
         crate::threads::Threads::all_cores,
         crate::threads::Threads::new,
     );
-    let (r, threshold_u8) = predict::with_int8_model(hm.as_ref(), |model| {
+    let (r, threshold_u8, format) = predict::with_int8_model(hm.as_ref(), |model| {
         let r = crate::cli::compare::run_int8_with(
             model,
             &points,
@@ -259,7 +259,13 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
             &exec,
             kern,
         )?;
-        anyhow::Ok((r, model.threshold_u8))
+        // int8 weights; the activations int8 or 16-bit (`trav_spec::quant::a16`)
+        let format = if model.config.activation_bytes == 2 {
+            "int8 weights, 16-bit activations,"
+        } else {
+            "int8"
+        };
+        anyhow::Ok((r, model.threshold_u8, format))
     })?;
     let dt = t0.elapsed();
     let probs = predict::int8_probs(&r.probs, &r.labels);
@@ -313,7 +319,7 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
     let kept = r.labels.iter().filter(|&&l| l != LABEL_DROPPED).count();
     let trav = r.labels.iter().filter(|&&l| l == LABEL_TRAVERSABLE).count();
     println!(
-        "{}: {} points ({} kept), {} voxels at {} m, {:.1} % traversable (u8 >= {}, threshold {} from {}), {:.0} ms (int8 {}{}, {} kernels, incl. preprocessing); wrote {} and {}",
+        "{}: {} points ({} kept), {} voxels at {} m, {:.1} % traversable (u8 >= {}, threshold {} from {}), {:.0} ms ({} {}{}, {} kernels, incl. preprocessing); wrote {} and {}",
         args.scan.display(),
         points.len(),
         kept,
@@ -328,6 +334,7 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
         res.threshold,
         res.source,
         dt.as_secs_f64() * 1e3,
+        format,
         res.model
             .file_name()
             .map(|f| f.to_string_lossy())

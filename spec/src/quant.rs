@@ -266,14 +266,14 @@ pub fn requant_to_real(q: Requant) -> f64 {
 /// 16-bit activations ("A16"): the other activation format of the integer network.
 ///
 /// A 16-bit code `q` in `[-32768, 32767]` is stored as two `i8` planes, `hi = q >> 8` and
-/// `lo = (q & 0xff) - 128`, so `q = 256 hi + lo + 128` ([`split16`], [`join16`]). A tensor of
+/// `lo = (q & 0xff) - 128`, so `q = 256 hi + lo + 128` ([`a16::split16`], [`a16::join16`]). A tensor of
 /// `n` rows and `C` channels holds, per row, the `C` high bytes and then the `C` low bytes:
 /// every int8 kernel runs on each plane unchanged, and a convolution's two `i32` plane sums
 /// are combined in `i64` (`256 acc_hi + acc_lo`), so no sum of 16-bit products can overflow.
 ///
 /// Zero points are multiples of 256 (`zp = 256 zh`): the high plane's input offset is then
 /// `-zh` and the low plane's is `128`, both in the int8 kernels' range. The `i8` clamps of a
-/// convolution ([`clamp16`]) are high bytes: `[256 lo, 256 hi + 255]`, so a fused ReLU
+/// convolution ([`a16::clamp16`]) are high bytes: `[256 lo, 256 hi + 255]`, so a fused ReLU
 /// (`act_min = zh`) clamps at the zero point exactly.
 pub mod a16 {
     use super::{MAX_SHIFT, MIN_SHIFT, Requant};

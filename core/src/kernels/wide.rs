@@ -32,6 +32,7 @@ pub const A16_OFFSET_MAX: i32 = 65_536;
 /// How many int8 planes a convolution's input has: the stem reads the int8 features
 /// (`One`), every later layer 16-bit activations (`Two`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
 pub enum InputPlanes {
     /// One int8 plane; `input_offset` in [`INPUT_OFFSET_RANGE`].
     One,

@@ -13,6 +13,9 @@
 //! - biases: int32 in the accumulator scale `s_in * s_w[c]`;
 //! - activations: int8 per tensor; post-ReLU tensors use `zp = -128` (range `[0, hi]` over
 //!   all 256 codes), signed tensors an asymmetric range with its own zero point;
+//!   or, with [`ActivationFormat::a16`], 16-bit codes over ranges widened `range_scale`
+//!   times (post-ReLU `zp = -32768`, signed zero points rounded to multiples of 256;
+//!   `trav_spec::quant::a16`), the input features and the logit staying int8;
 //! - the two input features are quantised per channel with a common zero point; the
 //!   per-channel scales are folded into the stem weights, so the stem sees scale 1;
 //! - requantisation: `quantize_multiplier(s_in * s_w[c] / s_out)`, CMSIS-NN rounding.

@@ -500,8 +500,9 @@ fn both_engines_side_by_side() {
 
 /// `--table`: every card of the folder gives rows with its own voxel size, threshold and
 /// calibration, also a card that shares the main model's weights at another voxel size; the
-/// main model at its own voxel size is not repeated, a card without weights is skipped, and
-/// the `*.calib.json` files beside the cards are not read as cards.
+/// main model at its own voxel size is not repeated unless its card brings another
+/// calibration (the 16-bit card's case), a card without weights is skipped, and the
+/// `*.calib.json` files beside the cards are not read as cards.
 #[test]
 fn table_rows_follow_each_card() {
     let out = tmp("table");
@@ -509,7 +510,7 @@ fn table_rows_follow_each_card() {
     std::fs::create_dir_all(&cards).unwrap();
     let weights = narrow_model();
     let calib = trav_tests::repo_root().join("core/weights/narrow_os1_64_v0.2.calib.json");
-    let card = |voxel: f64, weights: &Path| {
+    let card_with = |voxel: f64, weights: &Path, calib: &Path| {
         serde_json::json!({
             "architecture": "MinkUNet14A",
             "voxel_size": voxel,
@@ -520,7 +521,15 @@ fn table_rows_follow_each_card() {
         })
         .to_string()
     };
+    let card = |voxel: f64, weights: &Path| card_with(voxel, weights, &calib);
     std::fs::write(cards.join("narrow_v0.5.json"), card(0.5, &weights)).unwrap();
+    let other = cards.join("other.calib.json");
+    std::fs::copy(&calib, &other).unwrap();
+    std::fs::write(
+        cards.join("narrow_v0.2_other.json"),
+        card_with(0.2, &weights, &other),
+    )
+    .unwrap();
     std::fs::write(cards.join("narrow_v0.2.json"), card(0.2, &weights)).unwrap();
     std::fs::write(
         cards.join("absent_v0.1.json"),
@@ -546,11 +555,14 @@ fn table_rows_follow_each_card() {
         [
             ("0.2", "float"),
             ("0.2", "int8"),
+            ("0.2", "float"),
+            ("0.2", "int8"),
             ("0.5", "float"),
             ("0.5", "int8")
         ],
         "{t}"
     );
-    assert!(rows[2][0].ends_with("narrow_v0.5.json"), "{t}");
+    assert!(rows[2][0].ends_with("narrow_v0.2_other.json"), "{t}");
+    assert!(rows[4][0].ends_with("narrow_v0.5.json"), "{t}");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -119,13 +119,7 @@ pub const fn rounding_divide_by_pot(x: i32, exponent: u8) -> i32 {
 /// ```
 #[inline(always)]
 pub const fn requantize(x: i32, q: Requant) -> i32 {
-    let shift = if q.shift < MIN_SHIFT {
-        MIN_SHIFT
-    } else if q.shift > MAX_SHIFT {
-        MAX_SHIFT
-    } else {
-        q.shift
-    };
+    let shift = clamp_shift(q.shift);
     let left = if shift > 0 { shift as u32 } else { 0 };
     let right = if shift < 0 {
         (-(shift as i32)) as u8
@@ -141,6 +135,19 @@ pub const fn requantize(x: i32, q: Requant) -> i32 {
         y as i32
     };
     rounding_divide_by_pot(srdhm(y, q.multiplier), right)
+}
+
+/// `shift` clamped to `MIN_SHIFT..=MAX_SHIFT` (what the requantisations apply to an
+/// invalid [`Requant`]).
+#[inline(always)]
+const fn clamp_shift(shift: i8) -> i8 {
+    if shift < MIN_SHIFT {
+        MIN_SHIFT
+    } else if shift > MAX_SHIFT {
+        MAX_SHIFT
+    } else {
+        shift
+    }
 }
 
 /// Saturates to `i8`.
@@ -276,7 +283,7 @@ pub fn requant_to_real(q: Requant) -> f64 {
 /// convolution ([`a16::clamp16`]) are high bytes: `[256 lo, 256 hi + 255]`, so a fused ReLU
 /// (`act_min = zh`) clamps at the zero point exactly.
 pub mod a16 {
-    use super::{MAX_SHIFT, MIN_SHIFT, Requant};
+    use super::Requant;
 
     /// Offset of the low plane: `lo + 128` is the low byte's value.
     pub const LO_OFFSET: i32 = 128;
@@ -315,13 +322,7 @@ pub mod a16 {
     /// saturates to `i64`. The requantisation of the `i64` sums of 16-bit convolutions.
     #[inline(always)]
     pub const fn requantize_wide(x: i64, q: Requant) -> i64 {
-        let shift = if q.shift < MIN_SHIFT {
-            MIN_SHIFT
-        } else if q.shift > MAX_SHIFT {
-            MAX_SHIFT
-        } else {
-            q.shift
-        };
+        let shift = super::clamp_shift(q.shift);
         // 31 - shift lies in 1..=62.
         let right = (31 - shift as i32) as u32;
         let p = x as i128 * q.multiplier as i128;

@@ -277,7 +277,8 @@ pub(crate) fn sparse_conv_s8_checked(
     Ok(())
 }
 
-fn check_1x1(d: &ConvDims) -> Result<(), Error> {
+/// The pointwise shape: `k == 1`, output row `o` reads input row `o`.
+pub(crate) fn check_1x1(d: &ConvDims) -> Result<(), Error> {
     if d.k != 1 || d.n_in != d.n_out {
         return Err(Error::InvalidConfig {
             what: "conv1x1: k must be 1 and n_in == n_out",

@@ -47,18 +47,45 @@ pub struct AddParams {
     pub act_max: i8,
 }
 
+/// The input offsets and pre-shift an element-wise kernel accepts, with the errors it
+/// reports outside them: int8's ([`INT8_LIMITS`]) or 16-bit activations'
+/// (`kernels::wide`).
+pub(crate) struct Limits {
+    pub offsets: core::ops::RangeInclusive<i32>,
+    pub offset_error: &'static str,
+    pub max_left_shift: u8,
+    pub shift_error: &'static str,
+}
+
+/// The int8 kernels' limits.
+pub(crate) const INT8_LIMITS: Limits = Limits {
+    offsets: INPUT_OFFSET_RANGE,
+    offset_error: "input offset outside -256..=256",
+    max_left_shift: MAX_ADD_LEFT_SHIFT,
+    shift_error: "add: left_shift > 20",
+};
+
 impl AddParams {
     pub(crate) fn validate(&self, a: usize, b: usize, out: usize) -> Result<(), Error> {
-        if !INPUT_OFFSET_RANGE.contains(&self.a_offset)
-            || !INPUT_OFFSET_RANGE.contains(&self.b_offset)
-        {
+        self.validate_in(&INT8_LIMITS, a, b, out)
+    }
+
+    /// [`Self::validate`] within `lim` (lengths in elements of the same width).
+    pub(crate) fn validate_in(
+        &self,
+        lim: &Limits,
+        a: usize,
+        b: usize,
+        out: usize,
+    ) -> Result<(), Error> {
+        if !lim.offsets.contains(&self.a_offset) || !lim.offsets.contains(&self.b_offset) {
             return Err(Error::InvalidConfig {
-                what: "add: input offset outside -256..=256",
+                what: lim.offset_error,
             });
         }
-        if self.left_shift > MAX_ADD_LEFT_SHIFT {
+        if self.left_shift > lim.max_left_shift {
             return Err(Error::InvalidConfig {
-                what: "add: left_shift > 20",
+                what: lim.shift_error,
             });
         }
         if !(self.a_requant.is_valid() && self.b_requant.is_valid() && self.out_requant.is_valid())
@@ -244,11 +271,22 @@ impl ConcatParams {
         cb: usize,
         out: usize,
     ) -> Result<(), Error> {
-        if !INPUT_OFFSET_RANGE.contains(&self.a_offset)
-            || !INPUT_OFFSET_RANGE.contains(&self.b_offset)
-        {
+        self.validate_in(&INT8_LIMITS, 1, n, (a, ca), (b, cb), out)
+    }
+
+    /// [`Self::validate`] within `lim`'s offsets, for `bytes` per value (lengths in bytes).
+    pub(crate) fn validate_in(
+        &self,
+        lim: &Limits,
+        bytes: usize,
+        n: usize,
+        (a, ca): (usize, usize),
+        (b, cb): (usize, usize),
+        out: usize,
+    ) -> Result<(), Error> {
+        if !lim.offsets.contains(&self.a_offset) || !lim.offsets.contains(&self.b_offset) {
             return Err(Error::InvalidConfig {
-                what: "concat: input offset outside -256..=256",
+                what: lim.offset_error,
             });
         }
         if !(self.a_requant.is_valid() && self.b_requant.is_valid()) {
@@ -261,13 +299,10 @@ impl ConcatParams {
                 what: "concat: channel counts must be >= 1",
             });
         }
-        need("a", a, n.checked_mul(ca))?;
-        need("b", b, n.checked_mul(cb))?;
-        need(
-            "output",
-            out,
-            ca.checked_add(cb).and_then(|c| c.checked_mul(n)),
-        )
+        let len = |c: usize| c.checked_mul(bytes).and_then(|c| c.checked_mul(n));
+        need("a", a, len(ca))?;
+        need("b", b, len(cb))?;
+        need("output", out, ca.checked_add(cb).and_then(len))
     }
 }
 

@@ -5,8 +5,10 @@
 //! by eye. They are slow on purpose and must stay simple; they must not allocate, use float
 //! or panic (they validate exactly like the optimised kernels).
 
+use super::conv::check_1x1;
 use super::wide::{
-    InputPlanes, check_a16_shape, validate_a16, validate_add_a16, validate_concat_a16,
+    InputPlanes, check_a16_shape, validate_a16, validate_a16_head, validate_add_a16,
+    validate_concat_a16,
 };
 use super::{
     AddParams, ConcatParams, ConvDims, ConvParams, NONE, PerChannelQuant, need, validate_conv,
@@ -289,12 +291,10 @@ pub fn sparse_conv_a16_ref(
     input: &[i8],
     output: &mut [i8],
 ) -> Result<(), Error> {
-    check_a16_shape(d)?;
-    if nbr.is_none() && (d.k != 1 || d.n_in != d.n_out || planes != InputPlanes::Two) {
-        return Err(Error::InvalidConfig {
-            what: "conv1x1: k must be 1 and n_in == n_out",
-        });
+    if nbr.is_none() {
+        check_1x1(d)?;
     }
+    check_a16_shape(d)?;
     validate_a16(p, q, d, planes, bias, nbr, input.len(), output.len())?;
     need(
         "weights",
@@ -327,20 +327,12 @@ pub fn conv1x1_a16_logits_ref(
     input: &[i8],
     logits: &mut [i8],
 ) -> Result<(), Error> {
-    if d.k != 1 || d.c_out != 1 || d.n_in != d.n_out {
-        return Err(Error::InvalidConfig {
-            what: "a16 head: k and c_out must be 1 and n_in == n_out",
-        });
-    }
+    validate_a16_head(input_offset, requant, d, bias, input.len(), logits.len())?;
     let p = ConvParams {
         input_offset,
         ..ConvParams::PLAIN
     };
-    let q = PerChannelQuant {
-        requant: core::slice::from_ref(&requant),
-    };
     let planes = InputPlanes::Two;
-    validate_a16(&p, &q, d, planes, bias, None, input.len(), 2 * logits.len())?;
     need("weights", weights.len(), Some(d.c_in))?;
     for o in 0..d.n_out {
         let acc = acc_a16_ref(&p, d, planes, weights, bias, None, input, o, 0);

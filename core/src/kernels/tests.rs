@@ -110,6 +110,22 @@ fn random_requant(r: &mut Rng, reduction: usize) -> Requant {
     }
 }
 
+/// A random Q31 multiplier with the power-of-two `shift` (clamped to the valid range).
+fn requant_at(r: &mut Rng, shift: i64) -> Requant {
+    Requant {
+        multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
+        shift: shift.clamp(-31, 30) as i8,
+    }
+}
+
+/// A random scale near 1 (shift -2..=1), the relative scales of a concatenation.
+fn requant_near_one(r: &mut Rng) -> Requant {
+    Requant {
+        multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
+        shift: r.range(-2, 1) as i8,
+    }
+}
+
 const SENTINEL: i8 = 0x55;
 
 #[derive(Clone, Debug)]
@@ -429,10 +445,7 @@ impl Add {
         let left_shift = r.range(0, 20) as u8;
         let (lo, hi) = (r.i8(), r.i8());
         let output_offset = r.range(-128, 127) as i32;
-        let q = |r: &mut Rng, s: i64| Requant {
-            multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
-            shift: s.clamp(-31, 30) as i8,
-        };
+        let q = requant_at;
         let (sa, sb, so) = (r.range(-3, 0), r.range(-3, 0), r.range(-2, 2));
         let a_requant = q(r, sa);
         let b_requant = q(r, sb);
@@ -520,10 +533,7 @@ struct Concat {
 
 impl Concat {
     fn random(r: &mut Rng, n: usize, ca: usize, cb: usize) -> Self {
-        let q = |r: &mut Rng| Requant {
-            multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
-            shift: r.range(-2, 1) as i8,
-        };
+        let q = requant_near_one;
         Concat {
             p: ConcatParams {
                 a_offset: r.range(-256, 256) as i32,
@@ -1371,10 +1381,7 @@ impl A16Add {
     fn random(seed: u64, n: usize, c: usize) -> Self {
         let mut r = Rng(seed);
         let left_shift = r.range(0, 13) as u8;
-        let q = |r: &mut Rng, s: i64| Requant {
-            multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
-            shift: s.clamp(-31, 30) as i8,
-        };
+        let q = requant_at;
         let (sa, sb, so) = (r.range(-3, 0), r.range(-3, 0), r.range(-2, 2));
         let (lo, hi) = (r.i8(), r.i8());
         let zh = r.range(-128, 127) as i32;
@@ -1444,10 +1451,7 @@ struct A16Concat {
 impl A16Concat {
     fn random(seed: u64, n: usize, ca: usize, cb: usize) -> Self {
         let mut r = Rng(seed);
-        let q = |r: &mut Rng| Requant {
-            multiplier: r.range(1 << 30, i64::from(i32::MAX)) as i32,
-            shift: r.range(-2, 1) as i8,
-        };
+        let q = requant_near_one;
         A16Concat {
             p: ConcatParams {
                 a_offset: r.range(-65536, 65536) as i32,

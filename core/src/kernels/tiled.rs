@@ -182,13 +182,16 @@ where
             }
             let scratch = rows_here * width;
             for j in 0..k {
-                for (cp, &sc) in corr.iter_mut().zip(&scale) {
-                    for (p, dst) in cp.chunks_exact_mut(NR).take(nb).enumerate() {
-                        let sums = wblock
-                            .get(p * per_cb + j * blen..p * per_cb + (j + 1) * blen)
-                            .map_or([0; NR], block_sums);
-                        for (c, s) in dst.iter_mut().zip(sums) {
-                            *c = sc.wrapping_mul(s);
+                // The weight sums of this offset, read once for every plane.
+                for p in 0..nb {
+                    let sums = wblock
+                        .get(p * per_cb + j * blen..p * per_cb + (j + 1) * blen)
+                        .map_or([0; NR], block_sums);
+                    for (cp, &sc) in corr.iter_mut().zip(&scale) {
+                        if let Some(dst) = cp.get_mut(p * NR..(p + 1) * NR) {
+                            for (c, s) in dst.iter_mut().zip(sums) {
+                                *c = sc.wrapping_mul(s);
+                            }
                         }
                     }
                 }

@@ -15,7 +15,8 @@
 //! the optimised kernels are bit-exact with [`super::reference`]'s `*_a16_ref` oracles on
 //! every path. Must not: allocate, use float, index unchecked or panic.
 
-use super::conv::{WeightCheck, kernels_for, run_tiles};
+use super::conv::{WeightCheck, check_1x1, kernels_for, run_tiles};
+use super::pointwise::Limits;
 use super::{
     AddParams, ConcatParams, ConvDims, ConvParams, INPUT_OFFSET_RANGE, Kernels, NONE,
     PerChannelQuant, need, validate_conv,
@@ -112,12 +113,18 @@ pub(crate) fn validate_a16(
 /// [`conv1x1_a16_logits`].
 pub(crate) fn check_a16_shape(d: &ConvDims) -> Result<(), Error> {
     let aligned = d.c_in.is_multiple_of(4) || d.c_in <= super::tiled::MAX_PADDED_CIN;
-    if d.c_out < 2 || d.c_in > trav_kernels_simd::MAX_CIN || !aligned {
-        return Err(Error::InvalidConfig {
+    covered(d.c_out >= 2 && d.c_in <= trav_kernels_simd::MAX_CIN && aligned)
+}
+
+/// `Ok` when the tile driver covers (or covered) the shape, else the shape error.
+fn covered(yes: bool) -> Result<(), Error> {
+    if yes {
+        Ok(())
+    } else {
+        Err(Error::InvalidConfig {
             what: "a16 conv: needs C_out >= 2, C_in <= 512 and a multiple of 4 above 64",
-        });
+        })
     }
-    Ok(())
 }
 
 /// Requantises finished plane sums into the two output planes: the 16-bit epilogue.
@@ -269,13 +276,7 @@ pub(crate) fn sparse_conv_a16_checked(
             },
         ),
     };
-    if done {
-        Ok(())
-    } else {
-        Err(Error::InvalidConfig {
-            what: "a16 conv: needs C_out >= 2, C_in <= 512 and a multiple of 4 above 64",
-        })
-    }
+    covered(done)
 }
 
 /// Pointwise convolution (`K = 1`, output row `o` reads input row `o`) between 16-bit
@@ -310,11 +311,7 @@ pub(crate) fn conv1x1_a16_checked(
     input: &[i8],
     output: &mut [i8],
 ) -> Result<(), Error> {
-    if d.k != 1 || d.n_in != d.n_out {
-        return Err(Error::InvalidConfig {
-            what: "conv1x1: k must be 1 and n_in == n_out",
-        });
-    }
+    check_1x1(d)?;
     check_a16_shape(d)?;
     let planes = InputPlanes::Two;
     let off = validate_a16(p, q, d, planes, bias, None, input.len(), output.len())?;
@@ -334,13 +331,43 @@ pub(crate) fn conv1x1_a16_checked(
         |o, _| Some(o),
         |o, cb, a| e.store(output, o, cb, a),
     );
-    if done {
-        Ok(())
-    } else {
-        Err(Error::InvalidConfig {
-            what: "a16 conv: needs C_out >= 2, C_in <= 512 and a multiple of 4 above 64",
-        })
+    covered(done)
+}
+
+/// The checks of the one-output head (shared with its oracle): `k == 1`, `c_out == 1`, the
+/// identity map, and [`validate_a16`] with the logit's requantisation; returns the high
+/// plane's offset.
+pub(crate) fn validate_a16_head(
+    input_offset: i32,
+    requant: Requant,
+    d: &ConvDims,
+    bias: &[i32],
+    input_len: usize,
+    logits_len: usize,
+) -> Result<i32, Error> {
+    check_1x1(d)?;
+    if d.c_out != 1 {
+        return Err(Error::InvalidConfig {
+            what: "a16 head: c_out must be 1",
+        });
     }
+    let p = ConvParams {
+        input_offset,
+        ..ConvParams::PLAIN
+    };
+    let q = PerChannelQuant {
+        requant: core::slice::from_ref(&requant),
+    };
+    validate_a16(
+        &p,
+        &q,
+        d,
+        InputPlanes::Two,
+        bias,
+        None,
+        input_len,
+        2 * logits_len,
+    )
 }
 
 /// The one-output head on a 16-bit tensor: `logits[o] = clamp(requant_wide(bias[0] + Σ_ci
@@ -364,28 +391,7 @@ pub fn conv1x1_a16_logits(
     wide: &mut [i32],
     logits: &mut [i8],
 ) -> Result<(), Error> {
-    if d.k != 1 || d.c_out != 1 || d.n_in != d.n_out {
-        return Err(Error::InvalidConfig {
-            what: "a16 head: k and c_out must be 1 and n_in == n_out",
-        });
-    }
-    let p = ConvParams {
-        input_offset,
-        ..ConvParams::PLAIN
-    };
-    let q = PerChannelQuant {
-        requant: core::slice::from_ref(&requant),
-    };
-    let off = validate_a16(
-        &p,
-        &q,
-        d,
-        InputPlanes::Two,
-        bias,
-        None,
-        input.len(),
-        2 * logits.len(),
-    )?;
+    let off = validate_a16_head(input_offset, requant, d, bias, input.len(), logits.len())?;
     need("wide", wide.len(), Some(d.n_out))?;
     need(
         "packed weights",
@@ -414,14 +420,14 @@ pub fn conv1x1_a16_logits(
     Ok(())
 }
 
-/// The checks of a 16-bit addition or concatenation input offset.
-fn check_a16_offset(off: i32, what: &'static str) -> Result<(), Error> {
-    if off.unsigned_abs() <= A16_OFFSET_MAX as u32 {
-        Ok(())
-    } else {
-        Err(Error::InvalidConfig { what })
-    }
-}
+/// The limits of 16-bit additions and concatenations: offsets within `±A16_OFFSET_MAX`,
+/// left shift at most `a16::ADD_LEFT_SHIFT`.
+const A16_LIMITS: Limits = Limits {
+    offsets: -A16_OFFSET_MAX..=A16_OFFSET_MAX,
+    offset_error: "a16: input offset outside ±65536",
+    max_left_shift: ADD_LEFT_SHIFT,
+    shift_error: "a16 add: left_shift > 13",
+};
 
 /// The checks of [`add_a16`] (lengths in bytes).
 pub(crate) fn validate_add_a16(
@@ -431,27 +437,15 @@ pub(crate) fn validate_add_a16(
     b: usize,
     out: usize,
 ) -> Result<(), Error> {
-    check_a16_offset(p.a_offset, "a16 add: input offset outside ±65536")?;
-    check_a16_offset(p.b_offset, "a16 add: input offset outside ±65536")?;
-    if p.left_shift > ADD_LEFT_SHIFT {
+    if c == 0 {
         return Err(Error::InvalidConfig {
-            what: "a16 add: left_shift > 13",
+            what: "a16 add: no channels",
         });
     }
-    if !(p.a_requant.is_valid() && p.b_requant.is_valid() && p.out_requant.is_valid()) {
-        return Err(Error::InvalidConfig {
-            what: "requant shift outside -31..=30",
-        });
-    }
-    if p.act_min > p.act_max || c == 0 {
-        return Err(Error::InvalidConfig {
-            what: "a16 add: act_min > act_max or no channels",
-        });
-    }
-    if a != b || !a.is_multiple_of(2 * c) {
+    if !a.is_multiple_of(2 * c) {
         return Err(Error::ShapeMismatch);
     }
-    need("output", out, Some(a))
+    p.validate_in(&A16_LIMITS, a, b, out)
 }
 
 /// Residual addition of two 16-bit tensors of `c` channels per row (`2 c` bytes), with
@@ -476,9 +470,12 @@ pub fn add_a16(
         let u = (x + p.a_offset) << ls;
         let v = (y + p.b_offset) << ls;
         let s = requantize(u, p.a_requant).saturating_add(requantize(v, p.b_requant));
+        // max / min, not `clamp`: its lo > hi panic would stay reachable for the C ABI's
+        // link check (the parameters were validated, lo <= hi)
         requantize(s, p.out_requant)
             .saturating_add(p.output_offset)
-            .clamp(lo, hi)
+            .max(lo)
+            .min(hi)
     };
     let (mut out, mut a, mut b) = (output, a, b);
     while let (Some((ro, out_rest)), Some((ra, a_rest)), Some((rb, b_rest))) = (
@@ -513,22 +510,7 @@ pub(crate) fn validate_concat_a16(
     cb: usize,
     out: usize,
 ) -> Result<(), Error> {
-    check_a16_offset(p.a_offset, "a16 concat: input offset outside ±65536")?;
-    check_a16_offset(p.b_offset, "a16 concat: input offset outside ±65536")?;
-    if !(p.a_requant.is_valid() && p.b_requant.is_valid()) {
-        return Err(Error::InvalidConfig {
-            what: "requant shift outside -31..=30",
-        });
-    }
-    if ca == 0 || cb == 0 {
-        return Err(Error::InvalidConfig {
-            what: "concat: channel counts must be >= 1",
-        });
-    }
-    let width = ca.checked_add(cb).ok_or(Error::ShapeMismatch)?;
-    need("a", a, n.checked_mul(2 * ca))?;
-    need("b", b, n.checked_mul(2 * cb))?;
-    need("output", out, n.checked_mul(2 * width))
+    p.validate_in(&A16_LIMITS, 2, n, (a, ca), (b, cb), out)
 }
 
 /// Concatenates the 16-bit tensors `a` (`[n][ca]`) and `b` (`[n][cb]`) along channels into

@@ -212,8 +212,14 @@ fn emit(
     w(
         &mut s,
         format!(
-            "/// Architecture.\npub const CONFIG: MinkUNetConfig = MinkUNetConfig {{ layers: {:?}, planes: {:?}, init_dim: {}, in_channels: {}, out_channels: {}, activation_bytes: {} }};\n",
-            c.layers, c.planes, c.init_dim, c.in_channels, c.out_channels, c.activation_bytes
+            "/// Architecture.\npub const CONFIG: MinkUNetConfig = MinkUNetConfig {{ layers: {:?}, planes: {:?}, init_dim: {}, in_channels: {}, out_channels: {}, activation_bytes: {}, weight_bytes: {} }};\n",
+            c.layers,
+            c.planes,
+            c.init_dim,
+            c.in_channels,
+            c.out_channels,
+            c.activation_bytes,
+            c.weight_bytes
         ),
     );
     w(
@@ -348,13 +354,15 @@ fn emit(
     w(
         &mut s,
         format!(
-            "/// The generated model.\npub static MODEL: QuantizedModel<'static> = QuantizedModel {{ config: CONFIG, input_inv_scale: [{:?}f32, {:?}f32], input_zero_point: {}, convs: &CONVS, adds: &ADDS, concats: &CONCATS, logit_requant: &LOGIT_RQ, logit_zero_point: {}, sigmoid_lut: {:?}, threshold_u8: {} }};\n",
+            "/// The generated model.\npub static MODEL: QuantizedModel<'static> = QuantizedModel {{ config: CONFIG, input_inv_scale: [{:?}f32, {:?}f32], input_zero_point: {}, convs: &CONVS, adds: &ADDS, concats: &CONCATS, logit_requant: &LOGIT_RQ, logit_zero_point: {}, sigmoid_lut: {:?}, threshold_u8: {}, logit_acc_scale: {:?}f64, threshold_acc: {:?} }};\n",
             p.input_inv_scale[0],
             p.input_inv_scale[1],
             p.input_zero_point,
             p.logit_zero_point,
             p.sigmoid_lut,
-            p.threshold_u8
+            p.threshold_u8,
+            p.logit_acc_scale,
+            p.threshold_acc
         ),
     );
     Ok(s)

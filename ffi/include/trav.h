@@ -15,7 +15,10 @@
  * trav_engine_last_overflow() names what an ERR_CAPACITY run overflowed.
  *
  * ABI 2.3: trav_model_info.activation_bits (8, or 16 for a model built with 16-bit
- * activations), in what was reserved space: the struct's size is unchanged. */
+ * activations), in what was reserved space: the struct's size is unchanged.
+ *
+ * ABI 2.4: trav_model_info.weight_bits (8, or 16 for a model built with 16-bit weights),
+ * likewise in reserved space. */
 
 #ifndef TRAV_H
 #define TRAV_H
@@ -26,7 +29,7 @@
 #include <stddef.h>
 #include <stdint.h>
 /* (major << 16) | minor of the ABI this header describes; compare with trav_abi_version(). */
-#define TRAV_ABI_VERSION 0x00020003u
+#define TRAV_ABI_VERSION 0x00020004u
 
 // Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
 #define TRAV_WORKSPACE_ALIGN 16
@@ -295,7 +298,7 @@ typedef struct trav_model_info {
   uint32_t threshold_u8;
   // Number of convolutions.
   uint32_t convolutions;
-  // Bytes of packed int8 weights.
+  // Bytes of packed weights (both int8 parts of 16-bit weights).
   uint64_t weight_bytes;
   // FNV-1a 64 (offset basis 0xcbf29ce484222325, prime 0x100000001b3) of the packed int8
   // weights of every convolution, concatenated in state-dict order: identifies the
@@ -307,8 +310,11 @@ typedef struct trav_model_info {
   // model built with 16-bit activations: about twice the activation workspace, which
   // `trav_workspace_size*` already counts). (ABI 2.3.)
   uint32_t activation_bits;
+  // Bits per weight: 8 (int8), or 16 (two int8 parts, a model built with 16-bit weights
+  // and activations: `weight_bytes` is then twice the int8 size). (ABI 2.4.)
+  uint32_t weight_bits;
   // Zero (room for fields added later without changing the struct's size).
-  uint32_t reserved[2];
+  uint32_t reserved[1];
 } trav_model_info;
 
 // Geometry of an occupancy grid (`nav_msgs/OccupancyGrid`): `width` x `height` cells of

@@ -311,14 +311,15 @@ fn features_in(
 /// `trav_settings.voxel_size` to equal it.
 pub const MODEL_VOXEL_SIZE: f64 = crate::types::DEFAULT_VOXEL_SIZE;
 
-/// The u8 threshold a run applies: the override (`prob_threshold_u8`) when it is in `[0, 1]`,
-/// the compiled-in model's own otherwise.
-pub fn threshold_u8(settings: &trav_settings) -> u8 {
+/// The compiled-in model at the threshold a run applies: the override when it is in `[0, 1]`
+/// (both its u8 and accumulator forms, `QuantizedModel::with_threshold`), the model's own
+/// otherwise.
+pub fn model_for(settings: &trav_settings) -> QuantizedModel<'static> {
     let t = settings.threshold_override;
     if t >= 0.0 {
-        trav_core::kernels::prob_threshold_u8(f64::from(t))
+        trav_core::weights::MODEL.with_threshold(f64::from(t))
     } else {
-        trav_core::weights::MODEL.threshold_u8
+        trav_core::weights::MODEL
     }
 }
 
@@ -406,11 +407,8 @@ fn run_in(
     if short(&probs_out) || short(&labels_out) {
         return Err(trav_status::ErrBufferTooSmall.into());
     }
-    let thr = threshold_u8(&settings);
-    let model = QuantizedModel {
-        threshold_u8: thr,
-        ..trav_core::weights::MODEL
-    };
+    let model = model_for(&settings);
+    let thr = model.threshold_u8;
     let kern = settings.kernels()?;
     let net_engine = Engine::new(&model)
         .map_err(|_| trav_status::ErrModelUnavailable)?
@@ -582,6 +580,7 @@ pub fn model_info() -> trav_model_info {
         weights_fnv1a64: weights_fnv1a64(),
         isa: crate::types::isa_code(trav_core::kernels::Kernels::detect().isa()),
         activation_bits: 8 * u32::from(m.config.activation_bytes),
-        reserved: [0; 2],
+        weight_bits: 8 * u32::from(m.config.weight_bytes),
+        reserved: [0; 1],
     }
 }

@@ -461,7 +461,7 @@ pub struct trav_model_info {
     pub threshold_u8: u32,
     /// Number of convolutions.
     pub convolutions: u32,
-    /// Bytes of packed int8 weights.
+    /// Bytes of packed weights (both int8 parts of 16-bit weights).
     pub weight_bytes: u64,
     /// FNV-1a 64 (offset basis 0xcbf29ce484222325, prime 0x100000001b3) of the packed int8
     /// weights of every convolution, concatenated in state-dict order: identifies the
@@ -473,8 +473,11 @@ pub struct trav_model_info {
     /// model built with 16-bit activations: about twice the activation workspace, which
     /// `trav_workspace_size*` already counts). (ABI 2.3.)
     pub activation_bits: u32,
+    /// Bits per weight: 8 (int8), or 16 (two int8 parts, a model built with 16-bit weights
+    /// and activations: `weight_bytes` is then twice the int8 size). (ABI 2.4.)
+    pub weight_bits: u32,
     /// Zero (room for fields added later without changing the struct's size).
-    pub reserved: [u32; 2],
+    pub reserved: [u32; 1],
 }
 
 /// The opaque engine: it lives at the start of the caller's workspace. Obtain one from

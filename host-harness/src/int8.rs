@@ -109,6 +109,8 @@ impl HostModel {
             logit_zero_point: self.plan.logit_zero_point,
             sigmoid_lut: self.plan.sigmoid_lut,
             threshold_u8: self.plan.threshold_u8,
+            logit_acc_scale: self.plan.logit_acc_scale,
+            threshold_acc: self.plan.threshold_acc,
         }
     }
 }

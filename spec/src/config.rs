@@ -27,6 +27,10 @@ pub struct MinkUNetConfig {
     /// two int8 planes: [`crate::quant::a16`]). The workspace sizes its activation buffers by
     /// it; the float network and the weight loaders ignore it.
     pub activation_bytes: u8,
+    /// Bytes per weight of the integer network: 1 (int8) or 2 (16-bit, with 16-bit
+    /// activations only: [`crate::quant::w16`]). The packed weights of every convolution are
+    /// then twice as long ([`crate::layout::packed_conv_len_w16`]).
+    pub weight_bytes: u8,
 }
 
 const PLANES_A14: [u16; 8] = [32, 64, 128, 256, 128, 128, 96, 96];
@@ -48,6 +52,7 @@ impl MinkUNetConfig {
             in_channels: 2,
             out_channels: 1,
             activation_bytes: 1,
+            weight_bytes: 1,
         }
     }
 

@@ -22,7 +22,7 @@ pub const LAYOUT_NAME: &str = "trav-int8-minkunet-nr16";
 /// generated datum changes (packing, requantisation encoding or rounding, the sigmoid table,
 /// the order of the convolutions); `trav-core` refuses at compile time to build weights
 /// generated for another version.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Output channels per packed weight panel (one 512-bit register of `i32` accumulators).
 pub const NR: usize = 16;
@@ -45,6 +45,13 @@ pub const fn packed_conv_len(k: usize, c_in: usize, c_out: usize) -> usize {
         .div_ceil(NR)
         .saturating_mul(k)
         .saturating_mul(packed_block_len(c_in))
+}
+
+/// Length of the packed weights of a `K x C_in x C_out` convolution with 16-bit weights
+/// ([`crate::quant::w16`]): two int8 panels per panel of `NR` output channels,
+/// `packed_conv_len(K, C_in, 2 NR ceil(C_out / NR))` (saturating).
+pub const fn packed_conv_len_w16(k: usize, c_in: usize, c_out: usize) -> usize {
+    packed_conv_len(k, c_in, c_out.div_ceil(NR).saturating_mul(2 * NR))
 }
 
 /// Why [`pack_conv_weights`] wrote nothing.
@@ -76,18 +83,7 @@ pub fn pack_conv_weights(
     weights: &[i8],
     packed: &mut [i8],
 ) -> Result<(), PackError> {
-    if k == 0 || c_in == 0 || c_out == 0 {
-        return Err(PackError::ZeroDimension);
-    }
-    let needed = k.checked_mul(c_in).and_then(|x| x.checked_mul(c_out));
-    if needed.is_none_or(|n| weights.len() < n) {
-        return Err(PackError::ShortWeights { needed });
-    }
-    let len = packed_conv_len(k, c_in, c_out);
-    if packed.len() < len {
-        return Err(PackError::ShortPacked { needed: len });
-    }
-    let blen = packed_block_len(c_in);
+    check_pack(k, c_in, c_out, weights.len())?;
     let w_at = |j: usize, ci: usize, co: usize| -> i8 {
         if ci < c_in && co < c_out {
             weights
@@ -98,6 +94,69 @@ pub fn pack_conv_weights(
             0
         }
     };
+    pack_with(k, c_in, packed_conv_len(k, c_in, c_out), w_at, packed)
+}
+
+/// Packs 16-bit weight codes `[K][C_in][C_out]` (each in `±w16::MAX`, [`crate::quant::w16`])
+/// as int8 panels: packed panel `2 cb` holds the high parts of output channels
+/// `NR cb..NR (cb + 1)`, panel `2 cb + 1` their low parts, each in the layout of the module
+/// documentation. Every byte of `packed[..packed_conv_len_w16(..)]` is written.
+///
+/// # Errors
+/// As [`pack_conv_weights`].
+pub fn pack_conv_weights_w16(
+    k: usize,
+    c_in: usize,
+    c_out: usize,
+    weights: &[i16],
+    packed: &mut [i8],
+) -> Result<(), PackError> {
+    check_pack(k, c_in, c_out, weights.len())?;
+    let w_at = |j: usize, ci: usize, vco: usize| -> i8 {
+        let (panel, lane) = (vco / NR, vco % NR);
+        let co = (panel / 2) * NR + lane;
+        if ci < c_in && co < c_out {
+            let w = weights
+                .get((j * c_in + ci) * c_out + co)
+                .copied()
+                .unwrap_or(0);
+            let (hi, lo) = crate::quant::w16::split(i32::from(w));
+            if panel % 2 == 0 { hi } else { lo }
+        } else {
+            0
+        }
+    };
+    pack_with(k, c_in, packed_conv_len_w16(k, c_in, c_out), w_at, packed)
+}
+
+/// The dimension and weight-length checks of the packers.
+fn check_pack(k: usize, c_in: usize, c_out: usize, weights: usize) -> Result<(), PackError> {
+    if k == 0 || c_in == 0 || c_out == 0 {
+        return Err(PackError::ZeroDimension);
+    }
+    let needed = k.checked_mul(c_in).and_then(|x| x.checked_mul(c_out));
+    if needed.is_none_or(|n| weights < n) {
+        return Err(PackError::ShortWeights { needed });
+    }
+    Ok(())
+}
+
+/// Writes `len` packed bytes of the int8 weights `w_at(j, ci, co)` (packed output channel
+/// `co`).
+fn pack_with<W>(
+    k: usize,
+    c_in: usize,
+    len: usize,
+    w_at: W,
+    packed: &mut [i8],
+) -> Result<(), PackError>
+where
+    W: Fn(usize, usize, usize) -> i8,
+{
+    if packed.len() < len {
+        return Err(PackError::ShortPacked { needed: len });
+    }
+    let blen = packed_block_len(c_in);
     for (b, block) in packed.chunks_exact_mut(blen).take(len / blen).enumerate() {
         let (j, cb) = (b % k, b / k);
         let (groups, sums) = block.split_at_mut(blen - WSUM);

@@ -7,7 +7,8 @@
 //!
 //! - [`config`]: the MinkUNet architectures and their convolutions in state-dict order;
 //! - [`quant`]: the fixed-point requantisation (rounding rules, saturation, scale encoding);
-//! - [`sigmoid`]: the u8 probability table of the head and the u8 decision threshold;
+//! - [`sigmoid`]: the u8 probability table of the head, the u8 decision threshold and the
+//!   exact decision on the head's accumulator;
 //! - [`layout`]: the packed weight layout of the convolution kernels, and
 //!   [`LAYOUT_NAME`] / [`LAYOUT_VERSION`], the name and version of the whole format.
 //!

@@ -345,11 +345,60 @@ pub mod a16 {
     }
 }
 
+/// 16-bit weights ("W16", with 16-bit activations only): a weight code `w` in `±MAX`
+/// stored as two int8 weights, `hi = round(w / 255)` and `lo = w - 255 hi`, both in
+/// `[-127, 127]` (the symmetric range every kernel path takes). A convolution runs the int8
+/// kernels with each part (`trav_spec::layout::pack_conv_weights_w16` puts the two panels of
+/// a 16-channel panel side by side) and combines the sums as `255 (S_hi + bias) + S_lo`: the
+/// bias is stored in the high part's scale, 255 codes per unit, so it keeps the int8 range.
+pub mod w16 {
+    /// The base of the split: `w = BASE hi + lo`.
+    pub const BASE: i32 = 255;
+    /// Largest weight code: `127 * 255 + 127`.
+    pub const MAX: i32 = 127 * BASE + 127;
+
+    /// The int8 parts `(hi, lo)` of the code `w` (clamped to `±MAX` first).
+    #[inline(always)]
+    pub const fn split(w: i32) -> (i8, i8) {
+        let w = if w > MAX {
+            MAX
+        } else if w < -MAX {
+            -MAX
+        } else {
+            w
+        };
+        let hi = if w >= 0 {
+            (w + 127) / BASE
+        } else {
+            -((127 - w) / BASE)
+        };
+        (hi as i8, (w - BASE * hi) as i8)
+    }
+
+    /// The code stored as `(hi, lo)`.
+    #[inline(always)]
+    pub const fn join(hi: i8, lo: i8) -> i32 {
+        BASE * hi as i32 + lo as i32
+    }
+}
+
 #[cfg(test)]
 mod tests {
     extern crate std;
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn w16_codes_split_into_symmetric_int8_parts() {
+        use super::w16::*;
+        for w in -MAX..=MAX {
+            let (h, l) = split(w);
+            assert_eq!(join(h, l), w);
+            assert!(h != i8::MIN && l != i8::MIN, "{w}: {h} {l}");
+        }
+        assert_eq!(split(MAX + 5), split(MAX));
+        assert_eq!(split(-MAX - 5), split(-MAX));
+    }
 
     #[test]
     fn a16_codes_round_trip_and_requantize_exactly() {

@@ -54,11 +54,31 @@ def fq(t, lo, hi, bits=8):
     return (q - zp) * s
 
 
+WEIGHT_BITS = 8  # --weight-bits
+WEIGHT_SCALE = "max"  # --weight-scale
+
+
 def fq_weights(w):
-    """Per output channel symmetric [-127, 127]; ME kernels are [k, c_in, c_out]."""
-    m = w.abs().amax(dim=tuple(range(w.dim() - 1)), keepdim=True).clamp_min(1e-12)
-    s = m / 127.0
-    return torch.clamp(torch.round(w / s), -127, 127) * s
+    """Per output channel symmetric [-127, 127] (at --weight-bits 8); ME kernels are [k, c_in, c_out].
+    --weight-scale mse picks each channel's clip of least squared error (40 candidates, 0.5-1 x max)."""
+    qmax = 2 ** (WEIGHT_BITS - 1) - 1
+    dims = tuple(range(w.dim() - 1))
+    m = w.abs().amax(dim=dims, keepdim=True).clamp_min(1e-12)
+    if WEIGHT_SCALE == "max":
+        s = m / qmax
+        return torch.clamp(torch.round(w / s), -qmax, qmax) * s
+    best, best_err = None, None
+    for f in np.linspace(0.5, 1.0, 40):
+        s = m * f / qmax
+        q = torch.clamp(torch.round(w / s), -qmax, qmax) * s
+        err = ((q - w) ** 2).sum(dim=dims, keepdim=True)
+        if best is None:
+            best, best_err = q, err
+        else:
+            better = err < best_err
+            best = torch.where(better, q, best)
+            best_err = torch.where(better, err, best_err)
+    return best
 
 
 class FakeQuant:
@@ -103,7 +123,9 @@ def run(model, fqm, scan, active, weights_q, float_sd, thr, wide=frozenset()):
     fqm.active = {a for a in active if a not in ("weights", "output_u8", "input")}
     fqm.wide = set(wide)
     if weights_q:
-        model.net.load_state_dict({k: (fq_weights(v) if k.endswith("kernel") else v)
+        # `weights-float:<prefix>` in `active` keeps those layers' kernels float.
+        keep = tuple(a.split(":", 1)[1] for a in active if a.startswith("weights-float:"))
+        model.net.load_state_dict({k: (fq_weights(v) if k.endswith("kernel") and not k.startswith(keep) else v)
                                    for k, v in float_sd.items()})
     feats = scan.feats
     if "input" in active:
@@ -132,8 +154,18 @@ def main():
                     help="multiply every activation range (not the input's or the logit's) by this")
     ap.add_argument("--wide-range-scale", type=float, default=1.0,
                     help="widen the ranges of the --wide (16-bit) points by this: room for unseen outliers")
+    ap.add_argument("--wide-base", default="",
+                    help="a group (as --wide) run at 16 bits in every row, only: and all-but: included: "
+                         "the residual of a 16-bit engine")
+    ap.add_argument("--weights-float", default="",
+                    help="layer prefixes (comma-separated, state-dict keys: conv0p1s1, block4, final): one all row "
+                         "each with that layer's weights float: which layer's int8 weights carry the error")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weight-bits", type=int, default=8)
+    ap.add_argument("--weight-scale", default="max", choices=["max", "mse"])
     a = ap.parse_args()
+    global WEIGHT_BITS, WEIGHT_SCALE
+    WEIGHT_BITS, WEIGHT_SCALE = a.weight_bits, a.weight_scale
     torch.set_num_threads(a.threads)
     card = json.load(open(a.base + ".json"))
     cal = json.load(open(a.calib or a.base + ".calib.json"))
@@ -160,21 +192,27 @@ def main():
         points = [p for p in points if any(p.startswith(x) for x in a.select.split(","))]
     configs = []
     modes = a.points.split(",")
-    if "all" in modes:
-        configs.append(("all", every, frozenset()))
     acts = [n for n, _ in fqm.point_modules() if n != "final"]
+    base_wide = frozenset()
+    if a.wide_base:
+        pre = acts if a.wide_base == "activations" else a.wide_base.split("+")
+        base_wide = frozenset(n for n in acts if any(n.startswith(x) for x in pre))
+    if "all" in modes:
+        configs.append(("all", every, base_wide))
     if "acts" in modes:
-        configs.append(("acts", set(acts), frozenset()))
+        configs.append(("acts", set(acts), base_wide))
     for g in filter(None, a.wide.split(",")):
         pre = acts if g == "activations" else g.split("+")
         w = frozenset(n for n in acts if any(n.startswith(x) for x in pre))
         configs.append((f"all,wide16:{g}", every, w))
         if "acts" in modes:
             configs.append((f"acts,wide16:{g}", set(acts), w))
+    for w in filter(None, a.weights_float.split(",")):
+        configs.append((f"all,weights-float:{w}", every | {f"weights-float:{w}"}, base_wide))
     if "only" in modes:
-        configs += [(f"only:{p}", {p}, frozenset()) for p in points]
+        configs += [(f"only:{p}", {p}, base_wide) for p in points]
     if "all-but" in modes:
-        configs += [(f"all-but:{p}", every - {p}, frozenset()) for p in points]
+        configs += [(f"all-but:{p}", every - {p}, base_wide) for p in points]
     ref = [run(m, fqm, s, set(), False, float_sd, thr) for s in scans]
     # How many points lie near the threshold: a flip needs |dp| at least their distance to it.
     margin = np.concatenate([np.abs(r - thr) for r in ref])

@@ -52,6 +52,7 @@ pub fn config_from_json(s: &str) -> Option<MinkUNetConfig> {
         in_channels: u16_of("in_channels")?,
         out_channels: u16_of("out_channels")?,
         activation_bytes: 1,
+        weight_bytes: 1,
     })
 }
 

@@ -26,9 +26,10 @@
 pub mod plan;
 
 pub use plan::{
-    ActivationFormat, Plan, QAdd, QConcat, QConv, Range, Ranges, TensorQuant,
-    activation_format_from_json, card_threshold, config_from_checkpoint, is_card, plan,
-    plan_with_format, point_names, ranges_from_json, relu_after, sidecars,
+    ActivationFormat, Plan, QAdd, QConcat, QConv, Range, Ranges, TensorQuant, WeightClip,
+    WeightFormat, activation_format_from_json, card_threshold, config_from_checkpoint, is_card,
+    plan, plan_with_format, point_names, ranges_from_json, relu_after, sidecars,
+    weight_format_from_json,
 };
 
 use anyhow::{Context, Result, anyhow};
@@ -58,11 +59,19 @@ pub fn load_plan_with(model: &Path, calib: Option<&Path>) -> Result<Plan> {
     )?;
     let ranges = ranges_from_json(&cal).map_err(|e| anyhow!("{}: {e}", calib.display()))?;
     let fmt = activation_format_from_json(&cal).map_err(|e| anyhow!("{}: {e}", calib.display()))?;
+    let wf = weight_format_from_json(&cal).map_err(|e| anyhow!("{}: {e}", calib.display()))?;
     let card: Option<serde_json::Value> = std::fs::read(&card)
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
-    plan_with_format(&ck, &config, &ranges, card_threshold(card.as_ref()), fmt)
-        .map_err(|e| anyhow!("{e}"))
+    plan_with_format(
+        &ck,
+        &config,
+        &ranges,
+        card_threshold(card.as_ref()),
+        fmt,
+        wf,
+    )
+    .map_err(|e| anyhow!("{e}"))
 }
 
 #[cfg(test)]
@@ -142,6 +151,25 @@ mod tests {
             r#"{"activations": {"bits": 16, "range_scale": "x"}}"#,
         ] {
             assert!(activation_format_from_json(&v(bad)).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_weight_format_comes_from_the_calibration_file() {
+        let v = |j: &str| serde_json::from_str::<serde_json::Value>(j).unwrap();
+        assert_eq!(
+            weight_format_from_json(&v(r#"{"tensors": {}}"#)).unwrap(),
+            WeightFormat::INT8
+        );
+        let w = weight_format_from_json(&v(r#"{"weights": {"bits": 16}}"#)).unwrap();
+        assert_eq!((w.bits, w.clip), (16, WeightClip::MaxAbs));
+        let m = weight_format_from_json(&v(r#"{"weights": {"clip": "mse"}}"#)).unwrap();
+        assert_eq!((m.bits, m.clip), (8, WeightClip::Mse));
+        for bad in [
+            r#"{"weights": {"bits": 4}}"#,
+            r#"{"weights": {"clip": "kl"}}"#,
+        ] {
+            assert!(weight_format_from_json(&v(bad)).is_err(), "{bad}");
         }
     }
 }

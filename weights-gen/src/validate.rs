@@ -151,6 +151,7 @@ pub fn detect_architecture(ckpt: &Checkpoint) -> Option<(&'static str, MinkUNetC
         in_channels: u16::try_from(in_channels).ok()?,
         out_channels: u16::try_from(out_channels).ok()?,
         activation_bytes: 1,
+        weight_bytes: 1,
     };
     let name = MinkUNetConfig::FAMILY
         .iter()

@@ -38,11 +38,14 @@ pub use pointwise::{
     sigmoid_lut_u8, threshold_u8,
 };
 /// The packed weight layout (defined once in `trav-spec`).
-pub use trav_spec::layout::{NR, PackError, pack_conv_weights, packed_block_len, packed_conv_len};
+pub use trav_spec::layout::{
+    NR, PackError, pack_conv_weights, pack_conv_weights_w16, packed_block_len, packed_conv_len,
+    packed_conv_len_w16,
+};
 /// The head's table and threshold (defined once in `trav-spec`).
-pub use trav_spec::sigmoid::{build_sigmoid_lut, prob_threshold_u8};
+pub use trav_spec::sigmoid::{Decision, build_sigmoid_lut, logit_acc_threshold, prob_threshold_u8};
 pub use wide::{
-    A16_OFFSET_MAX, InputPlanes, add_a16, concat_a16, conv1x1_a16, conv1x1_a16_logits,
+    A16_OFFSET_MAX, InputPlanes, WeightParts, add_a16, concat_a16, conv1x1_a16, conv1x1_a16_logits,
     sparse_conv_a16,
 };
 

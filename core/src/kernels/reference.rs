@@ -16,6 +16,7 @@ use super::{
 use crate::Error;
 use crate::quant::a16::{clamp16, join16, requant_clamp_wide, split16};
 use crate::quant::{Requant, clamp_i8, requantize, sat_i8};
+use trav_spec::sigmoid::Decision;
 
 fn at<T: Copy + Default>(s: &[T], i: usize) -> T {
     s.get(i).copied().unwrap_or_default()
@@ -243,20 +244,55 @@ fn put_a16(output: &mut [i8], c: usize, i: usize, v: i32) {
     }
 }
 
-/// `bias + Σ_j Σ_ci (x + input_offset) w` in `i64` over present neighbours (16-bit codes).
+/// The weights of a 16-bit oracle, `[K][C_in][C_out]`: int8 values, or 16-bit codes
+/// (`trav_spec::quant::w16`, whose bias is in units of 255 codes).
+#[derive(Clone, Copy, Debug)]
+pub enum RefWeights<'a> {
+    /// int8 weights.
+    I8(&'a [i8]),
+    /// 16-bit weight codes.
+    W16(&'a [i16]),
+}
+
+impl RefWeights<'_> {
+    fn at(&self, i: usize) -> i64 {
+        match self {
+            Self::I8(w) => i64::from(at(w, i)),
+            Self::W16(w) => i64::from(at(w, i)),
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Self::I8(w) => w.len(),
+            Self::W16(w) => w.len(),
+        }
+    }
+
+    /// Weight codes per unit of bias.
+    fn bias_unit(&self) -> i64 {
+        match self {
+            Self::I8(_) => 1,
+            Self::W16(_) => i64::from(crate::quant::w16::BASE),
+        }
+    }
+}
+
+/// `bias + Σ_j Σ_ci (x + input_offset) w` in `i64` over present neighbours (16-bit codes;
+/// 16-bit weights: `255 bias + Σ ...`).
 #[allow(clippy::too_many_arguments)]
 fn acc_a16_ref(
     p: &ConvParams,
     d: &ConvDims,
     planes: InputPlanes,
-    weights: &[i8],
+    weights: RefWeights<'_>,
     bias: &[i32],
     nbr: Option<&[u32]>,
     input: &[i8],
     o: usize,
     co: usize,
 ) -> i64 {
-    let mut acc = i64::from(at(bias, co));
+    let mut acc = i64::from(at(bias, co)) * weights.bias_unit();
     for j in 0..d.k {
         let src = match nbr {
             Some(nbr) => at(nbr, o * d.k + j),
@@ -267,7 +303,7 @@ fn acc_a16_ref(
         }
         for ci in 0..d.c_in {
             let x = code_a16(input, planes, d.c_in, src as usize * d.c_in + ci);
-            let w = i64::from(at(weights, (j * d.c_in + ci) * d.c_out + co));
+            let w = weights.at((j * d.c_in + ci) * d.c_out + co);
             acc += (x + i64::from(p.input_offset)) * w;
         }
     }
@@ -275,7 +311,8 @@ fn acc_a16_ref(
 }
 
 /// Reference 16-bit sparse convolution (see [`super::sparse_conv_a16`]); `weights` as
-/// `[K][C_in][C_out]`. `nbr = None`: the pointwise form ([`super::conv1x1_a16`]).
+/// `[K][C_in][C_out]`, int8 or 16-bit. `nbr = None`: the pointwise form
+/// ([`super::conv1x1_a16`]).
 ///
 /// # Errors
 /// As [`super::sparse_conv_a16`] (its validation), plus `BufferTooSmall` for short weights.
@@ -285,7 +322,7 @@ pub fn sparse_conv_a16_ref(
     q: &PerChannelQuant<'_>,
     d: &ConvDims,
     planes: InputPlanes,
-    weights: &[i8],
+    weights: RefWeights<'_>,
     bias: &[i32],
     nbr: Option<&[u32]>,
     input: &[i8],
@@ -312,7 +349,8 @@ pub fn sparse_conv_a16_ref(
     Ok(())
 }
 
-/// Reference 16-bit head, see [`super::conv1x1_a16_logits`]; `weights` as `[C_in]`.
+/// Reference 16-bit head, see [`super::conv1x1_a16_logits`]; `weights` as `[C_in]`, int8 or
+/// 16-bit.
 ///
 /// # Errors
 /// As [`super::conv1x1_a16_logits`].
@@ -320,14 +358,27 @@ pub fn sparse_conv_a16_ref(
 pub fn conv1x1_a16_logits_ref(
     input_offset: i32,
     d: &ConvDims,
-    weights: &[i8],
+    weights: RefWeights<'_>,
     bias: &[i32],
     requant: Requant,
     logit_offset: i32,
+    decision: &Decision,
     input: &[i8],
     logits: &mut [i8],
 ) -> Result<(), Error> {
-    validate_a16_head(input_offset, requant, d, bias, input.len(), logits.len())?;
+    let parts = match weights {
+        RefWeights::I8(_) => super::WeightParts::One,
+        RefWeights::W16(_) => super::WeightParts::Two,
+    };
+    validate_a16_head(
+        input_offset,
+        requant,
+        d,
+        parts,
+        bias,
+        input.len(),
+        logits.len(),
+    )?;
     let p = ConvParams {
         input_offset,
         ..ConvParams::PLAIN
@@ -337,7 +388,10 @@ pub fn conv1x1_a16_logits_ref(
     for o in 0..d.n_out {
         let acc = acc_a16_ref(&p, d, planes, weights, bias, None, input, o, 0);
         if let Some(y) = logits.get_mut(o) {
-            *y = requant_clamp_wide(acc, requant, logit_offset, -128, 127) as i8;
+            *y = decision.apply(
+                requant_clamp_wide(acc, requant, logit_offset, -128, 127) as i8,
+                acc,
+            );
         }
     }
     Ok(())

@@ -1139,15 +1139,63 @@ fn a16_tensor(r: &mut Rng, n: usize, c: usize) -> Vec<i8> {
     t
 }
 
+/// Random 16-bit weight codes for `c`'s shape, every fifth at a rail.
+fn w16_codes(r: &mut Rng, n: usize) -> Vec<i16> {
+    let m = i64::from(crate::quant::w16::MAX);
+    (0..n)
+        .map(|i| match i % 5 {
+            0 => (if r.below(2) == 0 { m } else { -m }) as i16,
+            _ => r.range(-m, m) as i16,
+        })
+        .collect()
+}
+
+/// The packed form of 16-bit weight codes.
+fn packed_w16(d: &ConvDims, w: &[i16]) -> Result<Vec<i8>, Error> {
+    let mut packed = vec![SENTINEL; packed_conv_len_w16(d.k, d.c_in, d.c_out)];
+    pack_conv_weights_w16(d.k, d.c_in, d.c_out, w, &mut packed)?;
+    Ok(packed)
+}
+
 #[derive(Clone, Debug)]
 struct A16Conv {
     c: ConvCase,
     planes: InputPlanes,
     dense: bool,
+    /// 16-bit weight codes instead of `c.weights`.
+    w16: Option<Vec<i16>>,
 }
 
 impl A16Conv {
-    fn from_case(mut c: ConvCase, r: &mut Rng, planes: InputPlanes, dense: bool) -> Self {
+    fn parts(&self) -> WeightParts {
+        if self.w16.is_some() {
+            WeightParts::Two
+        } else {
+            WeightParts::One
+        }
+    }
+
+    fn packed(&self) -> Result<Vec<i8>, Error> {
+        match &self.w16 {
+            Some(w) => packed_w16(&self.c.d, w),
+            None => self.c.packed(),
+        }
+    }
+
+    fn ref_weights(&self) -> RefWeights<'_> {
+        match &self.w16 {
+            Some(w) => RefWeights::W16(w),
+            None => RefWeights::I8(&self.c.weights),
+        }
+    }
+
+    fn from_case(
+        mut c: ConvCase,
+        r: &mut Rng,
+        planes: InputPlanes,
+        dense: bool,
+        w16: bool,
+    ) -> Self {
         if planes == InputPlanes::Two {
             c.input = a16_tensor(r, c.d.n_in, c.d.c_in);
             c.p.input_offset = 256 * r.range(-256, 256) as i32;
@@ -1161,14 +1209,21 @@ impl A16Conv {
         }
         // 16-bit outputs: 256x the int8 scale for int8 inputs; 16-bit inputs bring their
         // own factor of 256.
-        let up = if planes == InputPlanes::One { 8 } else { 0 };
+        // 16-bit weights: 255x the int8 scale.
+        let up = if planes == InputPlanes::One { 8 } else { 0 } - if w16 { 8 } else { 0 };
         for q in c.requant.iter_mut() {
             q.shift = (i32::from(q.shift) + up).clamp(-31, 30) as i8;
         }
         c.bias
             .iter_mut()
             .for_each(|b| *b = r.range(-(1 << 28), 1 << 28) as i32);
-        A16Conv { c, planes, dense }
+        let w16 = w16.then(|| w16_codes(r, c.weights.len()));
+        A16Conv {
+            c,
+            planes,
+            dense,
+            w16,
+        }
     }
 
     fn out_buf(&self) -> Vec<i8> {
@@ -1188,7 +1243,8 @@ impl A16Conv {
                 } else {
                     InputPlanes::Two
                 };
-                let mut a = Self::from_case(c, &mut r, planes, dense);
+                let w16 = v.len() % 3 == 1;
+                let mut a = Self::from_case(c, &mut r, planes, dense, w16);
                 if v.len() % 5 == 0 && planes == InputPlanes::Two {
                     // the rails: every code at one end, the largest offsets
                     let x = if v.len() % 2 == 0 {
@@ -1209,8 +1265,13 @@ impl A16Conv {
     }
 
     fn strategy(ks: &'static [usize], dense: bool) -> BoxedStrategy<Self> {
-        (conv_strategy(ks, dense), any::<u64>(), any::<bool>())
-            .prop_filter_map("c_out >= 2", move |(c, seed, one)| {
+        (
+            conv_strategy(ks, dense),
+            any::<u64>(),
+            any::<bool>(),
+            any::<bool>(),
+        )
+            .prop_filter_map("c_out >= 2", move |(c, seed, one, w16)| {
                 (c.d.c_out >= 2).then(|| {
                     let mut r = Rng(seed);
                     // the stem's form: int8 input features, 2 channels, 16 or 32 outputs
@@ -1219,7 +1280,7 @@ impl A16Conv {
                     } else {
                         InputPlanes::Two
                     };
-                    A16Conv::from_case(c, &mut r, planes, dense)
+                    A16Conv::from_case(c, &mut r, planes, dense, w16)
                 })
             })
             .boxed()
@@ -1230,10 +1291,21 @@ impl KernelCase for A16Conv {
     type Out = Result<Vec<i8>, Error>;
     fn run_opt(&self, k: Kernels) -> Self::Out {
         let c = &self.c;
-        let packed = c.packed()?;
+        let packed = self.packed()?;
+        let parts = self.parts();
         let mut out = self.out_buf();
         if self.dense {
-            conv1x1_a16(k, &c.p, &c.q(), &c.d, &packed, &c.bias, &c.input, &mut out)?;
+            conv1x1_a16(
+                k,
+                &c.p,
+                &c.q(),
+                &c.d,
+                parts,
+                &packed,
+                &c.bias,
+                &c.input,
+                &mut out,
+            )?;
         } else {
             sparse_conv_a16(
                 k,
@@ -1241,6 +1313,7 @@ impl KernelCase for A16Conv {
                 &c.q(),
                 &c.d,
                 self.planes,
+                parts,
                 &packed,
                 &c.bias,
                 &c.nbr,
@@ -1259,7 +1332,7 @@ impl KernelCase for A16Conv {
             &c.q(),
             &c.d,
             self.planes,
-            &c.weights,
+            self.ref_weights(),
             &c.bias,
             nbr,
             &c.input,
@@ -1302,6 +1375,9 @@ struct A16Head {
     c: ConvCase,
     requant: Requant,
     offset: i32,
+    decision: Decision,
+    /// 16-bit weight codes instead of `c.weights`.
+    w16: Option<Vec<i16>>,
 }
 
 impl A16Head {
@@ -1310,12 +1386,22 @@ impl A16Head {
         let mut c = ConvCase::random(&mut r, 1, n, n, c_in, 1);
         c.input = a16_tensor(&mut r, n, c_in);
         c.p.input_offset = 256 * r.range(-256, 256) as i32;
+        let w16 = seed % 2 == 1;
         let mut requant = random_requant(&mut r, c_in);
-        requant.shift = (i32::from(requant.shift) - 8).clamp(-31, 30) as i8;
+        let down = if w16 { 16 } else { 8 };
+        requant.shift = (i32::from(requant.shift) - down).clamp(-31, 30) as i8;
+        let offset = r.range(-128, 127) as i32;
+        // A threshold somewhere in the accumulators' range, so both sides are moved.
+        let lut = build_sigmoid_lut(0.05, offset);
+        let acc = (!seed.is_multiple_of(3)).then(|| r.range(-(1 << 20), 1 << 20));
+        let decision = Decision::new(&lut, r.range(1, 254) as u8, acc);
+        let w16 = w16.then(|| w16_codes(&mut r, c_in));
         A16Head {
             c,
             requant,
-            offset: r.range(-128, 127) as i32,
+            offset,
+            decision,
+            w16,
         }
     }
 }
@@ -1324,7 +1410,10 @@ impl KernelCase for A16Head {
     type Out = Result<Vec<i8>, Error>;
     fn run_opt(&self, _k: Kernels) -> Self::Out {
         let c = &self.c;
-        let packed = c.packed()?;
+        let (packed, parts) = match &self.w16 {
+            Some(w) => (packed_w16(&c.d, w)?, WeightParts::Two),
+            None => (c.packed()?, WeightParts::One),
+        };
         let mut out = vec![SENTINEL; c.d.n_out + 2];
         let mut wide = vec![0i32; c.d.n_out];
         conv1x1_a16_logits(
@@ -1334,6 +1423,8 @@ impl KernelCase for A16Head {
             &c.bias,
             self.requant,
             self.offset,
+            &self.decision,
+            parts,
             &c.input,
             &mut wide,
             &mut out,
@@ -1343,13 +1434,18 @@ impl KernelCase for A16Head {
     fn run_ref(&self) -> Self::Out {
         let c = &self.c;
         let mut out = vec![SENTINEL; c.d.n_out + 2];
+        let w = match &self.w16 {
+            Some(w) => RefWeights::W16(w),
+            None => RefWeights::I8(&c.weights),
+        };
         conv1x1_a16_logits_ref(
             c.p.input_offset,
             &c.d,
-            &c.weights,
+            w,
             &c.bias,
             self.requant,
             self.offset,
+            &self.decision,
             &c.input,
             &mut out,
         )?;
@@ -1535,6 +1631,7 @@ fn a16_hand_computed_values_and_errors() {
             &q,
             &d,
             InputPlanes::Two,
+            WeightParts::One,
             &packed,
             &[7, 7],
             &[0, 1],
@@ -1544,6 +1641,31 @@ fn a16_hand_computed_values_and_errors() {
         .unwrap();
         let (h, l) = crate::quant::a16::split16(1107);
         assert_eq!(out, [h, h, l, l], "{}", k.isa());
+    }
+    // 16-bit weights 1000 and -3000 on codes 10 and -3, bias 7 in units of 255 codes:
+    // 255 * 7 + 1000 * 10 + -3000 * -3 = 20785.
+    let w16 = [1000i16, 1000, -3000, -3000];
+    let packed16 = packed_w16(&d, &w16).unwrap();
+    let (h0, l0) = crate::quant::a16::split16(10);
+    let (h1, l1) = crate::quant::a16::split16(-3);
+    let small = [h0, l0, h1, l1];
+    for k in supported() {
+        sparse_conv_a16(
+            k,
+            &ConvParams::PLAIN,
+            &q,
+            &d,
+            InputPlanes::Two,
+            WeightParts::Two,
+            &packed16,
+            &[7, 7],
+            &[0, 1],
+            &small,
+            &mut out,
+        )
+        .unwrap();
+        let (h, l) = crate::quant::a16::split16(20785);
+        assert_eq!(out, [h, h, l, l], "w16 {}", k.isa());
     }
     // an offset that is not a multiple of 256, one output channel
     let bad = ConvParams {
@@ -1558,6 +1680,7 @@ fn a16_hand_computed_values_and_errors() {
             &q,
             d,
             InputPlanes::Two,
+            WeightParts::One,
             &packed,
             &[7, 7],
             &[0, 1],

@@ -17,7 +17,9 @@
 //!
 //! [`run_planes`] runs the same loop over inputs of several int8 planes (the 16-bit
 //! activations of `trav_spec::quant::a16`): one gather per offset, one `mac_tile` per plane
-//! into the plane's own accumulators.
+//! into the plane's own accumulators. [`run_parts`] also takes weights of several int8 parts
+//! (the 16-bit weights of `trav_spec::quant::w16`: each panel's parts are adjacent packed
+//! panels, run in the same panel block) and hands the epilogue every part of a panel at once.
 //!
 //! Must not: allocate, panic, or run on shapes it does not cover: [`run`] returns `false`
 //! (and does nothing) for `C_in > MAX_CIN`, an unaligned `C_in` above [`MAX_PADDED_CIN`] or
@@ -68,7 +70,6 @@ where
 /// once for all planes), and `epi(o, cb, acc)` receives one panel per plane: the 16-bit
 /// activations of `trav_spec::quant::a16` are `P = 2` (high and low bytes). Tiles hold
 /// `TILE_ROWS / P` outputs, so the stack stays the same.
-#[inline(never)]
 pub fn run_planes<const P: usize, I, E>(
     kern: Kernels,
     d: &ConvDims,
@@ -82,15 +83,41 @@ where
     I: Fn(usize, usize) -> Option<usize>,
     E: FnMut(usize, usize, &[[i32; NR]; P]),
 {
+    run_parts::<P, 1, _, _>(kern, d, packed, offs, input, index, |o, cb, a| {
+        epi(o, cb, &a[0]);
+    })
+}
+
+/// [`run_planes`] with weights of `W` int8 parts: `packed` holds `W` consecutive packed
+/// panels per panel of `NR` output channels (`trav_spec::layout::pack_conv_weights_w16` for
+/// `W = 2`), and `epi(o, cb, acc)` receives, for output panel `cb`, `acc[w][p]`: part `w`'s
+/// sums over input plane `p`. The parts of a panel always run in the same panel block, so
+/// the tile and the stack stay the same; `C_out = 1` is covered when `W >= 2`.
+#[inline(never)]
+pub fn run_parts<const P: usize, const W: usize, I, E>(
+    kern: Kernels,
+    d: &ConvDims,
+    packed: &[i8],
+    offs: [i32; P],
+    input: &[i8],
+    index: I,
+    mut epi: E,
+) -> bool
+where
+    I: Fn(usize, usize) -> Option<usize>,
+    E: FnMut(usize, usize, &[[[i32; NR]; P]; W]),
+{
     let (k, c_in) = (d.k, d.c_in);
     let c_pad = c_in.next_multiple_of(4);
     let padded = c_pad != c_in;
     if P == 0
+        || W == 0
+        || W > NB_MAX
         || c_in == 0
         || c_pad > MAX_CIN
         || (padded && c_in > MAX_PADDED_CIN)
         || k == 0
-        || d.c_out < 2
+        || d.c_out.saturating_mul(W) < 2
     {
         return false;
     }
@@ -101,7 +128,8 @@ where
     let Some(per_cb) = k.checked_mul(blen) else {
         return false;
     };
-    let n_cb = d.c_out.div_ceil(NR);
+    // Packed panels: W per output panel.
+    let n_cb = d.c_out.div_ceil(NR).saturating_mul(W);
     if n_cb.checked_mul(per_cb).is_none_or(|n| n > packed.len()) {
         return false;
     }
@@ -162,12 +190,15 @@ where
         // Panel blocks of equal size where possible (96 channels: 3 + 3 panels rather than
         // 4 + 2, whose second block keeps only 12 accumulators busy).
         // (checked: no reachable divide-by-zero panic for the C ABI's link check)
-        let blocks = n_cb.div_ceil(NB_MAX).max(1);
-        let per_block = n_cb
+        // Counted in output panels (W packed panels each), so a panel's parts stay together.
+        let (n_g, g_max) = (n_cb / W, (NB_MAX / W).max(1));
+        let blocks = n_g.div_ceil(g_max).max(1);
+        let per_block = n_g
             .checked_add(blocks - 1)
             .and_then(|x| x.checked_div(blocks))
-            .unwrap_or(NB_MAX)
-            .clamp(1, NB_MAX);
+            .unwrap_or(g_max)
+            .clamp(1, g_max)
+            * W;
         let mut pb = 0;
         while pb < n_cb {
             let nb = (n_cb - pb).min(per_block);
@@ -232,17 +263,19 @@ where
                 }
             }
             for (r, o) in (o0..o1).enumerate() {
-                for p in 0..nb {
-                    let mut a = [[0i32; NR]; P];
-                    for (plane, dst) in a.iter_mut().enumerate() {
-                        let s = plane * region + r * width + p * NR;
-                        if let Some(src) = acc.get(s..s + NR) {
-                            for (d, &v) in dst.iter_mut().zip(src) {
-                                *d = v;
+                for g in 0..nb / W {
+                    let mut a = [[[0i32; NR]; P]; W];
+                    for (w, part) in a.iter_mut().enumerate() {
+                        for (plane, dst) in part.iter_mut().enumerate() {
+                            let s = plane * region + r * width + (g * W + w) * NR;
+                            if let Some(src) = acc.get(s..s + NR) {
+                                for (d, &v) in dst.iter_mut().zip(src) {
+                                    *d = v;
+                                }
                             }
                         }
                     }
-                    epi(o, pb + p, &a);
+                    epi(o, pb / W + g, &a);
                 }
             }
             pb += nb;

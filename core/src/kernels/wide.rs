@@ -25,7 +25,9 @@ use crate::Error;
 use crate::quant::Requant;
 use crate::quant::a16::{ADD_LEFT_SHIFT, LO_OFFSET, clamp16, join16, requant_clamp_wide, split16};
 use crate::quant::requantize;
-use trav_spec::layout::{NR, packed_conv_len};
+use trav_spec::layout::{NR, packed_conv_len, packed_conv_len_w16};
+use trav_spec::quant::w16;
+use trav_spec::sigmoid::Decision;
 
 /// Largest `|input_offset|` of a 16-bit tensor (`-zero_point`, a multiple of 256).
 pub const A16_OFFSET_MAX: i32 = 65_536;
@@ -47,6 +49,33 @@ impl InputPlanes {
         match self {
             Self::One => 1,
             Self::Two => 2,
+        }
+    }
+}
+
+/// How many int8 parts a 16-bit convolution's weights have: int8 weights (`One`), or 16-bit
+/// weight codes (`Two`: `trav_spec::quant::w16`, packed by
+/// `trav_spec::layout::pack_conv_weights_w16`, the bias in the high part's scale).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(trav_defmt, derive(defmt::Format))]
+pub enum WeightParts {
+    /// int8 weights.
+    One,
+    /// 16-bit weights as two int8 parts.
+    Two,
+}
+
+impl WeightParts {
+    /// The parts of a model whose `weight_bytes` is `bytes` (2: `Two`, else `One`).
+    pub const fn of_bytes(bytes: u8) -> Self {
+        if bytes == 2 { Self::Two } else { Self::One }
+    }
+
+    /// Length of the packed weights of a `k x c_in x c_out` convolution.
+    pub const fn packed_len(self, k: usize, c_in: usize, c_out: usize) -> usize {
+        match self {
+            Self::One => packed_conv_len(k, c_in, c_out),
+            Self::Two => packed_conv_len_w16(k, c_in, c_out),
         }
     }
 }
@@ -150,9 +179,16 @@ impl<'a> A16Epilogue<'a> {
         }
     }
 
-    /// Stores panel `cb` of output row `o`; `acc` holds one panel per input plane.
+    /// Stores panel `cb` of output row `o`; `acc[w][p]` holds weight part `w`'s panel over
+    /// input plane `p`.
     #[inline(always)]
-    fn store<const P: usize>(&self, output: &mut [i8], o: usize, cb: usize, acc: &[[i32; NR]; P]) {
+    fn store<const P: usize, const W: usize>(
+        &self,
+        output: &mut [i8],
+        o: usize,
+        cb: usize,
+        acc: &[[[i32; NR]; P]; W],
+    ) {
         let co0 = cb * NR;
         let co1 = self.c_out.min(co0 + NR);
         let row = o * 2 * self.c_out;
@@ -172,7 +208,7 @@ impl<'a> A16Epilogue<'a> {
             return;
         };
         for (lane, (((h, l), &b), &r)) in hs.iter_mut().zip(ls).zip(bs).zip(rs).enumerate() {
-            let sum = combine(acc, lane) + i64::from(b);
+            let sum = combine_parts(acc, lane, b);
             let v = requant_clamp_wide(sum, r, self.offset, self.lo, self.hi);
             (*h, *l) = split16(v);
         }
@@ -189,6 +225,23 @@ fn combine<const P: usize>(acc: &[[i32; NR]; P], lane: usize) -> i64 {
             .map_or(0, i64::from)
     };
     if P == 2 { 256 * at(0) + at(1) } else { at(0) }
+}
+
+/// The accumulator of `lane` with the bias `b`: `combine(acc[0]) + b` for int8 weights,
+/// `255 (combine(acc[0]) + b) + combine(acc[1])` for 16-bit ones (`trav_spec::quant::w16`).
+#[inline(always)]
+fn combine_parts<const P: usize, const W: usize>(
+    acc: &[[[i32; NR]; P]; W],
+    lane: usize,
+    b: i32,
+) -> i64 {
+    let part = |w: usize| acc.get(w).map_or(0, |a| combine(a, lane));
+    let hi = part(0) + i64::from(b);
+    if W == 2 {
+        i64::from(w16::BASE) * hi + part(1)
+    } else {
+        hi
+    }
 }
 
 /// Sparse convolution into a 16-bit tensor:
@@ -210,6 +263,7 @@ pub fn sparse_conv_a16(
     q: &PerChannelQuant<'_>,
     d: &ConvDims,
     planes: InputPlanes,
+    parts: WeightParts,
     packed: &[i8],
     bias: &[i32],
     nbr: &[u32],
@@ -217,7 +271,7 @@ pub fn sparse_conv_a16(
     output: &mut [i8],
 ) -> Result<(), Error> {
     let w = (packed, WeightCheck::Scan);
-    sparse_conv_a16_checked(kern, p, q, d, planes, w, bias, nbr, input, output)
+    sparse_conv_a16_checked(kern, p, q, d, planes, parts, w, bias, nbr, input, output)
 }
 
 /// [`sparse_conv_a16`] with the weight check chosen by the caller.
@@ -228,6 +282,7 @@ pub(crate) fn sparse_conv_a16_checked(
     q: &PerChannelQuant<'_>,
     d: &ConvDims,
     planes: InputPlanes,
+    parts: WeightParts,
     (packed, check): (&[i8], WeightCheck),
     bias: &[i32],
     nbr: &[u32],
@@ -239,7 +294,7 @@ pub(crate) fn sparse_conv_a16_checked(
     need(
         "packed weights",
         packed.len(),
-        Some(packed_conv_len(d.k, d.c_in, d.c_out)),
+        Some(parts.packed_len(d.k, d.c_in, d.c_out)),
     )?;
     let kern = kernels_for(kern, check, packed, d.c_in);
     let k = d.k;
@@ -248,33 +303,29 @@ pub(crate) fn sparse_conv_a16_checked(
         let idx = *nbr.get(o * k + j)?;
         (idx != NONE).then_some(idx as usize)
     };
-    let done = match planes {
-        InputPlanes::One => {
-            super::stem::run_with(kern, d, packed, off, nbr, input, |o, cb, a| {
-                e.store::<1>(output, o, cb, &[*a]);
-            }) || super::tiled::run_planes::<1, _, _>(
+    // The tile driver over `P` input planes and `W` weight parts, into the 16-bit epilogue.
+    macro_rules! tiles {
+        ($p:literal, $w:literal, $offs:expr) => {
+            super::tiled::run_parts::<$p, $w, _, _>(
                 kern,
                 d,
                 packed,
-                [off],
+                $offs,
                 input,
                 index,
-                |o, cb, a| {
-                    e.store(output, o, cb, a);
-                },
+                |o, cb, a| e.store(output, o, cb, a),
             )
+        };
+    }
+    let done = match (planes, parts) {
+        (InputPlanes::One, WeightParts::One) => {
+            super::stem::run_with(kern, d, packed, off, nbr, input, |o, cb, a| {
+                e.store::<1, 1>(output, o, cb, &[[*a]]);
+            }) || tiles!(1, 1, [off])
         }
-        InputPlanes::Two => super::tiled::run_planes::<2, _, _>(
-            kern,
-            d,
-            packed,
-            [off, LO_OFFSET],
-            input,
-            index,
-            |o, cb, a| {
-                e.store(output, o, cb, a);
-            },
-        ),
+        (InputPlanes::One, WeightParts::Two) => tiles!(1, 2, [off]),
+        (InputPlanes::Two, WeightParts::One) => tiles!(2, 1, [off, LO_OFFSET]),
+        (InputPlanes::Two, WeightParts::Two) => tiles!(2, 2, [off, LO_OFFSET]),
     };
     covered(done)
 }
@@ -290,13 +341,14 @@ pub fn conv1x1_a16(
     p: &ConvParams,
     q: &PerChannelQuant<'_>,
     d: &ConvDims,
+    parts: WeightParts,
     packed: &[i8],
     bias: &[i32],
     input: &[i8],
     output: &mut [i8],
 ) -> Result<(), Error> {
     let w = (packed, WeightCheck::Scan);
-    conv1x1_a16_checked(kern, p, q, d, w, bias, input, output)
+    conv1x1_a16_checked(kern, p, q, d, parts, w, bias, input, output)
 }
 
 /// [`conv1x1_a16`] with the weight check chosen by the caller.
@@ -306,6 +358,7 @@ pub(crate) fn conv1x1_a16_checked(
     p: &ConvParams,
     q: &PerChannelQuant<'_>,
     d: &ConvDims,
+    parts: WeightParts,
     (packed, check): (&[i8], WeightCheck),
     bias: &[i32],
     input: &[i8],
@@ -318,29 +371,35 @@ pub(crate) fn conv1x1_a16_checked(
     need(
         "packed weights",
         packed.len(),
-        Some(packed_conv_len(1, d.c_in, d.c_out)),
+        Some(parts.packed_len(1, d.c_in, d.c_out)),
     )?;
     let kern = kernels_for(kern, check, packed, d.c_in);
     let e = A16Epilogue::new(p, q, bias, d.c_out);
-    let done = super::tiled::run_planes::<2, _, _>(
-        kern,
-        d,
-        packed,
-        [off, LO_OFFSET],
-        input,
-        |o, _| Some(o),
-        |o, cb, a| e.store(output, o, cb, a),
-    );
+    let offs = [off, LO_OFFSET];
+    let same = |o: usize, _| Some(o);
+    let done = match parts {
+        WeightParts::One => {
+            super::tiled::run_parts::<2, 1, _, _>(kern, d, packed, offs, input, same, |o, cb, a| {
+                e.store(output, o, cb, a)
+            })
+        }
+        WeightParts::Two => {
+            super::tiled::run_parts::<2, 2, _, _>(kern, d, packed, offs, input, same, |o, cb, a| {
+                e.store(output, o, cb, a)
+            })
+        }
+    };
     covered(done)
 }
 
 /// The checks of the one-output head (shared with its oracle): `k == 1`, `c_out == 1`, the
-/// identity map, and [`validate_a16`] with the logit's requantisation; returns the high
-/// plane's offset.
+/// identity map, the tile driver's `C_in` for 16-bit weights (which run on it), and
+/// [`validate_a16`] with the logit's requantisation; returns the high plane's offset.
 pub(crate) fn validate_a16_head(
     input_offset: i32,
     requant: Requant,
     d: &ConvDims,
+    parts: WeightParts,
     bias: &[i32],
     input_len: usize,
     logits_len: usize,
@@ -350,6 +409,9 @@ pub(crate) fn validate_a16_head(
         return Err(Error::InvalidConfig {
             what: "a16 head: c_out must be 1",
         });
+    }
+    if parts == WeightParts::Two {
+        check_a16_shape(&ConvDims { c_out: 2, ..*d })?;
     }
     let p = ConvParams {
         input_offset,
@@ -370,10 +432,14 @@ pub(crate) fn validate_a16_head(
     )
 }
 
-/// The one-output head on a 16-bit tensor: `logits[o] = clamp(requant_wide(bias[0] + Σ_ci
-/// (x[o][ci] + input_offset) w[ci]) + logit_offset, -128, 127)`, an int8 logit per row.
-/// `wide` (at least `n` entries) holds the high plane's sums between the two passes. Bit-exact
-/// with [`super::reference::conv1x1_a16_logits_ref`].
+/// The one-output head on a 16-bit tensor, an int8 logit per row on the side of the
+/// threshold its accumulator calls for (`trav_spec::sigmoid::Decision`):
+/// `logits[o] = decision.apply(clamp(requant_wide(a) + logit_offset, -128, 127), a)` with
+/// `a = bias[0] + Σ_ci (x[o][ci] + input_offset) w[ci]`.
+/// With 16-bit weights (`parts` `Two`) `a = 255 (bias[0] + Σ x hi) + Σ x lo`
+/// (`trav_spec::quant::w16`). `wide` (at least `n` entries) holds the high plane's sums
+/// between the two passes of int8 weights. Bit-exact with
+/// [`super::reference::conv1x1_a16_logits_ref`].
 ///
 /// # Errors
 /// `InvalidConfig` unless `d.k == 1`, `d.c_out == 1`, `d.n_in == d.n_out`, for an offset
@@ -387,19 +453,50 @@ pub fn conv1x1_a16_logits(
     bias: &[i32],
     requant: Requant,
     logit_offset: i32,
+    decision: &Decision,
+    parts: WeightParts,
     input: &[i8],
     wide: &mut [i32],
     logits: &mut [i8],
 ) -> Result<(), Error> {
-    let off = validate_a16_head(input_offset, requant, d, bias, input.len(), logits.len())?;
+    let off = validate_a16_head(
+        input_offset,
+        requant,
+        d,
+        parts,
+        bias,
+        input.len(),
+        logits.len(),
+    )?;
     need("wide", wide.len(), Some(d.n_out))?;
     need(
         "packed weights",
         packed.len(),
-        Some(packed_conv_len(1, d.c_in, 1)),
+        Some(parts.packed_len(1, d.c_in, 1)),
     )?;
     let c_in = d.c_in;
-    let b = i64::from(bias.first().copied().unwrap_or(0));
+    let b0 = bias.first().copied().unwrap_or(0);
+    if parts == WeightParts::Two {
+        // The two weight parts are two packed panels: the tile driver (its portable path:
+        // the head is a small share of the work) gives both at once.
+        let done = super::tiled::run_parts::<2, 2, _, _>(
+            trav_kernels_simd::Kernels::PORTABLE,
+            d,
+            packed,
+            [off, LO_OFFSET],
+            input,
+            |o, _| Some(o),
+            |o, _, a| {
+                if let Some(y) = logits.get_mut(o) {
+                    let sum = combine_parts(a, 0, b0);
+                    let code = requant_clamp_wide(sum, requant, logit_offset, -128, 127) as i8;
+                    *y = decision.apply(code, sum);
+                }
+            },
+        );
+        return covered(done);
+    }
+    let b = i64::from(b0);
     let plane = |p: usize| {
         move |o: usize, _j: usize| {
             let s = (2 * o + p) * c_in;
@@ -414,7 +511,8 @@ pub fn conv1x1_a16_logits(
     run_tiles(d, packed, LO_OFFSET, plane(1), |o, _, acc| {
         if let (Some(&h), Some(y)) = (wide.get(o), logits.get_mut(o)) {
             let sum = 256 * i64::from(h) + i64::from(acc[0]) + b;
-            *y = requant_clamp_wide(sum, requant, logit_offset, -128, 127) as i8;
+            let code = requant_clamp_wide(sum, requant, logit_offset, -128, 127) as i8;
+            *y = decision.apply(code, sum);
         }
     });
     Ok(())

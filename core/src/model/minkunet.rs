@@ -18,8 +18,8 @@ use crate::exec::{Executor, MAX_TASKS, task_count};
 use crate::kernels::conv::{WeightCheck, conv1x1_s8_checked, sparse_conv_s8_checked};
 use crate::kernels::wide::{conv1x1_a16_checked, sparse_conv_a16_checked};
 use crate::kernels::{
-    ADD_TABLE_LEN, ConvDims, InputPlanes, Kernels, PerChannelQuant, add_a16, add_s8, add_s8_table,
-    add_table_s8, concat_a16, concat_channels_s8, conv1x1_a16_logits, conv1x1_s8_s32,
+    ADD_TABLE_LEN, ConvDims, InputPlanes, Kernels, PerChannelQuant, WeightParts, add_a16, add_s8,
+    add_s8_table, add_table_s8, concat_a16, concat_channels_s8, conv1x1_a16_logits, conv1x1_s8_s32,
     sigmoid_lut_u8,
 };
 use crate::model::quantized::{QConv, QuantizedModel};
@@ -29,6 +29,7 @@ use crate::sparse::{self, KernelMap, LEVELS, Level};
 use crate::voxel::map::slots_for;
 use crate::voxel::{Slot, VoxelCoord};
 use crate::workspace::{NetworkCapacity, SCRATCH, scratch_len, shared_words, skip_channels};
+use trav_spec::sigmoid::Decision;
 
 /// The buffers of one forward pass (split off a workspace by the engine).
 pub(crate) struct Parts<'x> {
@@ -105,18 +106,21 @@ fn conv_min_rows(q: &QConv<'_>) -> usize {
 }
 
 /// The activation format of one convolution: int8 in and out, or 16-bit out with an int8
-/// (the stem's features) or 16-bit input.
+/// (the stem's features) or 16-bit input, and int8 or 16-bit weights.
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Act {
     S8,
-    A16(InputPlanes),
+    A16(InputPlanes, WeightParts),
 }
 
 impl Act {
     /// The format of every layer after the stem of `model`.
     fn of(model: &QuantizedModel<'_>) -> Self {
         if model.config.activation_bytes == 2 {
-            Self::A16(InputPlanes::Two)
+            Self::A16(
+                InputPlanes::Two,
+                WeightParts::of_bytes(model.config.weight_bytes),
+            )
         } else {
             Self::S8
         }
@@ -126,7 +130,7 @@ impl Act {
     fn out_bytes(self) -> usize {
         match self {
             Self::S8 => 1,
-            Self::A16(_) => 2,
+            Self::A16(..) => 2,
         }
     }
 
@@ -134,7 +138,7 @@ impl Act {
     fn in_bytes(self) -> usize {
         match self {
             Self::S8 => 1,
-            Self::A16(p) => p.bytes(),
+            Self::A16(p, _) => p.bytes(),
         }
     }
 }
@@ -179,8 +183,8 @@ fn conv_rows(
                 Act::S8 => {
                     sparse_conv_s8_checked(kern, &q.params, &pq, &d, w, q.bias, nbr, input, output)
                 }
-                Act::A16(planes) => sparse_conv_a16_checked(
-                    kern, &q.params, &pq, &d, planes, w, q.bias, nbr, input, output,
+                Act::A16(planes, parts) => sparse_conv_a16_checked(
+                    kern, &q.params, &pq, &d, planes, parts, w, q.bias, nbr, input, output,
                 ),
             }
         }
@@ -199,8 +203,8 @@ fn conv_rows(
             let w = (packed, WeightCheck::Resolved);
             match act {
                 Act::S8 => conv1x1_s8_checked(kern, &q.params, &pq, &d, w, q.bias, rows, output),
-                Act::A16(_) => {
-                    conv1x1_a16_checked(kern, &q.params, &pq, &d, w, q.bias, rows, output)
+                Act::A16(_, parts) => {
+                    conv1x1_a16_checked(kern, &q.params, &pq, &d, parts, w, q.bias, rows, output)
                 }
             }
         }
@@ -497,7 +501,7 @@ impl Stage<'_, '_, '_> {
                         return Err(Error::ShapeMismatch);
                     };
                     match (self.act, table) {
-                        (Act::A16(_), _) => add_a16(p, usize::from(l1.c_out), a, b, out),
+                        (Act::A16(..), _) => add_a16(p, usize::from(l1.c_out), a, b, out),
                         (Act::S8, Some(t)) => add_s8_table(t, a, b, out),
                         (Act::S8, None) => add_s8(self.kern, p, a, b, out),
                     }
@@ -676,7 +680,7 @@ pub(crate) fn forward(
     // Stem: int8 features in (one plane), the network's format out.
     let stem_act = match fmt {
         Act::S8 => Act::S8,
-        Act::A16(_) => Act::A16(InputPlanes::One),
+        Act::A16(_, parts) => Act::A16(InputPlanes::One, parts),
     };
     let (ls, qs) = st.cur.next(LayerId::Stem)?;
     {
@@ -782,7 +786,7 @@ pub(crate) fn forward(
                     };
                     match fmt {
                         Act::S8 => concat_channels_s8(cp, rows, ra, ca, rb, cb, out),
-                        Act::A16(_) => concat_a16(cp, rows, ra, ca, rb, cb, out),
+                        Act::A16(..) => concat_a16(cp, rows, ra, ca, rb, cb, out),
                     }
                 },
             )?;
@@ -801,6 +805,7 @@ pub(crate) fn forward(
         needed: n0 as u32,
     })?;
     let rq = *model.logit_requant.first().ok_or(Error::ShapeMismatch)?;
+    let decision = Decision::new(&model.sigmoid_lut, model.threshold_u8, model.threshold_acc);
     let logit8 = part_mut(logit8, n0)?;
     {
         let src = scratch.get(x).ok_or(Error::ShapeMismatch)?;
@@ -817,16 +822,19 @@ pub(crate) fn forward(
             Act::S8 => {
                 conv1x1_s8_s32(qf.params.input_offset, &d, packed, qf.bias, src, wide)?;
                 for (q, &acc) in logit8.iter_mut().zip(wide.iter()) {
-                    *q = requant_clamp(acc, rq, model.logit_zero_point, -128, 127);
+                    let code = requant_clamp(acc, rq, model.logit_zero_point, -128, 127);
+                    *q = decision.apply(code, i64::from(acc));
                 }
             }
-            Act::A16(_) => conv1x1_a16_logits(
+            Act::A16(_, parts) => conv1x1_a16_logits(
                 qf.params.input_offset,
                 &d,
                 packed,
                 qf.bias,
                 rq,
                 model.logit_zero_point,
+                &decision,
+                parts,
                 src,
                 wide,
                 logit8,

@@ -5,10 +5,11 @@
 //!
 //! Holds data and checks it; runs nothing (the forward pass is [`super::minkunet`]), and has
 //! no float in it except the input feature scale, which belongs to the one float-to-int step
-//! at the network input.
+//! at the network input, and the head's accumulator scale, which places a new threshold
+//! ([`QuantizedModel::set_threshold`], once per run).
 
 use crate::Error;
-use crate::kernels::{AddParams, ConcatParams, ConvParams, packed_conv_len};
+use crate::kernels::{AddParams, ConcatParams, ConvParams};
 use crate::model::MinkUNetConfig;
 use crate::quant::Requant;
 
@@ -25,10 +26,12 @@ pub struct QConv<'a> {
     pub params: ConvParams,
     /// Per output channel.
     pub requant: &'a [Requant],
-    /// Per output channel, in the accumulator scale.
+    /// Per output channel, in the accumulator scale (16-bit weights: the high part's scale,
+    /// `trav_spec::quant::w16`).
     pub bias: &'a [i32],
-    /// Weights in `trav_core::kernels::pack_conv_weights` layout, as bytes (`i8` bit
-    /// patterns; generated models `include_bytes!` them).
+    /// Weights in `trav_core::kernels::pack_conv_weights` layout (16-bit weights:
+    /// `pack_conv_weights_w16`), as bytes (`i8` bit patterns; generated models
+    /// `include_bytes!` them).
     pub packed: &'a [u8],
 }
 
@@ -55,9 +58,32 @@ pub struct QuantizedModel<'a> {
     pub sigmoid_lut: [u8; 256],
     /// A voxel is traversable when its u8 probability is at least this.
     pub threshold_u8: u8,
+    /// The real logit of one unit of `final`'s accumulator (0: unknown).
+    pub logit_acc_scale: f64,
+    /// `threshold_u8`'s threshold on that accumulator
+    /// ([`trav_spec::sigmoid::logit_acc_threshold`]): the head moves each voxel's logit code
+    /// to the side of `threshold_u8` its accumulator calls for
+    /// ([`trav_spec::sigmoid::Decision`]), so the label is exact on the accumulator. `None`:
+    /// the u8 probability alone decides. Set it with `threshold_u8` by
+    /// [`QuantizedModel::set_threshold`].
+    pub threshold_acc: Option<i64>,
 }
 
 impl QuantizedModel<'_> {
+    /// Sets the decision threshold (a probability) in both its forms, `threshold_u8` and
+    /// `threshold_acc` (offline helper, `f64`: once per run, not per voxel).
+    pub fn set_threshold(&mut self, p: f64) {
+        self.threshold_u8 = trav_spec::sigmoid::prob_threshold_u8(p);
+        self.threshold_acc = trav_spec::sigmoid::logit_acc_threshold(p, self.logit_acc_scale);
+    }
+
+    /// This model with the decision threshold `p` ([`QuantizedModel::set_threshold`]).
+    #[must_use]
+    pub fn with_threshold(mut self, p: f64) -> Self {
+        self.set_threshold(p);
+        self
+    }
+
     /// Whether every convolution weight lies in `[-127, 127]` (what trav's quantiser writes;
     /// the AVX2 kernels rely on it, see [`crate::kernels::Isa::needs_symmetric_weights`]).
     pub fn weights_symmetric(&self) -> bool {
@@ -81,6 +107,13 @@ impl QuantizedModel<'_> {
         if !matches!(self.config.activation_bytes, 1 | 2) {
             return bad("quantized model: activation_bytes must be 1 (int8) or 2 (16-bit)");
         }
+        if !matches!(self.config.weight_bytes, 1 | 2) {
+            return bad("quantized model: weight_bytes must be 1 (int8) or 2 (16-bit)");
+        }
+        if self.config.weight_bytes == 2 && self.config.activation_bytes != 2 {
+            return bad("quantized model: 16-bit weights need 16-bit activations");
+        }
+        let parts = crate::kernels::WeightParts::of_bytes(self.config.weight_bytes);
         if self.convs.len() != self.config.conv_count() {
             return bad("quantized model: conv count differs from the configuration");
         }
@@ -92,7 +125,7 @@ impl QuantizedModel<'_> {
             if q.requant.len() < c || q.bias.len() < c {
                 return bad("quantized model: short requant or bias");
             }
-            let n = packed_conv_len(q.k as usize, usize::from(q.c_in), c);
+            let n = parts.packed_len(q.k as usize, usize::from(q.c_in), c);
             if q.packed.len() != n {
                 return bad("quantized model: packed weight length");
             }
@@ -113,7 +146,7 @@ impl QuantizedModel<'_> {
         Ok(())
     }
 
-    /// Bytes of packed weights.
+    /// Bytes of packed weights (16-bit weights: both parts).
     pub fn weight_bytes(&self) -> usize {
         self.convs.iter().map(|c| c.packed.len()).sum()
     }

@@ -5,7 +5,11 @@
 use super::*;
 
 /// The core engine's own result for `pts` (buffers sized exactly for them).
-fn core_run(pts: &[Point], threshold_u8: u8) -> (Vec<u8>, Vec<u8>, trav_core::engine::RunStats) {
+/// `threshold`: a probability override, or the model's own.
+fn core_run(
+    pts: &[Point],
+    threshold: Option<f64>,
+) -> (Vec<u8>, Vec<u8>, trav_core::engine::RunStats) {
     use trav_core::voxel::{Slot, VoxelCoord};
     use trav_core::workspace::{NetworkCapacity as NetCap, Workspace, lengths};
     let cfg = trav_core::weights::CONFIG;
@@ -32,9 +36,9 @@ fn core_run(pts: &[Point], threshold_u8: u8) -> (Vec<u8>, Vec<u8>, trav_core::en
     )
     .unwrap();
     let mut pre = PreBuffers::new(pts.len());
-    let model = trav_core::model::QuantizedModel {
-        threshold_u8,
-        ..trav_core::weights::MODEL
+    let model = match threshold {
+        Some(t) => trav_core::weights::MODEL.with_threshold(t),
+        None => trav_core::weights::MODEL,
     };
     let eng = trav_core::engine::Engine::new(&model).unwrap();
     let mut probs = vec![0u8; pts.len()];
@@ -63,7 +67,7 @@ fn engine_run_on_a_real_crop_matches_the_core() {
     let (st, probs, labels, stats) = net_run(e, &view(&bytes, n), Some(n), Some(n));
     assert_eq!(st, trav_status::Ok);
     let thr = trav_core::weights::MODEL.threshold_u8;
-    let (want_p, want_l, want_st) = core_run(&pts, thr);
+    let (want_p, want_l, want_st) = core_run(&pts, None);
     assert_eq!(probs, want_p);
     assert_eq!(labels, want_l);
     assert_eq!(stats.points_traversable, want_st.traversable);
@@ -96,7 +100,9 @@ fn engine_run_on_a_real_crop_matches_the_core() {
     assert!(l_only[n..].iter().all(|&v| v == BYTE_SENTINEL));
     assert_eq!(s2, stats);
 
-    // The threshold override applies, converted with prob_threshold_u8.
+    // The threshold override applies in both forms (u8, prob_threshold_u8; accumulator): the
+    // labels and probabilities are the core's at that threshold, and the probabilities move
+    // only where the head's exact decision places a voxel near the new threshold.
     let s = trav_settings {
         threshold_override: 0.2,
         ..trav_settings::DEFAULT
@@ -104,11 +110,18 @@ fn engine_run_on_a_real_crop_matches_the_core() {
     let (_m2, e2) = engine(&caps(n as u32), &s);
     let (st, p2, l2, st2) = net_run(e2, &view(&bytes, n), Some(n), Some(n));
     assert_eq!(st, trav_status::Ok);
-    assert_eq!(p2, probs);
     let t2 = trav_core::kernels::prob_threshold_u8(f64::from(0.2f32));
     assert_eq!(st2.threshold, f32::from(t2) / 255.0);
-    let (_, want_l2, _) = core_run(&pts, t2);
+    let (want_p2, want_l2, _) = core_run(&pts, Some(f64::from(0.2f32)));
     assert_eq!(l2, want_l2);
+    assert_eq!(p2, want_p2);
+    assert!(l2.iter().zip(&p2).all(|(&l, &p)| (l == 1) == (p >= t2)));
+    assert!(
+        p2.iter().zip(&probs).all(
+            |(&a, &b)| a == b || (a.abs_diff(b) <= 8 && a.min(b) < t2 + 8 && a.max(b) + 8 > t2)
+        ),
+        "probabilities moved away from the new threshold"
+    );
 }
 
 /// `trav_settings.isa`: every path this CPU has gives the same bits, and the statistics
@@ -301,10 +314,14 @@ fn model_info_describes_the_compiled_in_model() {
         (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
     });
     assert_eq!(info.weights_fnv1a64, fnv);
-    assert_eq!(info.reserved, [0; 2]);
+    assert_eq!(info.reserved, [0; 1]);
     assert_eq!(
         info.activation_bits,
         8 * u32::from(trav_core::weights::MODEL.config.activation_bytes)
+    );
+    assert_eq!(
+        info.weight_bits,
+        8 * u32::from(trav_core::weights::MODEL.config.weight_bytes)
     );
     let best = trav_core::kernels::Kernels::detect().isa();
     assert_eq!(info.isa, crate::types::isa_code(best));

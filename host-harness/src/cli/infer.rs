@@ -259,11 +259,12 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
             &exec,
             kern,
         )?;
-        // int8 weights; the activations int8 or 16-bit (`trav_spec::quant::a16`)
-        let format = if model.config.activation_bytes == 2 {
-            "int8 weights, 16-bit activations,"
-        } else {
-            "int8"
+        // int8 or 16-bit weights (`trav_spec::quant::w16`); int8 or 16-bit activations
+        // (`trav_spec::quant::a16`)
+        let format = match (model.config.weight_bytes, model.config.activation_bytes) {
+            (2, 2) => "16-bit weights and activations,",
+            (_, 2) => "int8 weights, 16-bit activations,",
+            _ => "int8",
         };
         anyhow::Ok((r, model.threshold_u8, format))
     })?;

@@ -94,7 +94,8 @@ pub struct Int8Engine {
 
 impl Int8Engine {
     /// Quantises a checkpoint with its calibration (`<model>.calib.json` beside it unless
-    /// `calib` is given); `threshold` overrides the plan's (rounded to `round(255 t)`).
+    /// `calib` is given); `threshold` overrides the plan's (`Plan::set_threshold`: its u8 form
+    /// `round(255 t)` and its accumulator form).
     ///
     /// # Errors
     /// Unreadable checkpoint or calibration, quantisation errors.
@@ -105,12 +106,12 @@ impl Int8Engine {
         threshold: Option<f32>,
         pre: PreprocessConfig,
     ) -> Result<Self> {
-        let plan = trav_weights_gen::quantize::load_plan_with(path, calib)
+        let mut plan = trav_weights_gen::quantize::load_plan_with(path, calib)
             .with_context(|| format!("int8 plan of {}", path.display()))?;
-        let threshold_u8 = match threshold {
-            Some(t) => (255.0 * f64::from(t)).round().clamp(0.0, 255.0) as u8,
-            None => plan.threshold_u8,
-        };
+        if let Some(t) = threshold {
+            plan.set_threshold(f64::from(t));
+        }
+        let threshold_u8 = plan.threshold_u8;
         Ok(Self {
             model: crate::int8::HostModel::new(plan),
             voxel,
@@ -127,8 +128,7 @@ impl Engine for Int8Engine {
 
     fn probabilities(&self, scan: &EvalScan<'_>) -> Result<Vec<f32>> {
         let convs = self.model.convs();
-        let mut model = self.model.model(&convs);
-        model.threshold_u8 = self.threshold_u8;
+        let model = self.model.model(&convs);
         let r = crate::cli::compare::run_int8(&model, scan.points, &self.pre, self.voxel)?;
         Ok(crate::cli::predict::int8_probs(&r.probs, &r.labels))
     }

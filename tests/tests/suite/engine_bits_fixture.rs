@@ -8,6 +8,8 @@
 //!
 //! Regenerate (only for a deliberate change of the numerics) with `TRAV_BLESS_ENGINE_BITS=1`
 //! (its own variable: a blanket `TRAV_BLESS=1` must not overwrite the pre-change bits).
+//! Re-blessed once since, for the head's exact decision (`trav_spec::sigmoid::Decision`):
+//! 2 of the 23,776 bytes moved, both 161 -> 158 across the threshold 160, nothing else.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use trav_core::Point;

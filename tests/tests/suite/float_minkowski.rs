@@ -47,6 +47,7 @@ fn config_of(meta: &serde_json::Value) -> MinkUNetConfig {
         in_channels: meta["in_channels"].as_u64().unwrap() as u16,
         out_channels: meta["out_channels"].as_u64().unwrap() as u16,
         activation_bytes: 1,
+        weight_bytes: 1,
     }
 }
 

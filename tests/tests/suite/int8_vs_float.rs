@@ -180,16 +180,30 @@ fn int8_output_bits_do_not_depend_on_the_isa() {
     let exec = trav_host::threads::Threads::new(2);
     let want = run_int8_with(model, &pts, &cfg, voxel, &exec, Kernels::PORTABLE).unwrap();
     assert_eq!(want.isa, Isa::Portable);
+    assert_every_isa_gives(model, &pts, voxel, &exec, &want, "2 workers");
+}
+
+/// Runs `model` on `pts` with every kernel path this CPU has on `exec` and asserts that each
+/// ran and gave `want`'s bits (`what` names the run in a failure).
+fn assert_every_isa_gives(
+    model: &trav_core::model::QuantizedModel<'_>,
+    pts: &[trav_core::Point],
+    voxel: f64,
+    exec: &dyn trav_core::exec::Executor,
+    want: &trav_host::cli::compare::Int8Result,
+    what: &str,
+) {
+    let cfg = pre().config();
     for (isa, k) in Kernels::each() {
         let Some(k) = k else {
             eprintln!("SKIPPED: the {isa} kernels (this CPU does not support them)");
             continue;
         };
-        let got = run_int8_with(model, &pts, &cfg, voxel, &exec, k).unwrap();
+        let got = run_int8_with(model, pts, &cfg, voxel, exec, k).unwrap();
         assert_eq!(got.isa, isa, "the engine ran another path");
         assert!(
             got.probs == want.probs && got.labels == want.labels,
-            "{isa} differs from portable"
+            "{what}: {isa} differs from portable"
         );
     }
 }
@@ -324,35 +338,141 @@ fn a16_model_meets_the_agreement_goal() {
     }
 }
 
+/// The 0.5 m card with 16-bit weights and activations (`models/minkunet34c_v0.5-w16.json`:
+/// the shipped weights at 0.5 m, `trav_spec::quant::w16`) meets issue 12's agreement goal
+/// with room: agreement >= 99.95 %, |dF1| <= 0.001, and no point's probability more than
+/// 0.015 from the float model's, which int8 weights do not reach at 0.5 m (the A16 card:
+/// 0.022 and 0.044 on these scans; measured: docs/QUANTISATION.md).
+#[test]
+fn w16_model_meets_the_agreement_goal_at_half_a_metre() {
+    let card_path = root().join("models/minkunet34c_v0.5-w16.json");
+    let card: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&card_path).unwrap()).unwrap();
+    let voxel = card["voxel_size"].as_f64().unwrap();
+    let m = root()
+        .join("models")
+        .join(card["weights"].as_str().unwrap());
+    let c = root()
+        .join("models")
+        .join(card["calibration"].as_str().unwrap());
+    let mut plan = load_plan_with(&m, Some(&c)).unwrap();
+    assert_eq!(
+        (plan.config.activation_bytes, plan.config.weight_bytes),
+        (2, 2)
+    );
+    plan.set_threshold(card["threshold"].as_f64().unwrap());
+    let thr = plan.threshold;
+    let ck = trav_weights_gen::load(&m).unwrap();
+    let float = FloatModel::from_checkpoint(plan.config, &ck).unwrap();
+    let hm = HostModel::new(plan);
+    let convs = hm.convs();
+    let model = hm.model(&convs);
+    for s in [&scans()[0], &scans()[3]] {
+        let r = compare_scan(&float, thr, &model, s, voxel, &pre()).unwrap();
+        eprintln!(
+            "{}: w16 agreement {:.5}, max |dp| {:.4}",
+            s.display(),
+            r.agreement,
+            r.max_abs_prob_diff
+        );
+        assert!(r.agreement >= 0.9995, "agreement {}", r.agreement);
+        assert!(
+            r.max_abs_prob_diff <= 0.015,
+            "max |dp| {}",
+            r.max_abs_prob_diff
+        );
+        let (a, b) = (r.f1_int8.unwrap(), r.f1_float.unwrap());
+        assert!((a - b).abs() <= 0.001, "F1 w16 {a} float {b}");
+    }
+}
+
 /// The 16-bit network gives the same bits on every instruction set this CPU has and for
 /// any worker count (chunks run in reverse order too), on a 16 m window of a KITTI scan
 /// (every layer shape; the portable serial run is the slow part).
 #[test]
 fn a16_output_bits_do_not_depend_on_the_isa_or_threads() {
-    let m = root().join("models/minkunet34c_v0.2.safetensors");
-    let c = root().join("models/minkunet34c_v0.2-a16.calib.json");
-    let hm = HostModel::new(load_plan_with(&m, Some(&c)).unwrap());
-    let convs = hm.convs();
-    let model = hm.model(&convs);
-    let mut pts = read_points(&scans()[0]).unwrap();
-    pts.retain(|p| p.x.abs() < 8.0 && p.y.abs() < 8.0);
-    let cfg = pre().config();
-    let serial = trav_core::exec::Serial;
-    let want = run_int8_with(&model, &pts, &cfg, 0.2, &serial, Kernels::PORTABLE).unwrap();
-    assert!(
-        want.probs.iter().any(|&p| p != want.probs[0]),
-        "constant output"
-    );
-    for (isa, k) in Kernels::each() {
-        let Some(k) = k else {
-            eprintln!("SKIPPED: the {isa} kernels (this CPU does not support them)");
-            continue;
-        };
-        let got = run_int8_with(&model, &pts, &cfg, 0.2, &Reversed(3), k).unwrap();
-        assert_eq!(got.isa, isa, "the engine ran another path");
+    // 16-bit activations with int8 weights at 0.2 m, and with 16-bit weights at 0.5 m.
+    for (calib, voxel) in [
+        ("models/minkunet34c_v0.2-a16.calib.json", 0.2),
+        ("models/minkunet34c_v0.5-w16.calib.json", 0.5),
+    ] {
+        let m = root().join("models/minkunet34c_v0.2.safetensors");
+        let hm = HostModel::new(load_plan_with(&m, Some(&root().join(calib))).unwrap());
+        let convs = hm.convs();
+        let model = hm.model(&convs);
+        let mut pts = read_points(&scans()[0]).unwrap();
+        pts.retain(|p| p.x.abs() < 8.0 && p.y.abs() < 8.0);
+        let cfg = pre().config();
+        let serial = trav_core::exec::Serial;
+        let want = run_int8_with(&model, &pts, &cfg, voxel, &serial, Kernels::PORTABLE).unwrap();
         assert!(
-            got.probs == want.probs && got.labels == want.labels,
-            "{isa} (3 workers, reversed) differs from portable serial"
+            want.probs.iter().any(|&p| p != want.probs[0]),
+            "{calib}: constant output"
+        );
+        let what = format!("{calib}, 3 workers reversed, against portable serial");
+        assert_every_isa_gives(&model, &pts, voxel, &Reversed(3), &want, &what);
+    }
+}
+
+/// A plan with 16-bit weights packs both int8 parts of every convolution (twice the int8
+/// length), keeps the activation quantisation of the same calibration with int8 weights,
+/// and is refused with int8 activations.
+#[test]
+fn w16_plans_pack_both_parts_and_need_16_bit_activations() {
+    let m = root().join("models/minkunet34c_v0.2.safetensors");
+    let a16 = load_plan_with(
+        &m,
+        Some(&root().join("models/minkunet34c_v0.5-a16.calib.json")),
+    )
+    .unwrap();
+    let w16 = load_plan_with(
+        &m,
+        Some(&root().join("models/minkunet34c_v0.5-w16.calib.json")),
+    )
+    .unwrap();
+    assert_eq!(a16.config.weight_bytes, 1);
+    assert_eq!(w16.config.weight_bytes, 2);
+    for (a, w) in a16.convs.iter().zip(&w16.convs) {
+        let (k, ci, co) = (
+            a.layer.kind.kernel_volume() as usize,
+            usize::from(a.layer.c_in),
+            usize::from(a.layer.c_out),
+        );
+        assert_eq!(
+            a.packed.len(),
+            trav_core::kernels::packed_conv_len(k, ci, co)
+        );
+        assert_eq!(
+            w.packed.len(),
+            trav_core::kernels::packed_conv_len_w16(k, ci, co),
+            "{}",
+            w.name
+        );
+        assert_eq!(
+            (a.input_offset, a.output_offset, a.act_min),
+            (w.input_offset, w.output_offset, w.act_min),
+            "{}",
+            w.name
+        );
+        let wmax = w.weights.iter().map(|&x| i32::from(x).abs()).max().unwrap();
+        assert!(
+            wmax > 127 && wmax <= trav_core::quant::w16::MAX,
+            "{}: {wmax}",
+            w.name
         );
     }
+    // 16-bit weights with int8 activations: refused with a clear error.
+    let mut cal: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(root().join("models/minkunet34c_v0.5-w16.calib.json")).unwrap(),
+    )
+    .unwrap();
+    cal.as_object_mut().unwrap().remove("activations");
+    let p = std::env::temp_dir().join(format!("trav-w16-int8-{}.calib.json", std::process::id()));
+    std::fs::write(&p, serde_json::to_vec(&cal).unwrap()).unwrap();
+    let err = load_plan_with(&m, Some(&p)).unwrap_err();
+    let _ = std::fs::remove_file(&p);
+    assert!(
+        format!("{err:#}").contains("16-bit weights need 16-bit activations"),
+        "{err:#}"
+    );
 }

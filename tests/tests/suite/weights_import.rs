@@ -154,6 +154,7 @@ fn tiny_minkunet_config() -> MinkUNetConfig {
         in_channels: c["in_channels"].as_u64().unwrap() as u16,
         out_channels: c["out_channels"].as_u64().unwrap() as u16,
         activation_bytes: 1,
+        weight_bytes: 1,
     }
 }
 
@@ -278,6 +279,7 @@ fn config_of_meta(m: &Value) -> MinkUNetConfig {
         in_channels: u("in_channels"),
         out_channels: u("out_channels"),
         activation_bytes: 1,
+        weight_bytes: 1,
     }
 }
 

@@ -23,9 +23,11 @@
 use crate::checkpoint::Checkpoint;
 use std::collections::BTreeMap;
 use trav_spec::config::{ConvKind, ConvLayer, LayerId, MinkUNetConfig};
-use trav_spec::layout::{PackError, pack_conv_weights, packed_conv_len};
+use trav_spec::layout::{
+    PackError, pack_conv_weights, pack_conv_weights_w16, packed_conv_len, packed_conv_len_w16,
+};
 use trav_spec::quant::{MAX_ADD_LEFT_SHIFT, Requant, quantize_multiplier};
-use trav_spec::sigmoid::{build_sigmoid_lut, prob_threshold_u8};
+use trav_spec::sigmoid::{build_sigmoid_lut, logit_acc_threshold, prob_threshold_u8};
 
 /// BatchNorm epsilon (PyTorch default, as MinkowskiEngine uses it).
 pub const BN_EPS: f64 = 1e-5;
@@ -109,6 +111,88 @@ impl TensorQuant {
         Self {
             scale,
             zero_point: zp,
+        }
+    }
+}
+
+/// How each output channel's int8 weight scale is chosen: a calibration file's optional
+/// `"weights": {"clip": "max" | "mse"}` ([`weight_clip_from_json`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum WeightClip {
+    /// The channel's largest |w| maps to 127: nothing is clipped (files without a
+    /// `weights` object).
+    #[default]
+    MaxAbs,
+    /// The clip of least squared error (rounding inside, clipping outside) over
+    /// [`WEIGHT_CLIP_STEPS`]` + 1` fractions of the largest |w|, from 1 down to 1/2: a few
+    /// outlier weights no longer set the step of the whole channel (docs/QUANTISATION.md,
+    /// "Weights").
+    Mse,
+}
+
+/// The candidates of [`WeightClip::Mse`]: `1 - i / (2 * WEIGHT_CLIP_STEPS)` of the largest
+/// |w|, `i = 0..=WEIGHT_CLIP_STEPS`.
+pub const WEIGHT_CLIP_STEPS: u32 = 40;
+
+/// The number format of the weights: `bits` 8 (int8, `[-127, 127]`) or 16 (codes in
+/// `±trav_spec::quant::w16::MAX` stored as two int8 parts, with 16-bit activations only),
+/// each output channel's scale chosen by `clip`. A calibration file's optional `weights`
+/// object, `{"bits": 16, "clip": "max"}` ([`weight_format_from_json`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WeightFormat {
+    /// 8 or 16 (0 reads as 8).
+    pub bits: u8,
+    /// How each channel's scale is chosen.
+    pub clip: WeightClip,
+}
+
+impl WeightFormat {
+    /// int8 weights, each channel's largest |w| at 127 (the format of every model before).
+    pub const INT8: Self = Self {
+        bits: 8,
+        clip: WeightClip::MaxAbs,
+    };
+
+    fn wide(&self) -> bool {
+        self.bits == 16
+    }
+
+    /// Largest weight code.
+    fn qmax(&self) -> f64 {
+        if self.wide() {
+            f64::from(trav_spec::quant::w16::MAX)
+        } else {
+            127.0
+        }
+    }
+}
+
+impl WeightClip {
+    /// The scale of one output channel's weights `col` (`maxabs` their largest |w|) with
+    /// codes in `±qmax`, at least `floor`.
+    fn scale(self, col: &[f64], maxabs: f64, floor: f64, qmax: f64) -> f64 {
+        let at = |f: f64| (maxabs * f / qmax).max(floor).max(1e-12);
+        match self {
+            Self::MaxAbs => at(1.0),
+            Self::Mse => {
+                let err = |s: f64| -> f64 {
+                    col.iter()
+                        .map(|&x| {
+                            let e = libm::round(x / s).clamp(-qmax, qmax) * s - x;
+                            e * e
+                        })
+                        .sum()
+                };
+                let mut best = (at(1.0), err(at(1.0)));
+                for i in 1..=WEIGHT_CLIP_STEPS {
+                    let s = at(1.0 - f64::from(i) / f64::from(2 * WEIGHT_CLIP_STEPS));
+                    let e = err(s);
+                    if e < best.1 {
+                        best = (s, e);
+                    }
+                }
+                best.0
+            }
         }
     }
 }
@@ -204,8 +288,9 @@ pub struct QConv {
     pub requant: Vec<Requant>,
     /// Per output channel, accumulator scale.
     pub bias: Vec<i32>,
-    /// Int8 weights `[K][C_in][C_out]` (MinkowskiEngine layout).
-    pub weights: Vec<i8>,
+    /// Weight codes `[K][C_in][C_out]` (MinkowskiEngine layout): int8 values, or 16-bit
+    /// codes ([`WeightFormat`]).
+    pub weights: Vec<i16>,
     /// The same, packed for the core's kernels ([`pack`]).
     pub packed: Vec<i8>,
     /// Per output channel weight scale (for reports).
@@ -273,15 +358,23 @@ pub struct Plan {
     pub sigmoid_lut: [u8; 256],
     /// `round(255 * threshold)`: a point is traversable when its u8 probability is >= it.
     pub threshold_u8: u8,
-    /// The real threshold it came from.
+    /// The real logit of one unit of `final`'s accumulator (`s_in * s_w`).
+    pub logit_acc_scale: f64,
+    /// The threshold on that accumulator (`trav_spec::sigmoid::logit_acc_threshold`): the
+    /// head moves each logit code to the side of `threshold_u8` this calls for
+    /// (`trav_spec::sigmoid::Decision`).
+    pub threshold_acc: Option<i64>,
+    /// The real threshold they came from.
     pub threshold: f64,
 }
 
 impl Plan {
-    /// Replaces the decision threshold (a user's, or a named card's) and its u8 form.
+    /// Replaces the decision threshold (a user's, or a named card's) and its u8 and
+    /// accumulator forms.
     pub fn set_threshold(&mut self, threshold: f64) {
         self.threshold = threshold;
         self.threshold_u8 = prob_threshold_u8(threshold);
+        self.threshold_acc = logit_acc_threshold(threshold, self.logit_acc_scale);
     }
 }
 
@@ -360,6 +453,7 @@ pub fn config_from_checkpoint(ck: &Checkpoint) -> Result<MinkUNetConfig, String>
         in_channels: u(in_channels)?,
         out_channels: u(out_channels)?,
         activation_bytes: 1,
+        weight_bytes: 1,
     })
 }
 
@@ -403,6 +497,32 @@ pub fn activation_format_from_json(v: &serde_json::Value) -> Result<ActivationFo
     }
 }
 
+/// The weight format a calibration file asks for: its optional `weights` object,
+/// `{"bits": 8 | 16, "clip": "max" | "mse"}` (defaults 8 and `max`);
+/// [`WeightFormat::INT8`] without one.
+///
+/// # Errors
+/// Bits other than 8 or 16, a clip other than `max` or `mse`.
+pub fn weight_format_from_json(v: &serde_json::Value) -> Result<WeightFormat, String> {
+    let Some(w) = v.get("weights") else {
+        return Ok(WeightFormat::INT8);
+    };
+    let clip = match w.get("clip").and_then(serde_json::Value::as_str) {
+        None | Some("max") => WeightClip::MaxAbs,
+        Some("mse") => WeightClip::Mse,
+        Some(x) => return Err(format!("`weights.clip` {x:?}: \"max\" or \"mse\"")),
+    };
+    match w
+        .get("bits")
+        .and_then(serde_json::Value::as_u64)
+        .unwrap_or(8)
+    {
+        8 => Ok(WeightFormat { bits: 8, clip }),
+        16 => Ok(WeightFormat { bits: 16, clip }),
+        b => Err(format!("`weights.bits` {b}: 8 or 16")),
+    }
+}
+
 /// Parses the `tensors` object of a calibration JSON (`{"name": {"lo": .., "hi": ..}}`).
 pub fn ranges_from_json(v: &serde_json::Value) -> Result<Ranges, String> {
     let t = v
@@ -435,6 +555,16 @@ pub fn ranges_from_json(v: &serde_json::Value) -> Result<Ranges, String> {
 pub fn pack(k: usize, c_in: usize, c_out: usize, w: &[i8]) -> Result<Vec<i8>, PackError> {
     let mut out = vec![0i8; packed_conv_len(k, c_in, c_out)];
     pack_conv_weights(k, c_in, c_out, w, &mut out)?;
+    Ok(out)
+}
+
+/// [`pack`] for 16-bit weight codes (`trav_spec::layout::pack_conv_weights_w16`).
+///
+/// # Errors
+/// As [`pack`].
+pub fn pack_w16(k: usize, c_in: usize, c_out: usize, w: &[i16]) -> Result<Vec<i8>, PackError> {
+    let mut out = vec![0i8; packed_conv_len_w16(k, c_in, c_out)];
+    pack_conv_weights_w16(k, c_in, c_out, w, &mut out)?;
     Ok(out)
 }
 
@@ -505,6 +635,7 @@ fn quant_conv(
     ck: &Checkpoint,
     l: &ConvLayer,
     fmt: &ActivationFormat,
+    wf: WeightFormat,
     input: TensorQuant,
     in_channel_scale: Option<&[f64]>,
     output: TensorQuant,
@@ -515,6 +646,15 @@ fn quant_conv(
     // sums), clamped at 2^29 (2^28); 16-bit sums are combined in i64, after the int8 plane
     // sums whose bound the kernels check.
     let (floor_bits, clamp_bits) = if fmt.wide() { (28, 29) } else { (26, 28) };
+    if wf.wide() && !fmt.wide() {
+        return Err("16-bit weights need 16-bit activations".into());
+    }
+    let qmax = wf.qmax();
+    let bias_unit = if wf.wide() {
+        f64::from(trav_spec::quant::w16::BASE)
+    } else {
+        1.0
+    };
     let mut f = fold(ck, l)?;
     let c_in = usize::from(l.c_in);
     let c_out = usize::from(l.c_out);
@@ -525,22 +665,23 @@ fn quant_conv(
         }
     }
     let mut weight_scale = vec![0.0f64; c_out];
+    let mut col = Vec::with_capacity(f.w.len() / c_out.max(1));
     for c in 0..c_out {
-        let maxabs =
-            f.w.chunks_exact(c_out)
-                .map(|r| r[c].abs())
-                .fold(0.0f64, f64::max);
-        // Large enough that the bias fits well inside i32 even for a dead channel.
-        let floor = f.b[c].abs() / (input.scale * f64::from(1u32 << floor_bits));
-        weight_scale[c] = (maxabs / 127.0).max(floor).max(1e-12);
+        col.clear();
+        col.extend(f.w.chunks_exact(c_out).map(|r| r[c]));
+        let maxabs = col.iter().map(|x| x.abs()).fold(0.0f64, f64::max);
+        // Large enough that the bias fits well inside i32 even for a dead channel (16-bit
+        // weights keep their bias in the high part's scale, `bias_unit` weight codes).
+        let floor = f.b[c].abs() / (input.scale * bias_unit * f64::from(1u32 << floor_bits));
+        weight_scale[c] = wf.clip.scale(&col, maxabs, floor, qmax);
     }
-    let mut weights = vec![0i8; f.w.len()];
+    let mut weights = vec![0i16; f.w.len()];
     for (q, (i, &x)) in weights.iter_mut().zip(f.w.iter().enumerate()) {
-        *q = libm::round(x / weight_scale[i % c_out]).clamp(-127.0, 127.0) as i8;
+        *q = libm::round(x / weight_scale[i % c_out]).clamp(-qmax, qmax) as i16;
     }
     let bias: Vec<i32> = (0..c_out)
         .map(|c| {
-            libm::round(f.b[c] / (input.scale * weight_scale[c]))
+            libm::round(f.b[c] / (input.scale * bias_unit * weight_scale[c]))
                 .clamp(-(2f64.powi(clamp_bits)), 2f64.powi(clamp_bits)) as i32
         })
         .collect();
@@ -548,7 +689,13 @@ fn quant_conv(
         .map(|c| quantize_multiplier(input.scale * weight_scale[c] / output.scale))
         .collect();
     let k = l.kind.kernel_volume() as usize;
-    let packed = pack(k, c_in, c_out, &weights).map_err(|e| format!("packing {}: {e:?}", l.id))?;
+    let packed = if wf.wide() {
+        pack_w16(k, c_in, c_out, &weights)
+    } else {
+        let w8: Vec<i8> = weights.iter().map(|&w| w as i8).collect();
+        pack(k, c_in, c_out, &w8)
+    }
+    .map_err(|e| format!("packing {}: {e:?}", l.id))?;
     let (output_offset, act_min) = if s32_out {
         (0, -128)
     } else if relu && fmt.wide() {
@@ -595,14 +742,23 @@ pub fn plan(
     ranges: &Ranges,
     threshold: f64,
 ) -> Result<Plan, String> {
-    plan_with_format(ck, config, ranges, threshold, ActivationFormat::INT8)
+    plan_with_format(
+        ck,
+        config,
+        ranges,
+        threshold,
+        ActivationFormat::INT8,
+        WeightFormat::INT8,
+    )
 }
 
 /// [`plan`] with the activations in `fmt`: int8, or 16-bit over widened ranges (the
-/// network's `activation_bytes` becomes 2). The input features and the logit stay int8.
+/// network's `activation_bytes` becomes 2), and the weights in `wf` (16-bit weights:
+/// `weight_bytes` 2, with 16-bit activations only). The input features and the logit stay
+/// int8.
 ///
 /// # Errors
-/// As [`plan`], and a format other than 8 or 16 bits.
+/// As [`plan`], a format other than 8 or 16 bits, 16-bit weights with int8 activations.
 #[allow(clippy::type_complexity)]
 pub fn plan_with_format(
     ck: &Checkpoint,
@@ -610,12 +766,20 @@ pub fn plan_with_format(
     ranges: &Ranges,
     threshold: f64,
     fmt: ActivationFormat,
+    wf: WeightFormat,
 ) -> Result<Plan, String> {
     if !matches!(fmt.bits, 8 | 16) {
         return Err(format!("activations of {} bits: 8 or 16 only", fmt.bits));
     }
+    if !matches!(wf.bits, 8 | 16) {
+        return Err(format!("weights of {} bits: 8 or 16 only", wf.bits));
+    }
+    if wf.wide() && !fmt.wide() {
+        return Err("16-bit weights need 16-bit activations".into());
+    }
     let mut config = *config;
     config.activation_bytes = if fmt.wide() { 2 } else { 1 };
+    config.weight_bytes = if wf.wide() { 2 } else { 1 };
     let config = &config;
     if config.in_channels != 2 {
         return Err(format!(
@@ -666,6 +830,7 @@ pub fn plan_with_format(
         ck,
         &l,
         &fmt,
+        wf,
         input,
         Some(&cs),
         out,
@@ -693,7 +858,7 @@ pub fn plan_with_format(
                 }
             })?;
             let h1 = fmt.relu(range(ranges, &l1.id.to_string())?);
-            convs.push(quant_conv(ck, &l1, &fmt, x, None, h1, true, false)?);
+            convs.push(quant_conv(ck, &l1, &fmt, wf, x, None, h1, true, false)?);
             let l2 = next(&|id| {
                 id == LayerId::BlockConv {
                     stage: stage_no,
@@ -702,7 +867,7 @@ pub fn plan_with_format(
                 }
             })?;
             let h2 = fmt.signed(range(ranges, &l2.id.to_string())?);
-            convs.push(quant_conv(ck, &l2, &fmt, h1, None, h2, false, false)?);
+            convs.push(quant_conv(ck, &l2, &fmt, wf, h1, None, h2, false, false)?);
             let needs_ds = block == 0 && l1.c_in != l1.c_out;
             let res = if needs_ds {
                 let ld = next(&|id| {
@@ -712,7 +877,7 @@ pub fn plan_with_format(
                     }
                 })?;
                 let r = fmt.signed(range(ranges, &ld.id.to_string())?);
-                convs.push(quant_conv(ck, &ld, &fmt, x, None, r, false, false)?);
+                convs.push(quant_conv(ck, &ld, &fmt, wf, x, None, r, false, false)?);
                 r
             } else {
                 x
@@ -738,7 +903,7 @@ pub fn plan_with_format(
         let prev = *skips.last().ok_or("no skip")?;
         let l = next(&|id| id == LayerId::Down(s))?;
         let d = fmt.relu(range(ranges, &l.id.to_string())?);
-        convs.push(quant_conv(ck, &l, &fmt, prev, None, d, true, false)?);
+        convs.push(quant_conv(ck, &l, &fmt, wf, prev, None, d, true, false)?);
         let x = stage(s, d, &mut next, &mut convs, &mut adds)?;
         skips.push(x);
     }
@@ -746,7 +911,7 @@ pub fn plan_with_format(
     for s in 4..=7u8 {
         let l = next(&|id| id == LayerId::Up(s))?;
         let up = fmt.relu(range(ranges, &l.id.to_string())?);
-        convs.push(quant_conv(ck, &l, &fmt, x, None, up, true, false)?);
+        convs.push(quant_conv(ck, &l, &fmt, wf, x, None, up, true, false)?);
         let skip = skips.pop().ok_or("no skip")?;
         let cat = TensorQuant {
             scale: up.scale.max(skip.scale),
@@ -771,12 +936,13 @@ pub fn plan_with_format(
         hi: lr.hi.min(LOGIT_CLAMP),
     };
     let logit = TensorQuant::signed(lr);
-    let fc = quant_conv(ck, &l, &fmt, x, None, logit, false, true)?;
+    let fc = quant_conv(ck, &l, &fmt, wf, x, None, logit, false, true)?;
     let logit_requant = fc
         .weight_scale
         .iter()
         .map(|&sw| quantize_multiplier(x.scale * sw / logit.scale))
         .collect();
+    let logit_acc_scale = x.scale * fc.weight_scale.first().copied().unwrap_or(0.0);
     convs.push(fc);
     let thr = if threshold.is_finite() {
         threshold.clamp(0.0, 1.0)
@@ -795,6 +961,8 @@ pub fn plan_with_format(
         logit_scale: logit.scale,
         sigmoid_lut: build_sigmoid_lut(logit.scale, logit.zero_point),
         threshold_u8: prob_threshold_u8(thr),
+        logit_acc_scale,
+        threshold_acc: logit_acc_threshold(thr, logit_acc_scale),
         threshold: thr,
     })
 }

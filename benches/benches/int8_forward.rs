@@ -4,7 +4,9 @@
 //! the timed loop. Prints the voxel count and the network's MACs (present neighbour pairs
 //! only) so GMAC/s can be read off the median. The same pass with 16-bit activations (the
 //! shipped weights with `models/minkunet34c_v0.2-a16.calib.json`, quantised at start-up)
-//! runs beside it on every instruction set at 1 thread (`a16/...`).
+//! runs beside it on every instruction set at 1 thread (`a16/...`), and so do the 0.5 m
+//! cards on the scan at 0.5 m: int8, 16-bit activations, and 16-bit weights and activations
+//! (`kitti_0.5m/{int8,a16,w16}/...`).
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
 #![allow(clippy::unwrap_used)] // a bench aborts on bad bundled data
 
@@ -68,29 +70,50 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
-    // 16-bit activations: the shipped weights, the shipped ranges widened 4x.
+    // 16-bit activations (the shipped weights, the shipped ranges widened 4x) at 0.2 m; and the
+    // 0.5 m cards, int8, A16 and 16-bit weights and activations (W16), on the same scan at
+    // 0.5 m: every instruction set at 1 thread.
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let plan = trav_weights_gen::quantize::load_plan_with(
-        &root.join("models/minkunet34c_v0.2.safetensors"),
-        Some(&root.join("models/minkunet34c_v0.2-a16.calib.json")),
-    )
-    .unwrap();
-    let hm = trav_host::int8::HostModel::new(plan);
-    let convs = hm.convs();
-    let a16 = hm.model(&convs);
-    let mut hw16 = HostWorkspace::new(a16.config, cap);
-    for kern in trav_benches::bench_kernels() {
-        let engine = Engine::new(&a16).unwrap().with_kernels(kern);
-        let isa = engine.kernels().isa();
-        group.bench_function(format!("kitti_{voxel}m/a16/{isa}/threads=1"), |b| {
-            b.iter(|| {
-                let mut ws = hw16.workspace().unwrap();
-                let p = engine
-                    .forward_voxels(black_box(&vox.coords), black_box(&vox.features), &mut ws)
-                    .unwrap();
-                black_box(p.first().copied())
-            })
-        });
+    let vox05 = voxelize_owned(&pts, &features, 0.5).unwrap();
+    let cap05 = NetworkCapacity::new(
+        u32::try_from(pts.len()).unwrap(),
+        u32::try_from(vox05.coords.len()).unwrap(),
+    );
+    println!(
+        "at 0.5 m: {} voxels, {:.3} GMACs",
+        vox05.coords.len(),
+        macs(&model.config, &Geometry::build(&vox05.coords).unwrap()) as f64 / 1e9
+    );
+    let quantised = [
+        ("a16", "minkunet34c_v0.2-a16.calib.json", &vox, cap),
+        ("int8", "minkunet34c_v0.5.calib.json", &vox05, cap05),
+        ("a16", "minkunet34c_v0.5-a16.calib.json", &vox05, cap05),
+        ("w16", "minkunet34c_v0.5-w16.calib.json", &vox05, cap05),
+    ];
+    for (name, calib, v, cap) in quantised {
+        let plan = trav_weights_gen::quantize::load_plan_with(
+            &root.join("models/minkunet34c_v0.2.safetensors"),
+            Some(&root.join("models").join(calib)),
+        )
+        .unwrap();
+        let hm = trav_host::int8::HostModel::new(plan);
+        let convs = hm.convs();
+        let m = hm.model(&convs);
+        let mut hwq = HostWorkspace::new(m.config, cap);
+        let at = if std::ptr::eq(v, &vox) { voxel } else { 0.5 };
+        for kern in trav_benches::bench_kernels() {
+            let engine = Engine::new(&m).unwrap().with_kernels(kern);
+            let isa = engine.kernels().isa();
+            group.bench_function(format!("kitti_{at}m/{name}/{isa}/threads=1"), |b| {
+                b.iter(|| {
+                    let mut ws = hwq.workspace().unwrap();
+                    let p = engine
+                        .forward_voxels(black_box(&v.coords), black_box(&v.features), &mut ws)
+                        .unwrap();
+                    black_box(p.first().copied())
+                })
+            });
+        }
     }
     group.finish();
     // The geometry alone: levels and every kernel map (k5 and k3 sub-manifold, k2 down and

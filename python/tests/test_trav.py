@@ -86,14 +86,25 @@ def test_a_model_card_equals_the_cli_with_that_card(tmp_path):
     assert len(p1) and p1.min() >= 0.714 - 1 / 255
 
 
-def test_the_16_bit_card_equals_the_cli_and_tracks_float(tmp_path):
-    card = REPO / "models/minkunet34c_v0.2-a16.json"
+@pytest.mark.parametrize(
+    "card, float_card",
+    [
+        ("minkunet34c_v0.2-a16.json", None),  # 16-bit activations
+        ("minkunet34c_v0.5-w16.json", "minkunet34c_v0.5.json"),  # and 16-bit weights, 0.5 m
+    ],
+)
+def test_the_16_bit_cards_equal_the_cli_and_track_float(tmp_path, card, float_card):
+    card = REPO / "models" / card
     m = trav.Model(model=card)
     rows, f = crop(KITTI, 20000, tmp_path)
     probs, labels = m.infer(rows)
     cli("infer", f, "--model", card, "--out", tmp_path / "ref")
     assert same_bits(probs, np.load(tmp_path / "ref.npy"))
-    _, float_labels = trav.Model(engine="float").infer(rows)
+    if float_card:
+        fm = trav.Model(engine="float", model=REPO / "models" / float_card)
+    else:
+        fm = trav.Model(engine="float")
+    _, float_labels = fm.infer(rows)
     kept = labels != 255
     assert np.array_equal(kept, float_labels != 255)
     assert np.mean(labels[kept] == float_labels[kept]) >= 0.999

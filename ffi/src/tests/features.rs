@@ -187,7 +187,8 @@ fn a_real_kitti_scan_matches_the_core() {
         stats.points_in
     );
     assert!(
-        stats.cells > 50_000 && stats.voxels[0] > 10_000,
+        // (9,372 voxels at 0.5 m, 29,506 at 0.2 m: any model compiled in)
+        stats.cells > 50_000 && stats.voxels[0] > 5_000,
         "{stats:?}"
     );
 }

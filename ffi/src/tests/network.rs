@@ -228,10 +228,12 @@ fn engine_run_errors_leave_outputs_untouched() {
         net_run(small, &v, Some(n), Some(n)).0,
         trav_status::ErrCapacity
     );
+    // (one voxel: the scene has 3 at 0.5 m, more at finer voxel sizes; so the test holds for
+    // any model compiled in, `TRAV_MODEL`)
     let few_voxels = trav_capacities {
         max_points: 300,
         max_cells: 300,
-        max_voxels: 3,
+        max_voxels: 1,
         flags: 0,
     };
     let (_m2, tiny) = engine(&few_voxels, &trav_settings_default());

@@ -224,9 +224,10 @@ fn error_scenarios() -> BTreeSet<i32> {
         trav_status::ErrCapacity,
         "cells",
     );
+    // (one voxel: the scene has 3 at 0.5 m, more at finer voxel sizes)
     let (_m, few_vox) = engine(
         &trav_capacities {
-            max_voxels: 3,
+            max_voxels: 1,
             ..caps(300)
         },
         &trav_settings_default(),

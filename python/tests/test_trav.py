@@ -86,13 +86,9 @@ def test_a_model_card_equals_the_cli_with_that_card(tmp_path):
     assert len(p1) and p1.min() >= 0.714 - 1 / 255
 
 
-@pytest.mark.parametrize(
-    "card, float_card",
-    [
-        ("minkunet34c_v0.2-a16.json", None),  # 16-bit activations
-        ("minkunet34c_v0.5-w16.json", "minkunet34c_v0.5.json"),  # and 16-bit weights, 0.5 m
-    ],
-)
+# One 16-bit card: the 16-bit weight card (models/minkunet34c_v0.5-w16.json) takes the same
+# path through the bindings (a card naming its calibration), and the Rust suite tests it.
+@pytest.mark.parametrize("card, float_card", [("minkunet34c_v0.2-a16.json", None)])
 def test_the_16_bit_cards_equal_the_cli_and_track_float(tmp_path, card, float_card):
     card = REPO / "models" / card
     m = trav.Model(model=card)

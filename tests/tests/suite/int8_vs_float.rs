@@ -68,13 +68,24 @@ fn fixture() -> (PathBuf, PathBuf) {
 
 fn compare_all(model: &Path, calib: &Path, voxel: f64) -> Vec<ScanComparison> {
     let plan = load_plan_with(model, Some(calib)).unwrap();
+    compare_plan(plan, model, &scans(), voxel)
+}
+
+/// The integer network of `plan` (quantised from `model`) against the float one on `scans`,
+/// at the plan's threshold.
+fn compare_plan(
+    plan: trav_weights_gen::quantize::Plan,
+    model: &Path,
+    scans: &[PathBuf],
+    voxel: f64,
+) -> Vec<ScanComparison> {
     let thr = plan.threshold;
     let ck = trav_weights_gen::load(model).unwrap();
     let float = FloatModel::from_checkpoint(plan.config, &ck).unwrap();
     let hm = HostModel::new(plan);
     let convs = hm.convs();
     let m = hm.model(&convs);
-    scans()
+    scans
         .iter()
         .map(|s| {
             let c = compare_scan(&float, thr, &m, s, voxel, &pre()).unwrap();
@@ -323,15 +334,8 @@ fn a16_model_meets_the_agreement_goal() {
     let c = root().join("models/minkunet34c_v0.2-a16.calib.json");
     let plan = load_plan_with(&m, Some(&c)).unwrap();
     assert_eq!(plan.config.activation_bytes, 2);
-    let thr = plan.threshold;
-    let ck = trav_weights_gen::load(&m).unwrap();
-    let float = FloatModel::from_checkpoint(plan.config, &ck).unwrap();
-    let hm = HostModel::new(plan);
-    let convs = hm.convs();
-    let model = hm.model(&convs);
-    for s in [&scans()[0], &scans()[3]] {
-        let r = compare_scan(&float, thr, &model, s, 0.2, &pre()).unwrap();
-        eprintln!("{}: a16 agreement {:.5}", s.display(), r.agreement);
+    let two = [scans()[0].clone(), scans()[3].clone()];
+    for r in compare_plan(plan, &m, &two, 0.2) {
         assert!(r.agreement >= 0.999, "agreement {}", r.agreement);
         let (a, b) = (r.f1_int8.unwrap(), r.f1_float.unwrap());
         assert!((a - b).abs() <= 0.001, "F1 a16 {a} float {b}");
@@ -361,20 +365,8 @@ fn w16_model_meets_the_agreement_goal_at_half_a_metre() {
         (2, 2)
     );
     plan.set_threshold(card["threshold"].as_f64().unwrap());
-    let thr = plan.threshold;
-    let ck = trav_weights_gen::load(&m).unwrap();
-    let float = FloatModel::from_checkpoint(plan.config, &ck).unwrap();
-    let hm = HostModel::new(plan);
-    let convs = hm.convs();
-    let model = hm.model(&convs);
-    for s in [&scans()[0], &scans()[3]] {
-        let r = compare_scan(&float, thr, &model, s, voxel, &pre()).unwrap();
-        eprintln!(
-            "{}: w16 agreement {:.5}, max |dp| {:.4}",
-            s.display(),
-            r.agreement,
-            r.max_abs_prob_diff
-        );
+    let two = [scans()[0].clone(), scans()[3].clone()];
+    for r in compare_plan(plan, &m, &two, voxel) {
         assert!(r.agreement >= 0.9995, "agreement {}", r.agreement);
         assert!(
             r.max_abs_prob_diff <= 0.015,

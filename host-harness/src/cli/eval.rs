@@ -7,13 +7,15 @@
 //! when its index is given with `--baseline` or found as `patchwork_baseline.json` in the
 //! output folder.
 
+use crate::eval::folds::{Candidate, FoldsReport, cross_validate};
 use crate::eval::report::{RunInfo, Table1Row};
 use crate::eval::{
-    BaselineEngine, Engine, EvalOptions, Evaluation, FloatEngine, Int8Engine, evaluate,
+    BaselineEngine, Engine, EvalOptions, Evaluation, FloatEngine, Int8Engine, ScanResult, evaluate,
 };
 use crate::io::{LabelMap, SequenceFilter, walk};
 use crate::model_card::{ModelCard, ModelRef, default_model, is_card, model_dir};
 use anyhow::{Context, Result, bail};
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use trav_core::preprocess::PreprocessConfig;
@@ -84,6 +86,13 @@ pub struct Args {
     /// `$TRAV_MODEL_DIR`).
     #[arg(long)]
     pub table_dir: Option<PathBuf>,
+    /// Leave-one-sequence-out cross-validation of the choice of card and threshold: per
+    /// sequence, the candidate (the model, and with `--table` every card) and the threshold
+    /// that score best on the *other* sequences, scored on that one; mean and spread over
+    /// folds beside the baseline (`folds.json`, `folds.csv`). Folds whose sequence trained
+    /// the checkpoint are flagged and summarised apart.
+    #[arg(long)]
+    pub folds: bool,
     /// No progress bar.
     #[arg(long)]
     pub no_progress: bool,
@@ -222,14 +231,16 @@ pub fn run(args: &Args) -> Result<()> {
     let ev = evaluate(&entries, &map, &refs, &opts)?;
     let model_name = spec.path.display().to_string();
     let mut table1 = Table1Row::from_evaluation(&ev, &model_name, spec.voxel);
+    let mut card_evals = vec![CardEval {
+        name: model_name.clone(),
+        voxel: spec.voxel,
+        trained: trained_sequences(model.card.as_ref(), &args.dataset),
+        ev: ev.clone(),
+    }];
     if args.table {
-        table1.extend(table_rows(
-            args,
-            &entries,
-            &map,
-            (&spec, calib.as_deref()),
-            jobs,
-        )?);
+        let (rows, evals) = table_rows(args, &entries, &map, (&spec, calib.as_deref()), jobs)?;
+        table1.extend(rows);
+        card_evals.extend(evals);
     }
     let run = RunInfo {
         dataset: args.dataset.clone(),
@@ -250,6 +261,14 @@ pub fn run(args: &Args) -> Result<()> {
     let mut files = crate::eval::report::write_all(&args.out, &run, &ev, &table1)?;
     files.extend(crate::eval::plots::write_all(&ev, &args.out)?);
     print_summary(&ev, &table1);
+    if args.folds {
+        let reports = cross_validate_cards(&card_evals);
+        if reports.is_empty() {
+            bail!("--folds needs scans of at least two sequences and a network engine");
+        }
+        files.extend(crate::eval::report::write_folds(&args.out, &reports)?);
+        print_folds(&reports);
+    }
     println!(
         "{} scans in {:.1} s ({} threads); wrote {} files and {} PLY / PNG under {}",
         ev.scans,
@@ -275,7 +294,7 @@ fn table_rows(
     map: &LabelMap,
     (done, done_calib): (&ModelSpec, Option<&Path>),
     jobs: usize,
-) -> Result<Vec<Table1Row>> {
+) -> Result<(Vec<Table1Row>, Vec<CardEval>)> {
     let dir = args.table_dir.clone().unwrap_or_else(model_dir);
     let mut cards: Vec<PathBuf> = std::fs::read_dir(&dir)
         .with_context(|| format!("listing {}", dir.display()))?
@@ -284,6 +303,7 @@ fn table_rows(
         .collect();
     cards.sort();
     let mut rows = Vec::new();
+    let mut evals = Vec::new();
     for card_path in cards {
         let model = ModelRef::resolve(&card_path)?;
         if !model.weights.is_file() {
@@ -321,9 +341,122 @@ fn table_rows(
             &card_path.display().to_string(),
             spec.voxel,
         ));
+        evals.push(CardEval {
+            name: card_path.display().to_string(),
+            voxel: spec.voxel,
+            trained: trained_sequences(model.card.as_ref(), &args.dataset),
+            ev,
+        });
     }
     rows.sort_by(|a, b| a.voxel.total_cmp(&b.voxel));
-    Ok(rows)
+    Ok((rows, evals))
+}
+
+/// One card's evaluation, kept for the cross-validation.
+struct CardEval {
+    name: String,
+    voxel: f64,
+    trained: BTreeSet<String>,
+    ev: Evaluation,
+}
+
+/// The sequences of `dataset` any of whose scans trained the card's checkpoint (its
+/// `training_data` entries are `dataset/sequence/frame`).
+fn trained_sequences(card: Option<&ModelCard>, dataset: &str) -> BTreeSet<String> {
+    let Some(card) = card else {
+        return BTreeSet::new();
+    };
+    card.training_data
+        .iter()
+        .filter_map(|s| {
+            let mut parts = s.split('/');
+            (parts.next() == Some(dataset))
+                .then(|| parts.next().map(str::to_string))
+                .flatten()
+        })
+        .collect()
+}
+
+/// One cross-validation per network engine kind (`float`, `int8`) over every card, with
+/// the main run's baseline (the first non-network engine) side by side.
+fn cross_validate_cards(cards: &[CardEval]) -> Vec<FoldsReport> {
+    let network = |e: &str| e == "float" || e == "int8";
+    let baseline: Option<(String, Vec<&ScanResult>)> = cards.first().and_then(|c| {
+        let name = c.ev.engines.iter().find(|e| !network(e))?.clone();
+        let rs = c.ev.per_scan.iter().filter(|r| r.engine == name).collect();
+        Some((name, rs))
+    });
+    let mut reports = Vec::new();
+    for kind in ["float", "int8"] {
+        let candidates: Vec<Candidate<'_>> = cards
+            .iter()
+            .filter(|c| c.ev.engines.iter().any(|e| e == kind))
+            .map(|c| Candidate {
+                name: format!("{} ({kind})", c.name),
+                voxel: c.voxel,
+                trained_sequences: c.trained.clone(),
+                scans: c.ev.per_scan.iter().filter(|r| r.engine == kind).collect(),
+            })
+            .collect();
+        if candidates.is_empty() {
+            continue;
+        }
+        let b = baseline.as_ref().map(|(n, rs)| (n.as_str(), rs.as_slice()));
+        if let Some(r) = cross_validate(kind, &candidates, b) {
+            reports.push(r);
+        }
+    }
+    reports
+}
+
+fn print_folds(reports: &[FoldsReport]) {
+    for r in reports {
+        let base = r.baseline.as_deref().unwrap_or("-");
+        println!(
+            "Leave-one-sequence-out ({}, {} candidates): fold, scans, chosen, threshold, F1 (P / R) on the fold, {base} F1",
+            r.engine,
+            r.candidates.len()
+        );
+        for f in &r.folds {
+            println!(
+                "  {:<6} {:>3} {:<40} {:.4} {:.4} ({:.4} / {:.4}) {}{}",
+                f.sequence,
+                f.scans,
+                f.chosen,
+                f.threshold,
+                f.f1,
+                f.precision,
+                f.recall,
+                f.baseline_f1.map_or("-".to_string(), |b| format!("{b:.4}")),
+                if f.trained_on_fold {
+                    "  [trained on]"
+                } else {
+                    ""
+                }
+            );
+        }
+        let line = |label: &str,
+                    s: &crate::eval::studies::Spread,
+                    b: Option<&crate::eval::studies::Spread>| {
+            println!(
+                "  {label}: F1 {:.4} +- {:.4} (min {:.4}); {base} {}",
+                s.mean,
+                s.std,
+                s.min,
+                b.map_or("-".to_string(), |b| format!(
+                    "{:.4} +- {:.4}",
+                    b.mean, b.std
+                ))
+            );
+        };
+        line("all folds", &r.f1, r.baseline_f1.as_ref());
+        line(
+            "untrained folds",
+            &r.f1_untrained,
+            r.baseline_f1_untrained.as_ref(),
+        );
+        println!("  beats {base} on {} of {} folds", r.wins, r.folds.len());
+    }
 }
 
 fn same_file(a: &Path, b: &Path) -> bool {
@@ -389,6 +522,24 @@ fn print_summary(ev: &Evaluation, table1: &[Table1Row]) {
                 b.per_scan_mean.f1,
                 b.pooled.f1,
                 b.confusion.total()
+            );
+        }
+        let mut worst: Vec<&crate::eval::ClassSummary> = s.classes.iter().collect();
+        worst.sort_by(|a, b| b.share_of_errors.total_cmp(&a.share_of_errors));
+        for c in worst.iter().take(5).filter(|c| c.share_of_errors > 0.0) {
+            println!(
+                "  {}: class {} {} ({}): recall of its side {:.4} over {} points, {:.1} % of the errors",
+                s.engine,
+                c.label,
+                c.name.as_deref().unwrap_or("?"),
+                if c.traversable {
+                    "traversable"
+                } else {
+                    "not traversable"
+                },
+                c.recall,
+                c.points,
+                100.0 * c.share_of_errors
             );
         }
     }

@@ -8,6 +8,7 @@
 //!   averaged over scans (the authors' protocol) and pooled over all points;
 //! - [`pr`]: precision-recall curves (scikit-learn's convention) and F1-optimal thresholds;
 //! - [`studies`]: the rotation study (Figure 5) and the distance study (Figure 3);
+//! - [`folds`]: leave-one-sequence-out cross-validation of the card and threshold choice;
 //! - [`report`]: JSON and CSV of every number; [`plots`] and [`bev`]: PNGs.
 //!
 //! Points count when their label maps to traversable / not traversable and they lie within
@@ -16,6 +17,7 @@
 //! left out.
 
 pub mod bev;
+pub mod folds;
 pub mod metrics;
 pub mod plots;
 pub mod pr;
@@ -28,7 +30,10 @@ mod summary;
 
 pub use engines::{BaselineEngine, Engine, EvalScan, FloatEngine, Int8Engine};
 pub use run::{EvalOptions, evaluate};
-pub use summary::{BandSummary, EngineSummary, Evaluation, PointCounts, PrSummary, ScanResult};
+pub use summary::{
+    BandSummary, ClassCount, ClassSummary, EngineSummary, Evaluation, PointCounts, PrSummary,
+    ScanResult,
+};
 
 use crate::io::ScanEntry;
 use trav_core::Point;

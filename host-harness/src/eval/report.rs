@@ -8,8 +8,12 @@
 //! - `per_scan.csv`: one row per scan and engine;
 //! - `pr_pooled_<engine>.csv` (thresholds `k/65536`), `pr_mean_<engine>.csv` (mean of
 //!   per-scan curves, thresholds `k/512`);
-//! - `rotation.csv`, `distance_bands.csv`, `distance_density.csv`, `table1.csv`.
+//! - `rotation.csv`, `distance_bands.csv`, `distance_density.csv`, `table1.csv`;
+//! - `per_class.csv`: per engine and semantic class, pooled recall of its side and share
+//!   of the errors;
+//! - with `--folds`, [`write_folds`]: `folds.json` and `folds.csv`.
 
+use super::folds::FoldsReport;
 use super::metrics::{Confusion, Metrics};
 use super::{Evaluation, sanitize};
 use anyhow::{Context, Result};
@@ -368,5 +372,61 @@ pub fn write_all(
         );
     }
     write(dir, "table1.csv", &s, &mut files)?;
+
+    let mut s =
+        String::from("engine,label,name,traversable,points,correct,recall,share_of_errors\n");
+    for e in &ev.summary {
+        for c in &e.classes {
+            let _ = writeln!(
+                s,
+                "{},{},{},{},{},{},{},{}",
+                e.engine,
+                c.label,
+                c.name.as_deref().unwrap_or(""),
+                c.traversable,
+                c.points,
+                c.correct,
+                c.recall,
+                c.share_of_errors
+            );
+        }
+    }
+    write(dir, "per_class.csv", &s, &mut files)?;
+    Ok(files)
+}
+
+/// Writes `folds.json` (every [`FoldsReport`]) and `folds.csv` (one row per engine and
+/// fold) into `dir`, returning their paths.
+///
+/// # Errors
+/// I/O errors.
+pub fn write_folds(dir: &Path, reports: &[FoldsReport]) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    let json = serde_json::to_string_pretty(reports).context("serialising the folds")?;
+    write(dir, "folds.json", &json, &mut files)?;
+    let mut s = String::from(
+        "engine,sequence,scans,chosen,voxel,threshold,selection_f1,f1,precision,recall,baseline_f1,trained_on_fold\n",
+    );
+    for r in reports {
+        for f in &r.folds {
+            let _ = writeln!(
+                s,
+                "{},{},{},{},{},{},{},{},{},{},{},{}",
+                r.engine,
+                f.sequence,
+                f.scans,
+                f.chosen,
+                f.voxel,
+                f.threshold,
+                f.selection_f1,
+                f.f1,
+                f.precision,
+                f.recall,
+                f.baseline_f1.map_or(String::new(), |b| b.to_string()),
+                f.trained_on_fold
+            );
+        }
+    }
+    write(dir, "folds.csv", &s, &mut files)?;
     Ok(files)
 }

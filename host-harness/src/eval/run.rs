@@ -7,7 +7,7 @@
 use super::metrics::{Confusion, Metrics};
 use super::pr::ThresholdHistogram;
 use super::studies::DistanceHistogram;
-use super::summary::{ScanResult, summarize};
+use super::summary::{ClassCount, ScanResult, summarize};
 use super::{
     CHUNK, DISTANCE_BANDS, Engine, EvalScan, Evaluation, POOLED_GRID_BINS, SCAN_GRID_BINS, bev,
     codes, color_of, distance, pr, rotate_z, sanitize, scan_stem,
@@ -141,10 +141,12 @@ fn score(
         average_precision: 0.0,
         bands: vec![Confusion::default(); DISTANCE_BANDS.len()],
         rotation: Vec::new(),
+        classes: Vec::new(),
         grid: ThresholdHistogram::new(SCAN_GRID_BINS),
         pooled: Some(ThresholdHistogram::new(POOLED_GRID_BINS)),
     };
     let mut codes_out = vec![codes::IGNORED; probs.len()];
+    let mut classes: std::collections::BTreeMap<u32, ClassCount> = Default::default();
     let mut t_scored = Vec::new();
     let mut p_scored = Vec::new();
     for (i, ((&t, &d), &p)) in scan.targets.iter().zip(&scan.dist).zip(probs).enumerate() {
@@ -164,6 +166,14 @@ fn score(
             continue;
         }
         let pred = p >= thr;
+        let label = scan.labels.get(i).map_or(0, |l| l & 0xFFFF);
+        let c = classes.entry(label).or_insert(ClassCount {
+            label,
+            traversable: t,
+            ..ClassCount::default()
+        });
+        c.points += 1;
+        c.correct += u64::from(pred == t);
         r.scored += 1;
         r.confusion.add(t, pred);
         if let Some(b) = band_of(d).and_then(|b| r.bands.get_mut(b)) {
@@ -185,6 +195,7 @@ fn score(
         }
     }
     r.metrics = r.confusion.metrics();
+    r.classes = classes.into_values().collect();
     let curve = pr::precision_recall_curve(&t_scored, &p_scored);
     r.best = curve.best_f1();
     r.average_precision = curve.average_precision();
@@ -368,7 +379,11 @@ pub fn evaluate(
                 .skip(k)
                 .step_by(engines.len().max(1))
                 .collect();
-            summarize(*e, &mine, pooled.get(k), &angles)
+            let mut s = summarize(*e, &mine, pooled.get(k), &angles);
+            for c in &mut s.classes {
+                c.name = map.name(c.label).map(str::to_string);
+            }
+            s
         })
         .collect();
     Ok(Evaluation {

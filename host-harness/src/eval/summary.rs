@@ -41,12 +41,89 @@ pub struct ScanResult {
     pub bands: Vec<Confusion>,
     /// Confusion per rotation angle (empty when the scan is not in the rotation study).
     pub rotation: Vec<Confusion>,
+    /// Scored points per semantic class (raw label `& 0xFFFF`), ascending by label, and how
+    /// many of them were called their class's side (traversable or not).
+    pub classes: Vec<ClassCount>,
     /// The scan's PR counts on the `1/512` grid.
     #[serde(skip)]
     pub grid: ThresholdHistogram,
     /// The scan's PR counts on the `1/65536` grid (merged into the pooled curve, then dropped).
     #[serde(skip)]
     pub pooled: Option<ThresholdHistogram>,
+}
+
+/// Scored points of one semantic class on one scan (or pooled).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct ClassCount {
+    /// Semantic label id (raw label `& 0xFFFF`).
+    pub label: u32,
+    /// Whether the label map calls the class traversable.
+    pub traversable: bool,
+    /// Scored points of the class.
+    pub points: u64,
+    /// Of them, called on the class's side (traversable for a traversable class, not
+    /// traversable otherwise).
+    pub correct: u64,
+}
+
+/// One semantic class of an engine, pooled over scans: where the errors are.
+#[derive(Clone, Debug, Serialize)]
+pub struct ClassSummary {
+    /// Semantic label id.
+    pub label: u32,
+    /// Class name from the label map (`None` when it has none).
+    pub name: Option<String>,
+    /// Whether the class is traversable.
+    pub traversable: bool,
+    /// Scored points.
+    pub points: u64,
+    /// Called on the class's side.
+    pub correct: u64,
+    /// `correct / points`: the class's recall of its own side.
+    pub recall: f64,
+    /// This class's share of the engine's wrong calls.
+    pub share_of_errors: f64,
+}
+
+/// Pools per-scan class counts into per-class summaries (names filled by the caller).
+pub(super) fn pool_classes<'a>(
+    scans: impl IntoIterator<Item = &'a ScanResult>,
+) -> Vec<ClassSummary> {
+    let mut by: std::collections::BTreeMap<u32, ClassCount> = std::collections::BTreeMap::new();
+    for r in scans {
+        for c in &r.classes {
+            let e = by.entry(c.label).or_insert(ClassCount {
+                label: c.label,
+                traversable: c.traversable,
+                ..ClassCount::default()
+            });
+            e.points += c.points;
+            e.correct += c.correct;
+        }
+    }
+    let errors: u64 = by
+        .values()
+        .map(|c| c.points - c.correct.min(c.points))
+        .sum();
+    by.into_values()
+        .map(|c| ClassSummary {
+            label: c.label,
+            name: None,
+            traversable: c.traversable,
+            points: c.points,
+            correct: c.correct,
+            recall: if c.points > 0 {
+                c.correct as f64 / c.points as f64
+            } else {
+                0.0
+            },
+            share_of_errors: if errors > 0 {
+                (c.points - c.correct.min(c.points)) as f64 / errors as f64
+            } else {
+                0.0
+            },
+        })
+        .collect()
 }
 
 /// Everything measured, per engine, and per scan.
@@ -157,6 +234,8 @@ pub struct EngineSummary {
     pub bands: Vec<BandSummary>,
     /// Rotation study (absent for engines that cannot score rotated scans, or when off).
     pub rotation: Option<RotationSummary>,
+    /// Per semantic class, pooled over scans.
+    pub classes: Vec<ClassSummary>,
 }
 
 impl ScanResult {
@@ -288,5 +367,6 @@ pub(super) fn summarize(
         pr,
         bands,
         rotation,
+        classes: pool_classes(scans.iter().copied()),
     }
 }

@@ -1,13 +1,17 @@
 //! Which instruction set the int8 kernels run on: the [`Isa`] names, CPU detection, and
 //! [`Kernels`], the token that proves a path is usable on this CPU.
 //!
-//! Detection reads `cpuid` and `xgetbv` through `core::arch` (no std needed): a path counts
-//! as present only when the CPU has its instructions **and** the operating system saves the
-//! registers it uses (XCR0's YMM bits for AVX2 / AVX-VNNI, the opmask and ZMM bits as well
-//! for AVX-512). A firmware build that wants one path only turns the `runtime-detect`
-//! feature off: then a path is present exactly when the build enables its target features
-//! (`-C target-feature=+avx2`, ...), no `cpuid` is executed, and the choice is made at
-//! compile time.
+//! Detection needs no std. On x86-64 it reads `cpuid` and `xgetbv` through `core::arch`: a
+//! path counts as present only when the CPU has its instructions **and** the operating
+//! system saves the registers it uses (XCR0's YMM bits for AVX2 / AVX-VNNI, the opmask and
+//! ZMM bits as well for AVX-512). On aarch64 NEON is part of the base architecture; on Linux
+//! the dot-product and i8mm paths are found from the ID registers (`mrs` of
+//! `ID_AA64ISAR0_EL1` / `ID_AA64ISAR1_EL1`, which the kernel emulates for user space when
+//! `HWCAP_CPUID` is set) or else from `HWCAP_ASIMDDP` / `HWCAP2_I8MM`, the auxiliary vector
+//! read with libc's `getauxval`. A firmware build that wants one path only turns the
+//! `runtime-detect` feature off: then a path is present exactly when the build enables its
+//! target features (`-C target-feature=+avx2`, `+dotprod`, ...), nothing is read from the
+//! CPU or the OS, and the choice is made at compile time.
 //!
 //! Must not: assume a feature without checking it, or hand out a [`Kernels`] for a path the
 //! CPU cannot run (the SIMD entry points rely on that for soundness).
@@ -26,20 +30,37 @@ pub enum Isa {
     /// x86-64 AVX-512 VNNI: 512-bit `vpdpbusd` (Ice Lake / Sapphire Rapids servers, Zen 4);
     /// detected together with AVX2, which its stem kernel and epilogues use.
     Avx512Vnni = 3,
+    /// aarch64 Advanced SIMD (every ARMv8-A core): exact `smull` + `sadalp`.
+    Neon = 4,
+    /// aarch64 dot product (`sdot`, FEAT_DotProd: Cortex-A55 / A76 / A78AE, Neoverse N1).
+    NeonDot = 5,
+    /// aarch64 int8 matrix multiply (`smmla`, FEAT_I8MM: Cortex-A710, Neoverse N2 / V1).
+    NeonI8mm = 6,
 }
 
 impl Isa {
-    /// Every path, slowest first.
-    pub const ALL: [Isa; 4] = [Isa::Portable, Isa::Avx2, Isa::AvxVnni, Isa::Avx512Vnni];
+    /// Every path, slowest first within each architecture.
+    pub const ALL: [Isa; 7] = [
+        Isa::Portable,
+        Isa::Avx2,
+        Isa::AvxVnni,
+        Isa::Avx512Vnni,
+        Isa::Neon,
+        Isa::NeonDot,
+        Isa::NeonI8mm,
+    ];
 
     /// The short name used on the command line and in reports (`portable`, `avx2`,
-    /// `avx-vnni`, `avx512-vnni`).
+    /// `avx-vnni`, `avx512-vnni`, `neon`, `neon-dot`, `neon-i8mm`).
     pub const fn name(self) -> &'static str {
         match self {
             Isa::Portable => "portable",
             Isa::Avx2 => "avx2",
             Isa::AvxVnni => "avx-vnni",
             Isa::Avx512Vnni => "avx512-vnni",
+            Isa::Neon => "neon",
+            Isa::NeonDot => "neon-dot",
+            Isa::NeonI8mm => "neon-i8mm",
         }
     }
 
@@ -55,6 +76,9 @@ impl Isa {
             1 => Some(Isa::Avx2),
             2 => Some(Isa::AvxVnni),
             3 => Some(Isa::Avx512Vnni),
+            4 => Some(Isa::Neon),
+            5 => Some(Isa::NeonDot),
+            6 => Some(Isa::NeonI8mm),
             _ => None,
         }
     }
@@ -67,7 +91,8 @@ impl Isa {
         }
     }
 
-    /// The fastest supported path: AVX-512 VNNI, then AVX-VNNI, then AVX2, then portable.
+    /// The fastest supported path: AVX-512 VNNI, then AVX-VNNI, then AVX2 on x86-64; i8mm,
+    /// then dot product, then NEON on aarch64; else portable.
     pub fn detect() -> Isa {
         Isa::ALL
             .into_iter()
@@ -82,7 +107,7 @@ impl Isa {
     pub const fn input_bias(self) -> i32 {
         match self {
             Isa::AvxVnni | Isa::Avx512Vnni => 128,
-            Isa::Portable | Isa::Avx2 => 0,
+            Isa::Portable | Isa::Avx2 | Isa::Neon | Isa::NeonDot | Isa::NeonI8mm => 0,
         }
     }
 
@@ -137,7 +162,7 @@ impl Kernels {
     }
 
     /// Every path, `Some` where this CPU supports it (tests run each and name the others).
-    pub fn each() -> [(Isa, Option<Kernels>); 4] {
+    pub fn each() -> [(Isa, Option<Kernels>); Isa::ALL.len()] {
         Isa::ALL.map(|isa| (isa, Kernels::new(isa)))
     }
 }
@@ -171,6 +196,23 @@ const fn compiled_in(isa: Isa) -> bool {
             target_feature = "avx512bw",
             target_feature = "avx512vnni"
         )),
+        Isa::Neon => cfg!(all(
+            feature = "aarch64",
+            target_arch = "aarch64",
+            target_feature = "neon"
+        )),
+        Isa::NeonDot => cfg!(all(
+            feature = "aarch64",
+            target_arch = "aarch64",
+            target_feature = "neon",
+            target_feature = "dotprod"
+        )),
+        Isa::NeonI8mm => cfg!(all(
+            feature = "aarch64",
+            target_arch = "aarch64",
+            target_feature = "neon",
+            target_feature = "i8mm"
+        )),
     }
 }
 
@@ -179,7 +221,25 @@ fn supported(isa: Isa) -> bool {
     compiled_in(isa) || cpu::has(isa)
 }
 
-#[cfg(not(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64")))]
+#[cfg(all(
+    feature = "aarch64",
+    feature = "runtime-detect",
+    target_arch = "aarch64",
+    target_os = "linux"
+))]
+fn supported(isa: Isa) -> bool {
+    compiled_in(isa) || arm::has(isa)
+}
+
+#[cfg(not(any(
+    all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"),
+    all(
+        feature = "aarch64",
+        feature = "runtime-detect",
+        target_arch = "aarch64",
+        target_os = "linux"
+    )
+)))]
 fn supported(isa: Isa) -> bool {
     compiled_in(isa)
 }
@@ -254,6 +314,94 @@ mod cpu {
             Isa::Avx512Vnni => {
                 avx2 && zmm_saved && bit(l7.ebx, 16) && bit(l7.ebx, 30) && bit(l7.ecx, 11)
             }
+            Isa::Neon | Isa::NeonDot | Isa::NeonI8mm => false,
+        }
+    }
+}
+
+/// aarch64 Linux: the dot-product and i8mm paths from the ID registers, or the hwcaps.
+#[cfg(all(
+    feature = "aarch64",
+    feature = "runtime-detect",
+    target_arch = "aarch64",
+    target_os = "linux"
+))]
+#[allow(unsafe_code)]
+mod arm {
+    use super::Isa;
+
+    /// `AT_HWCAP` / `AT_HWCAP2` (linux/auxvec.h) and their bits (arch/arm64 uapi hwcap.h).
+    const AT_HWCAP: u64 = 16;
+    const AT_HWCAP2: u64 = 26;
+    const HWCAP_ASIMD: u64 = 1 << 1;
+    const HWCAP_CPUID: u64 = 1 << 11;
+    const HWCAP_ASIMDDP: u64 = 1 << 20;
+    const HWCAP2_I8MM: u64 = 1 << 13;
+
+    unsafe extern "C" {
+        /// glibc / musl / bionic: the auxiliary vector entry `kind`, 0 when absent.
+        fn getauxval(kind: core::ffi::c_ulong) -> core::ffi::c_ulong;
+    }
+
+    fn auxval(kind: u64) -> u64 {
+        // SAFETY: getauxval has no preconditions (an unknown `kind` returns 0); the C
+        // library of every Linux target provides it.
+        u64::from(unsafe { getauxval(kind as core::ffi::c_ulong) })
+    }
+
+    /// Field `at` (4 bits) of an ID register.
+    const fn field(reg: u64, at: u32) -> u64 {
+        (reg >> at) & 0xf
+    }
+
+    /// (ID_AA64ISAR0_EL1, ID_AA64ISAR1_EL1).
+    ///
+    /// # Safety
+    /// The kernel emulates EL0 reads of the ID registers (`HWCAP_CPUID` is set); otherwise
+    /// `mrs` traps (SIGILL).
+    unsafe fn id_registers() -> (u64, u64) {
+        let (isar0, isar1): (u64, u64);
+        // SAFETY: reading the ID registers has no side effects; the caller's contract makes
+        // the read legal at EL0 (the kernel traps and emulates it).
+        unsafe {
+            core::arch::asm!(
+                "mrs {0}, ID_AA64ISAR0_EL1",
+                "mrs {1}, ID_AA64ISAR1_EL1",
+                out(reg) isar0,
+                out(reg) isar1,
+                options(nomem, nostack, preserves_flags),
+            );
+        }
+        (isar0, isar1)
+    }
+
+    /// (dot product, i8mm) from the ID registers when the kernel exposes them, else from
+    /// the hwcaps.
+    fn features() -> (bool, bool) {
+        let hwcap = auxval(AT_HWCAP);
+        if hwcap & HWCAP_ASIMD == 0 {
+            return (false, false);
+        }
+        if hwcap & HWCAP_CPUID != 0 {
+            // SAFETY: HWCAP_CPUID is set: the kernel emulates the ID register reads.
+            let (isar0, isar1) = unsafe { id_registers() };
+            // ISAR0.DP (bits 47:44) >= 1: SDOT / UDOT; ISAR1.I8MM (bits 55:52) >= 1.
+            return (field(isar0, 44) >= 1, field(isar1, 52) >= 1);
+        }
+        let hwcap2 = auxval(AT_HWCAP2);
+        (hwcap & HWCAP_ASIMDDP != 0, hwcap2 & HWCAP2_I8MM != 0)
+    }
+
+    /// Whether the CPU has `isa` (Advanced SIMD itself is part of every aarch64 Linux
+    /// system).
+    pub(super) fn has(isa: Isa) -> bool {
+        let (dot, i8mm) = features();
+        match isa {
+            Isa::Portable => true,
+            Isa::Neon => auxval(AT_HWCAP) & HWCAP_ASIMD != 0,
+            Isa::NeonDot => dot,
+            Isa::NeonI8mm => i8mm,
+            Isa::Avx2 | Isa::AvxVnni | Isa::Avx512Vnni => false,
         }
     }
 }
@@ -286,7 +434,7 @@ pub(crate) mod tests {
             assert_eq!(Isa::from_u8(isa as u8), Some(isa));
         }
         assert_eq!(Isa::from_name("sse9"), None);
-        assert_eq!(Isa::from_u8(4), None);
+        assert_eq!(Isa::from_u8(7), None);
         let best = Isa::detect();
         assert!(best.is_supported());
         assert!(Isa::Portable.is_supported());
@@ -296,6 +444,14 @@ pub(crate) mod tests {
         if Isa::AvxVnni.is_supported() || Isa::Avx512Vnni.is_supported() {
             assert!(Isa::Avx2.is_supported());
         }
+        // The dot-product and i8mm paths run NEON epilogues; aarch64 always has NEON.
+        if Isa::NeonDot.is_supported() || Isa::NeonI8mm.is_supported() {
+            assert!(Isa::Neon.is_supported());
+        }
+        assert_eq!(
+            Isa::Neon.is_supported(),
+            cfg!(all(feature = "aarch64", target_arch = "aarch64"))
+        );
         std::eprintln!("detected: {best}");
     }
 }

@@ -16,23 +16,27 @@
 //!   16-bit pair sums (`2 * 128 * 127 < 2^15`) when the weights lie in `[-127, 127]`
 //!   ([`Isa::needs_symmetric_weights`]; trav's quantiser guarantees it, the drivers check);
 //! - `avx-vnni`: 256-bit VEX `vpdpbusd` on inputs flipped to `u8`;
-//! - `avx512-vnni`: 512-bit `vpdpbusd`, 6 rows x 64 channels held in 24 registers.
+//! - `avx512-vnni`: 512-bit `vpdpbusd`, 6 rows x 64 channels held in 24 registers;
+//! - `neon` (aarch64, every ARMv8-A core): exact `smull` + `sadalp` (16-bit products,
+//!   32-bit pair sums);
+//! - `neon-dot` (aarch64 FEAT_DotProd): `sdot` by element, 6 rows x 8 channels per pass;
+//! - `neon-i8mm` (aarch64 FEAT_I8MM): `smmla` on row pairs x channel pairs, 8 inputs deep.
 //!
 //! [`Kernels`] names the chosen path and can only be made for one the CPU supports
-//! (`cpuid` + `xgetbv`, module [`isa`]); that is what makes the `unsafe` calls into
-//! `#[target_feature]` code sound. Nothing depends on `-C target-cpu`: a binary built on
-//! one machine runs every path the machine it lands on has. `aarch64`'s dot-product
-//! extension is the next path to add (see `src/aarch64.rs`).
+//! (`cpuid` + `xgetbv` on x86-64, the ID registers or hwcaps on aarch64 Linux, module
+//! [`isa`]); that is what makes the `unsafe` calls into `#[target_feature]` code sound.
+//! Nothing depends on `-C target-cpu`: a binary built on one machine runs every path the
+//! machine it lands on has.
 //!
 //! Must not: allocate, panic, or read/write outside the slices it is given. `unsafe` lives
-//! only in the `x86` module and in `isa`'s `cpuid` reader, each block with a `// SAFETY:`
-//! comment.
+//! only in the `x86` and `aarch64` modules and in `isa`'s CPU feature readers, each block
+//! with a `// SAFETY:` comment.
 #![no_std]
 #![deny(unsafe_op_in_unsafe_fn)]
 #![deny(clippy::indexing_slicing)]
 
-#[cfg(target_arch = "aarch64")]
-mod aarch64;
+#[cfg(all(feature = "aarch64", target_arch = "aarch64"))]
+pub(crate) mod aarch64;
 pub mod isa;
 pub mod pairs;
 pub mod peak;
@@ -97,6 +101,11 @@ pub fn mac_tile(k: Kernels, acc: &mut [i32], at: &[usize; MR], t: &Tile<'_>) -> 
             // `k` proves the CPU supports `isa` (Kernels is only made for supported paths)
             // and tile_fits holds.
             x86::mac_tile(isa, acc, at, t);
+        }
+        #[cfg(all(feature = "aarch64", target_arch = "aarch64"))]
+        isa @ (Isa::Neon | Isa::NeonDot | Isa::NeonI8mm) => {
+            // As above: `k` proves the CPU supports `isa`, and tile_fits holds.
+            aarch64::mac_tile(isa, acc, at, t);
         }
         _ => portable::mac_tile(acc, at, t, k.isa().input_bias()),
     }

@@ -14,7 +14,12 @@
 //!   x86-64 float arithmetic (it runs wherever the portable path does);
 //! - [`Mix::Avx2F32Fma`]: 256-bit `vfmadd231ps` (8 MACs), what trav's float reference
 //!   reaches through `matrixmultiply`'s run-time FMA kernel: the denominator of the "int8
-//!   against trav float" ratio (on the AVX2 path, when the CPU has FMA3).
+//!   against trav float" ratio (on the AVX2 path, when the CPU has FMA3);
+//! - [`Mix::NeonExact`]: `smull + smull2 + 2 sadalp`, the aarch64 NEON kernel's form (16
+//!   MACs per 4 instructions);
+//! - [`Mix::NeonDot`]: `sdot` (16 MACs);
+//! - [`Mix::NeonI8mm`]: `smmla` (32 MACs);
+//! - [`Mix::NeonF32Fma`]: 128-bit `fmla` (4 MACs), aarch64's float comparator.
 //!
 //! Must not: be used for results (the sums are a checksum only).
 
@@ -35,17 +40,29 @@ pub enum Mix {
     Sse2F32,
     /// AVX2-era f32 fused multiply-add (FMA3).
     Avx2F32Fma,
+    /// aarch64 NEON exact (`smull` + `sadalp`).
+    NeonExact,
+    /// aarch64 dot product (`sdot`).
+    NeonDot,
+    /// aarch64 int8 matrix multiply (`smmla`).
+    NeonI8mm,
+    /// aarch64 f32 fused multiply-add (`fmla`).
+    NeonF32Fma,
 }
 
 impl Mix {
     /// Every mix.
-    pub const ALL: [Mix; 6] = [
+    pub const ALL: [Mix; 10] = [
         Mix::Avx2Exact,
         Mix::Avx2Saturating,
         Mix::AvxVnni,
         Mix::Avx512Vnni,
         Mix::Sse2F32,
         Mix::Avx2F32Fma,
+        Mix::NeonExact,
+        Mix::NeonDot,
+        Mix::NeonI8mm,
+        Mix::NeonF32Fma,
     ];
 
     /// The path whose instructions the mix uses.
@@ -55,6 +72,18 @@ impl Mix {
             Mix::AvxVnni => Isa::AvxVnni,
             Mix::Avx512Vnni => Isa::Avx512Vnni,
             Mix::Sse2F32 => Isa::Portable,
+            Mix::NeonExact | Mix::NeonF32Fma => Isa::Neon,
+            Mix::NeonDot => Isa::NeonDot,
+            Mix::NeonI8mm => Isa::NeonI8mm,
+        }
+    }
+
+    /// Whether this build's architecture has the mix (the x86 float mix runs on the
+    /// portable path's token, but only on x86-64).
+    pub const fn native(self) -> bool {
+        match self {
+            Mix::Sse2F32 => cfg!(all(feature = "x86", target_arch = "x86_64")),
+            _ => true,
         }
     }
 
@@ -62,9 +91,10 @@ impl Mix {
     pub const fn lanes(self) -> u64 {
         match self {
             Mix::Avx512Vnni => 64,
-            Mix::Sse2F32 => 4,
+            Mix::Sse2F32 | Mix::NeonF32Fma => 4,
             Mix::Avx2F32Fma => 8,
-            _ => 32,
+            Mix::NeonExact | Mix::NeonDot => 16,
+            Mix::Avx2Exact | Mix::Avx2Saturating | Mix::AvxVnni | Mix::NeonI8mm => 32,
         }
     }
 
@@ -77,19 +107,29 @@ impl Mix {
             Mix::Avx512Vnni => "avx512-vnni",
             Mix::Sse2F32 => "sse2-f32",
             Mix::Avx2F32Fma => "avx2-f32-fma",
+            Mix::NeonExact => "neon-exact",
+            Mix::NeonDot => "neon-dot",
+            Mix::NeonI8mm => "neon-i8mm",
+            Mix::NeonF32Fma => "neon-f32-fma",
         }
     }
 }
 
 /// Chains per loop iteration.
-#[cfg_attr(not(all(feature = "x86", target_arch = "x86_64")), allow(dead_code))]
+#[cfg_attr(
+    not(any(
+        all(feature = "x86", target_arch = "x86_64"),
+        all(feature = "aarch64", target_arch = "aarch64")
+    )),
+    allow(dead_code)
+)]
 const CHAINS: usize = 12;
 
 /// Runs `iters` iterations of `mix` on `k`'s CPU and returns (multiply-accumulates done, a
 /// checksum that keeps the work alive); `None` when `k` is not the mix's path (or, for
 /// [`Mix::Avx2F32Fma`], the CPU has no FMA3).
 pub fn run(k: Kernels, mix: Mix, iters: u64) -> Option<(u64, i32)> {
-    if k.isa() != mix.isa() || (mix == Mix::Avx2F32Fma && !crate::isa::has_fma()) {
+    if k.isa() != mix.isa() || !mix.native() || (mix == Mix::Avx2F32Fma && !crate::isa::has_fma()) {
         return None;
     }
     #[cfg(all(feature = "x86", target_arch = "x86_64"))]
@@ -97,10 +137,113 @@ pub fn run(k: Kernels, mix: Mix, iters: u64) -> Option<(u64, i32)> {
         let sum = x86::run(mix, iters);
         Some((iters * CHAINS as u64 * mix.lanes(), sum))
     }
-    #[cfg(not(all(feature = "x86", target_arch = "x86_64")))]
+    #[cfg(all(feature = "aarch64", target_arch = "aarch64"))]
+    {
+        let sum = arm::run(mix, iters);
+        Some((iters * CHAINS as u64 * mix.lanes(), sum))
+    }
+    #[cfg(not(any(
+        all(feature = "x86", target_arch = "x86_64"),
+        all(feature = "aarch64", target_arch = "aarch64")
+    )))]
     {
         let _ = iters;
         None
+    }
+}
+
+#[cfg(all(feature = "aarch64", target_arch = "aarch64"))]
+#[allow(unsafe_code)]
+mod arm {
+    use super::{CHAINS, Mix};
+    use crate::aarch64::{sdot, smmla};
+    use core::arch::aarch64::*;
+    use core::hint::black_box;
+
+    /// Only called by `super::run` after checking that its `Kernels` (which exists only for
+    /// supported paths) is the mix's path.
+    pub(super) fn run(mix: Mix, iters: u64) -> i32 {
+        // SAFETY: `super::run` checked that the CPU has the mix's instructions (its Kernels
+        // is the mix's path: NEON for the exact and float mixes).
+        unsafe {
+            match mix {
+                Mix::NeonExact => exact(iters),
+                Mix::NeonDot => dot(iters),
+                Mix::NeonI8mm => mmla(iters),
+                Mix::NeonF32Fma => fma(iters),
+                _ => 0,
+            }
+        }
+    }
+
+    #[target_feature(enable = "neon")]
+    fn sum(v: &[int32x4_t; CHAINS]) -> i32 {
+        let mut t = vdupq_n_s32(0);
+        for &x in v {
+            t = vaddq_s32(t, x);
+        }
+        vaddvq_s32(t)
+    }
+
+    #[target_feature(enable = "neon")]
+    fn exact(iters: u64) -> i32 {
+        let a = black_box(vdupq_n_s8(3));
+        let ws: [int8x16_t; CHAINS] = core::array::from_fn(|i| vdupq_n_s8(i as i8 - 6));
+        let mut v = [vdupq_n_s32(0); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                let lo = vpadalq_s16(*x, vmull_s8(vget_low_s8(w), vget_low_s8(a)));
+                *x = vpadalq_s16(lo, vmull_high_s8(w, a));
+            }
+        }
+        sum(&v)
+    }
+
+    #[target_feature(enable = "neon,dotprod")]
+    fn dot(iters: u64) -> i32 {
+        let a = black_box(vdupq_n_s8(3));
+        let ws: [int8x16_t; CHAINS] = core::array::from_fn(|i| vdupq_n_s8(i as i8 - 6));
+        let mut v = [vdupq_n_s32(0); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                *x = sdot(*x, w, a);
+            }
+        }
+        sum(&v)
+    }
+
+    #[target_feature(enable = "neon,i8mm")]
+    fn mmla(iters: u64) -> i32 {
+        let a = black_box(vdupq_n_s8(3));
+        let ws: [int8x16_t; CHAINS] = core::array::from_fn(|i| vdupq_n_s8(i as i8 - 6));
+        let mut v = [vdupq_n_s32(0); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                *x = smmla(*x, a, w);
+            }
+        }
+        sum(&v)
+    }
+
+    #[target_feature(enable = "neon")]
+    fn fma(iters: u64) -> i32 {
+        let a = black_box(vdupq_n_f32(1.000_001));
+        let ws: [float32x4_t; CHAINS] = core::array::from_fn(|i| vdupq_n_f32(i as f32 * 1e-3));
+        let mut v = [vdupq_n_f32(0.0); CHAINS];
+        for _ in 0..iters {
+            let ws = black_box(&ws);
+            for (x, &w) in v.iter_mut().zip(ws) {
+                *x = vfmaq_f32(*x, a, w);
+            }
+        }
+        let mut t = vdupq_n_f32(0.0);
+        for &x in &v {
+            t = vaddq_f32(t, x);
+        }
+        vaddvq_f32(t) as i32
     }
 }
 
@@ -124,6 +267,7 @@ mod x86 {
                 Mix::Avx512Vnni => avx512(iters),
                 Mix::Sse2F32 => sse2_f32(iters),
                 Mix::Avx2F32Fma => fma_f32(iters),
+                Mix::NeonExact | Mix::NeonDot | Mix::NeonI8mm | Mix::NeonF32Fma => 0,
             }
         }
     }
@@ -231,8 +375,10 @@ mod tests {
 
     #[test]
     fn each_supported_mix_runs_and_counts() {
+        let mut ran = 0;
         for mix in Mix::ALL {
-            let Some(k) = Kernels::new(mix.isa()) else {
+            let Some(k) = Kernels::new(mix.isa()).filter(|_| mix.native()) else {
+                assert!(run(Kernels::PORTABLE, mix, 1).is_none() || mix.isa() == Isa::Portable);
                 continue;
             };
             if mix == Mix::Avx2F32Fma && !crate::isa::has_fma() {
@@ -244,6 +390,13 @@ mod tests {
             if mix.isa() != Isa::Portable {
                 assert!(run(Kernels::PORTABLE, mix, 1).is_none());
             }
+            ran += 1;
         }
+        // Every x86-64 CPU has SSE2, every aarch64 one NEON: at least one mix runs on each.
+        let native = cfg!(any(
+            all(feature = "x86", target_arch = "x86_64"),
+            all(feature = "aarch64", target_arch = "aarch64")
+        ));
+        assert!(ran >= 1 || !native);
     }
 }

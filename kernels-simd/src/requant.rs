@@ -147,7 +147,7 @@ mod x86 {
                 // SAFETY: both paths require avx2, which `k` proves.
                 Some(unsafe { super::avx2::requant_clamp16(acc, bias, q, offset, lo, hi) })
             }
-            Isa::Portable => None,
+            Isa::Portable | Isa::Neon | Isa::NeonDot | Isa::NeonI8mm => None,
         }
     }
 
@@ -164,7 +164,7 @@ mod x86 {
             Isa::Avx512Vnni => Some(unsafe { add16(a, b, p) }),
             // SAFETY: as in `requant_clamp16_on`.
             Isa::Avx2 | Isa::AvxVnni => Some(unsafe { super::avx2::add16(a, b, p) }),
-            Isa::Portable => None,
+            Isa::Portable | Isa::Neon | Isa::NeonDot | Isa::NeonI8mm => None,
         }
     }
 

@@ -49,7 +49,7 @@ pub(crate) fn mac_tile(isa: Isa, acc: &mut [i32], at: &[usize; MR], t: &Tile<'_>
             (Isa::Avx512Vnni, _) => avx512::mac_tile_nb::<4>(acc, at, t),
             (Isa::AvxVnni, _) => avxvnni::mac_tile(acc, at, t),
             (Isa::Avx2, _) => avx2::mac_tile(acc, at, t),
-            (Isa::Portable, _) => {}
+            (Isa::Portable | Isa::Neon | Isa::NeonDot | Isa::NeonI8mm, _) => {}
         }
     }
 }

@@ -392,7 +392,12 @@ fn cross_validate_cards(cards: &[CardEval]) -> Vec<FoldsReport> {
             .iter()
             .filter(|c| c.ev.engines.iter().any(|e| e == kind))
             .map(|c| Candidate {
-                name: format!("{} ({kind})", c.name),
+                name: format!(
+                    "{} ({kind})",
+                    Path::new(&c.name)
+                        .file_name()
+                        .map_or(c.name.clone(), |f| f.to_string_lossy().into_owned())
+                ),
                 voxel: c.voxel,
                 trained_sequences: c.trained.clone(),
                 scans: c.ev.per_scan.iter().filter(|r| r.engine == kind).collect(),

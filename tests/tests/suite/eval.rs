@@ -387,6 +387,7 @@ fn cli_args(dataset: &str, root: &str, out: &Path) -> trav_host::cli::eval::Args
         baseline: None,
         table: false,
         table_dir: None,
+        folds: false,
         no_progress: true,
         out: out.to_path_buf(),
     }
@@ -409,6 +410,18 @@ fn trav_eval_over_the_bundled_scans() {
         assert!((0.0..=1.0).contains(&f1));
         assert!(
             s["counts"]["scored"].as_u64().unwrap() > 10_000,
+            "{dataset}"
+        );
+        // Every scored point is counted under exactly one semantic class.
+        let class_points: u64 = s["classes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["points"].as_u64().unwrap())
+            .sum();
+        assert_eq!(
+            class_points,
+            s["counts"]["scored"].as_u64().unwrap(),
             "{dataset}"
         );
         assert_eq!(

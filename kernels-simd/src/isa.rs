@@ -344,9 +344,11 @@ mod arm {
     }
 
     fn auxval(kind: u64) -> u64 {
+        // c_ulong is u64 on every aarch64 Linux ABI (LP64).
         // SAFETY: getauxval has no preconditions (an unknown `kind` returns 0); the C
         // library of every Linux target provides it.
-        u64::from(unsafe { getauxval(kind as core::ffi::c_ulong) })
+        let v: u64 = unsafe { getauxval(kind as core::ffi::c_ulong) };
+        v
     }
 
     /// Field `at` (4 bits) of an ID register.

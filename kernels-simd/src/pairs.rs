@@ -12,9 +12,9 @@
 //! of a row are listed branch-free first (presence is data-dependent), then summed without
 //! branches.
 //!
-//! Paths: portable Rust (the definition, auto-vectorised), and AVX2 for every x86 path (the
-//! AVX-VNNI and AVX-512 VNNI tokens imply AVX2, see [`crate::isa`]). All are bit-identical:
-//! the sums are exact and wrap identically.
+//! Paths: portable Rust (the definition, auto-vectorised), AVX2 for every x86 path (the
+//! AVX-VNNI and AVX-512 VNNI tokens imply AVX2, see [`crate::isa`]) and NEON for every
+//! aarch64 path. All are bit-identical: the sums are exact and wrap identically.
 //!
 //! Must not: allocate, panic, or read outside the slices given; shapes are checked by
 //! [`PairConv::fits`] before any work.
@@ -107,6 +107,10 @@ where
         #[cfg(all(feature = "x86", target_arch = "x86_64"))]
         crate::Isa::Avx2 | crate::Isa::AvxVnni | crate::Isa::Avx512Vnni => {
             crate::x86::conv_pairs(t, epi);
+        }
+        #[cfg(all(feature = "aarch64", target_arch = "aarch64"))]
+        crate::Isa::Neon | crate::Isa::NeonDot | crate::Isa::NeonI8mm => {
+            crate::aarch64::conv_pairs(t, epi);
         }
         _ => conv_pairs_portable(t, epi),
     }

@@ -81,10 +81,7 @@ impl Mix {
     /// Whether this build's architecture has the mix (the x86 float mix runs on the
     /// portable path's token, but only on x86-64).
     pub const fn native(self) -> bool {
-        match self {
-            Mix::Sse2F32 => cfg!(all(feature = "x86", target_arch = "x86_64")),
-            _ => true,
-        }
+        !matches!(self, Mix::Sse2F32) || cfg!(all(feature = "x86", target_arch = "x86_64"))
     }
 
     /// Multiply-accumulates per chain and iteration.

@@ -65,12 +65,14 @@ pub(super) unsafe fn mac_tile(acc: &mut [i32], at: &[usize; MR], t: &Tile<'_>) {
             // SAFETY: p < nb and 32 half + 32 <= GROUP: p * panel_stride + 32 half is at
             // most the start of the last group's bytes (tile_fits), see the loads below.
             let wp = unsafe { t.weights.as_ptr().add(p * t.panel_stride + 32 * half) };
-            // SAFETY (every weight load below): group g < c_in / 4, and the 32 bytes at
-            // p * panel_stride + g * GROUP + 32 half end at most at (nb - 1) * panel_stride
-            // + (c_in / 4) * GROUP <= weights.len() (tile_fits).
-            let wg = |g: usize| unsafe {
-                let q = wp.add(g * GROUP);
-                [vld1q_s8(q), vld1q_s8(q.add(16))]
+            let wg = |g: usize| {
+                // SAFETY: group g < c_in / 4 (every caller below), and the 32 bytes at
+                // p * panel_stride + g * GROUP + 32 half end at most at (nb - 1) *
+                // panel_stride + (c_in / 4) * GROUP <= weights.len() (tile_fits).
+                unsafe {
+                    let q = wp.add(g * GROUP);
+                    [vld1q_s8(q), vld1q_s8(q.add(16))]
+                }
             };
             for b in 0..blocks {
                 // SAFETY: 16 b + 16 <= 4 groups <= c_in <= row.len() (tile_fits).

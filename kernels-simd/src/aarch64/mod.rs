@@ -14,7 +14,9 @@
 mod dot;
 mod mmla;
 mod neon;
+mod pairs;
 
+use crate::pairs::{PAIRS_COUT_MAX, PairConv};
 use crate::{Isa, MR, Tile};
 use core::arch::aarch64::{int8x16_t, int32x4_t, vaddq_s32, vld1q_s32, vst1q_s32};
 
@@ -30,6 +32,24 @@ pub(crate) fn mac_tile(isa: Isa, acc: &mut [i32], at: &[usize; MR], t: &Tile<'_>
             Isa::NeonDot => dot::mac_tile(acc, at, t),
             Isa::NeonI8mm => mmla::mac_tile(acc, at, t),
             Isa::Portable | Isa::Avx2 | Isa::AvxVnni | Isa::Avx512Vnni => {}
+        }
+    }
+}
+
+/// The NEON [`crate::pairs::conv_pairs`]. The caller (`crate::pairs::conv_pairs`) runs it
+/// only for an aarch64 path's [`crate::Kernels`] and after `PairConv::fits`.
+#[inline]
+pub(crate) fn conv_pairs<E>(t: &PairConv<'_>, epi: E)
+where
+    E: FnMut(usize, &[i32; PAIRS_COUT_MAX]),
+{
+    // SAFETY: NEON is part of every aarch64 target and fits() holds (the contract above); H
+    // matches c_out (16 or 32 channels: 1 or 2 blocks of 16).
+    unsafe {
+        if t.c_out == 16 {
+            pairs::conv_pairs::<E, 1>(t, epi);
+        } else {
+            pairs::conv_pairs::<E, 2>(t, epi);
         }
     }
 }

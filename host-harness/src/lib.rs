@@ -10,6 +10,7 @@ pub mod eval;
 pub mod int8;
 pub mod io;
 pub mod model_card;
+pub mod pipeline;
 pub mod reference;
 pub mod threads;
 

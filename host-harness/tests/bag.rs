@@ -405,3 +405,68 @@ fn float_engine_bag_equals_float_infer() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("labels.mcap"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A bag cut off mid-recording (no footer, a partial chunk: a robot lost power) gives every
+/// complete cloud before the cut and says where it ends, instead of `Bad magic number`.
+#[test]
+fn a_cut_bag_processes_every_complete_cloud_and_reports_the_cut() {
+    let dir = tmp("cut");
+    let s = read_bin(&repo().join("data/ouster/os1-64_frame0.bin")).unwrap();
+    let w = s.intensity.unwrap();
+    // Whole Ouster frames (65,536 records, 1 MiB each): one chunk per cloud, as recorded.
+    let frames: Vec<Frame> = (0..3)
+        .map(|_| Frame {
+            cloud: plain(&s.points, &w),
+            points: Vec::new(),
+            cdr_big: false,
+        })
+        .collect();
+    let full = dir.join("full.mcap");
+    write_bag(&full, &frames);
+    let bytes = std::fs::read(&full).unwrap();
+    // Cut in the middle of the third cloud's chunk (summary and footer lost with it).
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let third = &summary.chunk_indexes[2];
+    let keep = third.chunk_start_offset + third.chunk_length / 2;
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..keep as usize]).unwrap();
+    let out = dir.join("out");
+    let o = trav(&[
+        "infer",
+        cut.to_str().unwrap(),
+        "--topic",
+        "/points",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    assert!(e.contains("cut off after"), "{e}");
+    let n = std::fs::read_dir(&out)
+        .unwrap()
+        .filter(|f| {
+            f.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "npy")
+        })
+        .count();
+    assert_eq!(n, 2, "the two complete clouds before the cut: {e}");
+    // The first one equals the full bag's first one.
+    let full_out = dir.join("full_out");
+    let o = trav(&[
+        "infer",
+        full.to_str().unwrap(),
+        "--topic",
+        "/points",
+        "--out",
+        full_out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    assert_eq!(
+        std::fs::read(out.join("000000.npy")).unwrap(),
+        std::fs::read(full_out.join("000000.npy")).unwrap()
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

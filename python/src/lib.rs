@@ -6,9 +6,11 @@
 //! probs, labels = trav.Model().infer(scan["points"])
 //! ```
 //!
-//! Every function wraps the `trav-host` code the CLI runs (`trav_host::cli::predict`,
-//! `trav_host::cli::features`, `trav_host::io`, `trav_core::grid`), so results equal the
-//! CLI's bit for bit. Inference and feature computation release the GIL.
+//! Every function wraps the `trav-host` code the CLI runs (`trav_host::pipeline`, the run
+//! path the CLI, this package and the ROS 2 node share; `trav_host::io`, `trav_core::grid`),
+//! so results equal the CLI's bit for bit. Inference and feature computation release the GIL.
+
+mod ros;
 
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
@@ -17,8 +19,7 @@ use pyo3::types::PyDict;
 use std::path::PathBuf;
 use trav_core::Point;
 use trav_core::preprocess::PreprocessConfig;
-use trav_host::cli::infer::resolve_model;
-use trav_host::cli::predict::Network;
+use trav_host::pipeline::{Network, resolve_model};
 use trav_host::threads::Threads;
 
 fn err(e: anyhow::Error) -> PyErr {
@@ -152,7 +153,7 @@ fn features<'py>(
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let pts = points_of(&points)?;
     let (f, _, _) = py
-        .detach(|| trav_host::cli::features::preprocess(&pts, &PreprocessConfig::default()))
+        .detach(|| trav_host::pipeline::preprocess::preprocess(&pts, &PreprocessConfig::default()))
         .map_err(err)?;
     let n = f.len();
     let flat: Vec<f32> = f.into_iter().flatten().collect();
@@ -177,8 +178,9 @@ fn occupancy_grid<'py>(
 ) -> PyResult<Bound<'py, PyArray2<i8>>> {
     let pts = points_of(&points)?;
     // infer's probabilities are u8 / 255 (int8) or the float network's: back to u8.
-    let p8 =
-        trav_host::cli::predict::probs_to_u8(&probs.as_array().iter().copied().collect::<Vec<_>>());
+    let p8 = trav_host::pipeline::network::probs_to_u8(
+        &probs.as_array().iter().copied().collect::<Vec<_>>(),
+    );
     let labels = labels.as_array().to_vec();
     let c = trav_core::grid::GridConfig {
         max_z,
@@ -242,5 +244,6 @@ fn trav_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LABEL_NOT_TRAVERSABLE", 0u8)?;
     m.add("LABEL_DROPPED", 255u8)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    ros::register(m)?;
     Ok(())
 }

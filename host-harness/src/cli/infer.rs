@@ -5,20 +5,22 @@
 //! float32 `.npy`, a PLY coloured by label, and a one-line summary. This module wires stages
 //! together; it computes nothing itself.
 
-use crate::cli::features::{PreprocessArgs, read_points};
-use crate::cli::predict;
+use crate::cli::features::PreprocessArgs;
 use crate::io::{PlyColumn, npy, write_ply};
+use crate::pipeline::network as predict;
+use crate::pipeline::read_points;
 use crate::reference::macs;
 use anyhow::{Context, Result, anyhow, bail};
+
+mod bag;
+
+// The shared run path's pieces, re-exported for existing callers (`crate::pipeline` is
+// their home).
+pub use crate::pipeline::{
+    LABEL_DROPPED, LABEL_NOT_TRAVERSABLE, LABEL_TRAVERSABLE, Resolved, kernels, resolve_model,
+};
 use std::path::PathBuf;
 use std::time::Instant;
-
-/// Label written for a traversable point.
-pub const LABEL_TRAVERSABLE: u8 = 1;
-/// Label written for a non-traversable point.
-pub const LABEL_NOT_TRAVERSABLE: u8 = 0;
-/// Label written for a point dropped by preprocessing (no prediction).
-pub const LABEL_DROPPED: u8 = 255;
 
 const GREEN: [u8; 3] = [0, 200, 0];
 const PURPLE: [u8; 3] = [128, 0, 160];
@@ -28,7 +30,7 @@ const GREY: [u8; 3] = [128, 128, 128];
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Scan file (`.bin` KITTI / RELLIS-3D, `.ply`, `.pcd`), or a ROS 2 bag (`.mcap`, with
-    /// `--topic`; OUT is then a folder, see `crate::cli::bag`).
+    /// `--topic`; OUT is then a folder, see `bag`).
     pub scan: PathBuf,
     /// The `sensor_msgs/msg/PointCloud2` topic to read from a bag.
     #[arg(long)]
@@ -84,71 +86,8 @@ pub struct Args {
     pub pre: PreprocessArgs,
 }
 
-/// What `trav infer` runs with, after the model card filled in what the user left out.
-#[derive(Clone, Debug)]
-pub struct Resolved {
-    /// The checkpoint.
-    pub model: PathBuf,
-    /// Voxel size, metres.
-    pub voxel: f64,
-    /// Probability threshold.
-    pub threshold: f32,
-    /// Where the threshold came from.
-    pub source: &'static str,
-    /// Whether the user gave the threshold.
-    pub user_threshold: bool,
-    /// The int8 calibration a named card gives (`None`: the one beside the weights).
-    pub calibration: Option<PathBuf>,
-    /// Whether the int8 engine takes [`Self::threshold`] instead of its calibrated model's
-    /// own: the user gave it, or a named card did.
-    pub int8_takes_threshold: bool,
-}
-
 fn resolve(args: &Args) -> Result<Resolved> {
     resolve_model(args.model.as_deref(), args.voxel, args.threshold)
-}
-
-/// The model (default: the shipped one), voxel size and threshold of a run: what the user
-/// gave, else the model card's.
-///
-/// # Errors
-/// An unreadable card, no voxel size anywhere, out-of-range values.
-pub fn resolve_model(
-    model: Option<&std::path::Path>,
-    voxel: Option<f64>,
-    threshold: Option<f32>,
-) -> Result<Resolved> {
-    let named = model.map_or_else(crate::model_card::default_model, |m| m.to_path_buf());
-    let mref = crate::model_card::ModelRef::resolve(&named)?;
-    let card = mref.card.clone();
-    let model = mref.weights.clone();
-    let voxel = match (voxel, &card) {
-        (Some(v), _) => v,
-        (None, Some(c)) => c.voxel_size,
-        (None, None) => bail!("{} has no model card: give --voxel", model.display()),
-    };
-    if !(voxel.is_finite() && voxel > 0.0) {
-        bail!("--voxel must be a positive number of metres");
-    }
-    let user_threshold = threshold.is_some();
-    let (threshold, source) = match (threshold, &card) {
-        (Some(t), _) => (t, "--threshold"),
-        (None, Some(c)) if mref.named_card => (c.threshold as f32, "the named model card"),
-        (None, Some(c)) => (c.threshold as f32, "model card"),
-        (None, None) => (0.5, "default 0.5, no model card"),
-    };
-    if !(0.0..=1.0).contains(&threshold) {
-        bail!("--threshold must lie in [0, 1]");
-    }
-    Ok(Resolved {
-        model,
-        voxel,
-        threshold,
-        source,
-        user_threshold,
-        calibration: mref.calibration,
-        int8_takes_threshold: user_threshold || mref.named_card,
-    })
 }
 
 /// Runs `trav infer`.
@@ -158,8 +97,8 @@ pub fn resolve_model(
 /// fit the architecture, preprocessing or voxelisation errors, unwritable outputs.
 pub fn run(args: &Args) -> Result<()> {
     let r = resolve(args)?;
-    if crate::cli::bag::is_bag(&args.scan) {
-        return crate::cli::bag::run(args, &r);
+    if bag::is_bag(&args.scan) {
+        return bag::run(args, &r);
     }
     if args.engine == "int8" {
         return run_int8_engine(args, &r);
@@ -251,7 +190,7 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
         crate::threads::Threads::new,
     );
     let (r, threshold_u8, format) = predict::with_int8_model(hm.as_ref(), |model| {
-        let r = crate::cli::compare::run_int8_with(
+        let r = crate::pipeline::run_int8_with(
             model,
             &points,
             &args.pre.config(),
@@ -346,31 +285,4 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
         ply_path.display()
     );
     Ok(())
-}
-
-/// The kernels `--isa` names (`auto`: the fastest this CPU has).
-///
-/// # Errors
-/// An unknown name, or a path this CPU does not support (the message lists those it does).
-pub fn kernels(name: &str) -> Result<trav_core::kernels::Kernels> {
-    use trav_core::kernels::{Isa, Kernels};
-    if name == "auto" {
-        return Ok(Kernels::detect());
-    }
-    let have: Vec<&str> = Kernels::each()
-        .iter()
-        .filter_map(|(i, k)| k.map(|_| i.name()))
-        .collect();
-    let isa = Isa::from_name(name).ok_or_else(|| {
-        anyhow!(
-            "unknown --isa `{name}`: use auto, portable, avx2, avx-vnni or avx512-vnni (this CPU: {})",
-            have.join(", ")
-        )
-    })?;
-    Kernels::new(isa).ok_or_else(|| {
-        anyhow!(
-            "--isa {name}: this CPU does not support it (it runs: {})",
-            have.join(", ")
-        )
-    })
 }

@@ -5,7 +5,6 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
-pub mod bag;
 pub mod calibrate;
 pub mod capacity;
 pub mod compare;

@@ -76,8 +76,8 @@ fn rust_float_path_matches_the_training_tool_on_the_held_out_scan() {
 /// named directly still take the model compiled into the core.
 #[test]
 fn the_0_5_m_card_runs_the_default_weights_with_its_own_settings() {
-    use trav_host::cli::infer::resolve_model;
-    use trav_host::cli::predict::{Network, int8_model};
+    use trav_host::pipeline::network::{Network, int8_model};
+    use trav_host::pipeline::resolve_model;
     let models = default_model().parent().unwrap().to_path_buf();
     let card = models.join("minkunet34c_v0.5.json");
     let run = resolve_model(Some(&card), None, None).unwrap();
@@ -95,7 +95,7 @@ fn the_0_5_m_card_runs_the_default_weights_with_its_own_settings() {
 
     let int8 = Network::for_run("int8", &run, None).unwrap();
     assert!(
-        matches!(int8, Network::Int8(Some(_), _)),
+        matches!(int8, Network::Int8(Some(_), _, None)),
         "a card with its own calibration is quantised at run time, not the compiled-in model"
     );
     assert!(

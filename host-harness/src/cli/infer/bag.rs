@@ -11,13 +11,15 @@
 //!   `TOPIC/occupancy_grid`, both logged at the input message's time;
 //! - `latency.csv`: per message, decode / network / write milliseconds.
 //!
-//! This module wires `crate::io::bag`, `crate::io::ros2` and `crate::cli::predict` together.
+//! This module wires `crate::io::bag`, `crate::io::ros2` and `crate::pipeline` together; its
+//! parent `trav infer` dispatches to it.
 
-use crate::cli::infer::{Args, LABEL_DROPPED, LABEL_TRAVERSABLE, Resolved};
-use crate::cli::predict::Network;
+use super::Args;
 use crate::io::bag::{self, BagWriter, Topic};
 use crate::io::npy;
-use crate::io::ros2::{self, PointCloud2, Values};
+use crate::io::ros2;
+use crate::pipeline::cloud;
+use crate::pipeline::{LABEL_DROPPED, LABEL_TRAVERSABLE, Network, Resolved};
 use anyhow::{Context, Result, anyhow, bail};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -89,7 +91,7 @@ pub(crate) fn run(args: &Args, res: &Resolved) -> Result<()> {
     let dir = &args.out;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let net = Network::for_run(&args.engine, res, args.arch.as_deref())?
-        .with_kernels(crate::cli::infer::kernels(&args.isa)?);
+        .with_kernels(crate::pipeline::kernels(&args.isa)?);
     let exec = args.threads.map_or_else(
         crate::threads::Threads::all_cores,
         crate::threads::Threads::new,
@@ -126,15 +128,14 @@ pub(crate) fn run(args: &Args, res: &Resolved) -> Result<()> {
     let (mut n, mut points_total, mut kept_total, mut trav_total) =
         (0usize, 0usize, 0usize, 0usize);
     let mut frame_ms: Vec<f64> = Vec::new();
-    for m in bag::messages(&args.scan)? {
-        let m = m.with_context(|| format!("reading {}", args.scan.display()))?;
+    let mut msgs = bag::read(&args.scan)?;
+    for m in msgs.by_ref() {
         if m.channel.topic != topic {
             continue;
         }
         let what = || format!("message {n} of {topic} (log time {} ns)", m.log_time);
         let t0 = Instant::now();
-        let mut cloud = PointCloud2::from_cdr(&m.data).with_context(what)?;
-        let points = cloud.points().with_context(what)?;
+        let (mut cloud, points) = cloud::decode(&m.data, usize::MAX).with_context(what)?;
         let t1 = Instant::now();
         let p = net
             .predict(&points, &pre, res.voxel, &exec)
@@ -143,9 +144,8 @@ pub(crate) fn run(args: &Args, res: &Resolved) -> Result<()> {
         let npy_path = dir.join(format!("{n:06}.npy"));
         npy::write_f32(&npy_path, &[p.probs.len()], &p.probs)
             .with_context(|| format!("writing {}", npy_path.display()))?;
-        cloud.add_field("traversability", Values::F32(&p.probs), 0)?;
-        cloud.add_field("label", Values::U8(&p.labels), 0)?;
-        out.write(cloud_ch, m.log_time, m.publish_time, &cloud.to_cdr(false))?;
+        let labeled = cloud::labeled_cdr(&mut cloud, &p)?;
+        out.write(cloud_ch, m.log_time, m.publish_time, &labeled)?;
         trav_core::grid::occupancy(&points[..], &p.probs_u8, &p.labels, &gc, &mut grid)
             .map_err(|e| anyhow!("occupancy grid of {}: {e}", what()))?;
         let g = ros2::occupancy_grid_cdr(&cloud.header, &grid, &gc);
@@ -176,13 +176,20 @@ pub(crate) fn run(args: &Args, res: &Resolved) -> Result<()> {
     }
     bar.finish_and_clear();
     out.finish()?;
+    let cut = msgs.cut().map(|c| {
+        eprintln!(
+            "trav: warning: {}: {c}; the {n} complete clouds of {topic} before it were processed",
+            args.scan.display()
+        );
+        format!(" (the bag is cut off after {n} clouds, see above)")
+    });
     let csv_path = dir.join("latency.csv");
     std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
     frame_ms.sort_by(f64::total_cmp);
     let median = frame_ms.get(frame_ms.len() / 2).copied().unwrap_or(0.0);
     let max = frame_ms.last().copied().unwrap_or(0.0);
     println!(
-        "{} {topic}: {n} clouds, {points_total} points ({kept_total} kept), {:.1} % traversable (threshold {}, {} engine), {median:.0} ms median / {max:.0} ms max per cloud; wrote {}/000000.npy..{:06}.npy, {} and {}",
+        "{} {topic}: {n} clouds, {points_total} points ({kept_total} kept), {:.1} % traversable (threshold {}, {} engine), {median:.0} ms median / {max:.0} ms max per cloud; wrote {}/000000.npy..{:06}.npy, {} and {}{}",
         args.scan.display(),
         if kept_total > 0 {
             100.0 * trav_total as f64 / kept_total as f64
@@ -194,7 +201,8 @@ pub(crate) fn run(args: &Args, res: &Resolved) -> Result<()> {
         dir.display(),
         n.saturating_sub(1),
         labels_path.display(),
-        csv_path.display()
+        csv_path.display(),
+        cut.unwrap_or_default()
     );
     Ok(())
 }

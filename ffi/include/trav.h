@@ -49,7 +49,7 @@
 // `trav_settings.non_finite_policy`: fail the scan with `TRAV_STATUS_ERR_NON_FINITE`.
 #define TRAV_NON_FINITE_REJECT 1
 
-// `trav_settings.isa`: the fastest instruction set this CPU has (cpuid at init).
+// `trav_settings.isa`: the fastest instruction set this CPU has (detected at init).
 #define TRAV_ISA_AUTO 0
 
 // `trav_settings.isa` / `trav_run_stats.isa`: the portable kernels (any CPU).
@@ -63,6 +63,18 @@
 
 // x86-64 AVX-512 VNNI kernels.
 #define TRAV_ISA_AVX512_VNNI 4
+
+// aarch64 NEON kernels (every ARMv8-A core).
+#define TRAV_ISA_NEON 5
+
+// aarch64 dot-product kernels (`sdot`, FEAT_DotProd).
+#define TRAV_ISA_NEON_DOT 6
+
+// aarch64 int8 matrix-multiply kernels (`smmla`, FEAT_I8MM).
+#define TRAV_ISA_NEON_I8MM 7
+
+// The largest `TRAV_ISA_*` code.
+#define TRAV_ISA_MAX 7
 
 // Largest capacity accepted for points, cells and voxels, `UINT32_MAX - 4` (indices are
 // `uint32_t`; the top values are markers).

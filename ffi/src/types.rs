@@ -34,7 +34,7 @@ pub const TRAV_NON_FINITE_SKIP: u32 = 0;
 /// `trav_settings.non_finite_policy`: fail the scan with `TRAV_STATUS_ERR_NON_FINITE`.
 pub const TRAV_NON_FINITE_REJECT: u32 = 1;
 
-/// `trav_settings.isa`: the fastest instruction set this CPU has (cpuid at init).
+/// `trav_settings.isa`: the fastest instruction set this CPU has (detected at init).
 pub const TRAV_ISA_AUTO: u32 = 0;
 /// `trav_settings.isa` / `trav_run_stats.isa`: the portable kernels (any CPU).
 pub const TRAV_ISA_PORTABLE: u32 = 1;
@@ -44,6 +44,14 @@ pub const TRAV_ISA_AVX2: u32 = 2;
 pub const TRAV_ISA_AVX_VNNI: u32 = 3;
 /// x86-64 AVX-512 VNNI kernels.
 pub const TRAV_ISA_AVX512_VNNI: u32 = 4;
+/// aarch64 NEON kernels (every ARMv8-A core).
+pub const TRAV_ISA_NEON: u32 = 5;
+/// aarch64 dot-product kernels (`sdot`, FEAT_DotProd).
+pub const TRAV_ISA_NEON_DOT: u32 = 6;
+/// aarch64 int8 matrix-multiply kernels (`smmla`, FEAT_I8MM).
+pub const TRAV_ISA_NEON_I8MM: u32 = 7;
+/// The largest `TRAV_ISA_*` code.
+pub const TRAV_ISA_MAX: u32 = 7;
 
 /// The `TRAV_ISA_*` code of a path (`repr(u8)` value + 1).
 pub(crate) const fn isa_code(isa: Isa) -> u32 {
@@ -321,7 +329,7 @@ impl trav_settings {
         let t = self.threshold_override;
         let threshold_ok = t < 0.0 || (0.0..=1.0).contains(&t);
         let voxel_ok = self.voxel_size.is_finite() && self.voxel_size > 0.0;
-        let isa_known = self.isa <= TRAV_ISA_AVX512_VNNI;
+        let isa_known = self.isa <= TRAV_ISA_MAX;
         if !threshold_ok || !voxel_ok || !isa_known || self.reserved != [0; 3] {
             return Err(trav_status::ErrInvalidArgument);
         }

@@ -133,10 +133,11 @@ int main(int argc, char **argv) {
     printf("voxels               %u %u %u %u %u\n", (unsigned)stats.voxels[0],
            (unsigned)stats.voxels[1], (unsigned)stats.voxels[2], (unsigned)stats.voxels[3],
            (unsigned)stats.voxels[4]);
-    static const char *const isa_names[] = {"-", "portable", "avx2", "avx-vnni", "avx512-vnni"};
+    static const char *const isa_names[] = {"-",    "portable", "avx2",     "avx-vnni",
+                                            "avx512-vnni", "neon", "neon-dot", "neon-i8mm"};
     printf("isa                  %s (auto picks %s on this CPU)\n",
-           stats.isa <= TRAV_ISA_AVX512_VNNI ? isa_names[stats.isa] : "?",
-           info.isa <= TRAV_ISA_AVX512_VNNI ? isa_names[info.isa] : "?");
+           stats.isa <= TRAV_ISA_MAX ? isa_names[stats.isa] : "?",
+           info.isa <= TRAV_ISA_MAX ? isa_names[info.isa] : "?");
     printf("threshold_applied    %.4f\n", (double)stats.threshold);
     printf("points_traversable   %u\n", (unsigned)stats.points_traversable);
     printf("traversable_share    %.4f\n", used ? (double)trav / (double)used : 0.0);

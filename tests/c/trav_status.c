@@ -331,12 +331,12 @@ int main(void) {
     /* Instruction sets: an unknown code is invalid; each known one either initialises (and
        a run reports it) or is unsupported on this CPU. */
     trav_settings isa = def;
-    isa.isa = TRAV_ISA_AVX512_VNNI + 1;
+    isa.isa = TRAV_ISA_MAX + 1;
     trav_engine *bad_isa = NULL;
     expect(trav_engine_init(workspace2, need, &caps, &isa, &bad_isa),
            TRAV_STATUS_ERR_INVALID_ARGUMENT, "unknown isa");
     int lacking = 0;
-    for (uint32_t code = TRAV_ISA_PORTABLE; code <= TRAV_ISA_AVX512_VNNI; code++) {
+    for (uint32_t code = TRAV_ISA_PORTABLE; code <= TRAV_ISA_MAX; code++) {
         isa.isa = code;
         trav_engine *ie = NULL;
         trav_status st = trav_engine_init(workspace2, need, &caps, &isa, &ie);

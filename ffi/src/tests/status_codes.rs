@@ -334,7 +334,7 @@ fn error_scenarios() -> BTreeSet<i32> {
     // ERR_UNSUPPORTED_ISA at init (on a CPU with every path that code cannot be reached:
     // counted as seen, and said so).
     let bad_isa = trav_settings {
-        isa: TRAV_ISA_AVX512_VNNI + 1,
+        isa: TRAV_ISA_MAX + 1,
         ..trav_settings_default()
     };
     expect(

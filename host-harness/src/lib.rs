@@ -5,6 +5,7 @@
 //! may allocate and use `std`; nothing here is flashed onto a robot.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+pub mod batch;
 pub mod cli;
 pub mod eval;
 pub mod int8;

@@ -10,6 +10,7 @@
 //! path the CLI, this package and the ROS 2 node share; `trav_host::io`, `trav_core::grid`),
 //! so results equal the CLI's bit for bit. Inference and feature computation release the GIL.
 
+mod batch;
 mod ros;
 
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
@@ -244,6 +245,7 @@ fn trav_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LABEL_NOT_TRAVERSABLE", 0u8)?;
     m.add("LABEL_DROPPED", 255u8)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    batch::register(m)?;
     ros::register(m)?;
     Ok(())
 }

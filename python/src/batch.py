@@ -712,12 +712,14 @@ def _eval(args, rest):
     manifest.close()
     if owned:
         ray.shutdown()
+    t1 = time.monotonic()
     done = job.finish(spool, sorted(set(excluded)))
     for engine, mean, pooled in done["f1"]:
         print(f"{engine}: F1 {mean:.4f} per-scan mean, {pooled:.4f} pooled")
-    print(f"trav-batch eval: {done['scans']} scans evaluated in "
-          f"{time.monotonic() - t0:.1f} s on {workers} workers, {failed} failed; wrote "
-          f"{len(done['files'])} files under {out}; manifest {out / 'manifest.jsonl'}")
+    print(f"trav-batch eval: {done['scans']} scans evaluated, {failed} failed: networks "
+          f"{t1 - t0:.1f} s on {workers} workers, evaluation {time.monotonic() - t1:.1f} s "
+          f"here; wrote {len(done['files'])} files under {out}; manifest "
+          f"{out / 'manifest.jsonl'}")
     return EXIT_FAILED_ITEMS if failed else 0
 
 
@@ -728,10 +730,14 @@ def main(argv=None):
     if args.threads_per_worker < 1 or (args.workers is not None and args.workers < 1):
         raise SystemExit("trav-batch: --workers and --threads-per-worker must be >= 1")
     rest = [str(r) for r in rest]
-    if args.command == "infer":
-        rest = _replace_option(rest, "--threads", args.threads_per_worker)
-        return _infer(args, rest)
-    return _eval(args, rest)
+    try:
+        if args.command == "infer":
+            rest = _replace_option(rest, "--threads", args.threads_per_worker)
+            return _infer(args, rest)
+        return _eval(args, rest)
+    except RuntimeError as e:  # trav's errors (bad options, an unloadable model, ...)
+        print(f"trav-batch: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -3,9 +3,9 @@
 //! +inf, rounding right shift with ties away from zero), then an offset, a clamp and `i8`.
 //!
 //! [`requant_clamp16`] is the convolution epilogue for one panel of [`NR`] channels,
-//! [`add16`] the residual add. On the AVX-512 path each is a straight-line vector sequence
-//! (no per-lane branch); otherwise, and as the oracle of the vector path's tests, a scalar
-//! loop computes the same bits. `trav-core`'s tests check both against `trav_spec::quant`.
+//! [`add16`] the residual add. On the AVX-512, AVX2 and aarch64 (NEON) paths each is a
+//! straight-line vector sequence (no per-lane branch); on the portable path, and as the
+//! oracle of the vector paths' tests, a scalar loop computes the same bits. `trav-core`'s tests check both against `trav_spec::quant`.
 //!
 //! Must not: allocate, panic, or read/write outside its arguments.
 
@@ -13,7 +13,7 @@ use crate::{Kernels, NR};
 use trav_spec::quant::{self, MAX_ADD_LEFT_SHIFT, Requant};
 
 /// [`MAX_ADD_LEFT_SHIFT`] as the kernels' shift type.
-const LEFT_SHIFT_MAX: u32 = MAX_ADD_LEFT_SHIFT as u32;
+pub(crate) const LEFT_SHIFT_MAX: u32 = MAX_ADD_LEFT_SHIFT as u32;
 
 /// Per-channel scales of one panel: `multiplier` (Q31) and `shift` (positive: left), shifts
 /// clamped into `-31..=30` as `trav_spec::quant::requantize` does.
@@ -64,6 +64,13 @@ pub fn requant_clamp16(
     if let Some(v) = x86::requant_clamp16_on(k, acc, bias, q, offset, lo, hi) {
         return v;
     }
+    #[cfg(all(feature = "aarch64", target_arch = "aarch64"))]
+    if matches!(
+        k.isa(),
+        crate::Isa::Neon | crate::Isa::NeonDot | crate::Isa::NeonI8mm
+    ) {
+        return crate::aarch64::requant_clamp16(acc, bias, q, offset, lo, hi);
+    }
     let _ = k;
     requant_clamp16_portable(acc, bias, q, offset, lo, hi)
 }
@@ -95,6 +102,13 @@ pub fn add16(k: Kernels, a: &[i8; NR], b: &[i8; NR], p: &AddQuant) -> [i8; NR] {
     #[cfg(all(feature = "x86", target_arch = "x86_64"))]
     if let Some(v) = x86::add16_on(k, a, b, p) {
         return v;
+    }
+    #[cfg(all(feature = "aarch64", target_arch = "aarch64"))]
+    if matches!(
+        k.isa(),
+        crate::Isa::Neon | crate::Isa::NeonDot | crate::Isa::NeonI8mm
+    ) {
+        return crate::aarch64::add16(a, b, p);
     }
     let _ = k;
     add16_portable(a, b, p)

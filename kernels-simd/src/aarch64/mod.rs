@@ -15,6 +15,7 @@ mod dot;
 mod mmla;
 mod neon;
 mod pairs;
+mod requant;
 
 use crate::pairs::{PAIRS_COUT_MAX, PairConv};
 use crate::{Isa, MR, Tile};
@@ -52,6 +53,34 @@ where
             pairs::conv_pairs::<E, 2>(t, epi);
         }
     }
+}
+
+/// The NEON [`crate::requant::requant_clamp16`]; the caller runs it only for an aarch64
+/// path's [`crate::Kernels`].
+#[inline]
+pub(crate) fn requant_clamp16(
+    acc: &[i32; crate::NR],
+    bias: &[i32; crate::NR],
+    q: &crate::requant::Requant16,
+    offset: i32,
+    lo: i8,
+    hi: i8,
+) -> [i8; crate::NR] {
+    // SAFETY: NEON is part of every aarch64 target (and the caller's Kernels is an aarch64
+    // path, which implies it).
+    unsafe { requant::requant_clamp16(acc, bias, q, offset, lo, hi) }
+}
+
+/// The NEON [`crate::requant::add16`]; the caller runs it only for an aarch64 path's
+/// [`crate::Kernels`].
+#[inline]
+pub(crate) fn add16(
+    a: &[i8; crate::NR],
+    b: &[i8; crate::NR],
+    p: &crate::requant::AddQuant,
+) -> [i8; crate::NR] {
+    // SAFETY: as in `requant_clamp16`.
+    unsafe { requant::add16(a, b, p) }
 }
 
 /// `*dst += x` for the 4 `i32` at `dst` (wrapping).

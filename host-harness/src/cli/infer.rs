@@ -77,7 +77,8 @@ pub struct Args {
     #[arg(long)]
     pub threads: Option<usize>,
     /// Instruction set of the int8 convolutions: `auto` (the fastest this CPU has), or one
-    /// of `portable`, `avx2`, `avx-vnni`, `avx512-vnni` (an error if the CPU lacks it). The
+    /// of `portable`, `avx2`, `avx-vnni`, `avx512-vnni`, `neon`, `neon-dot`, `neon-i8mm` (an
+    /// error if the CPU lacks it). The
     /// output bits are the same on every path.
     #[arg(long, default_value = "auto")]
     pub isa: String,

@@ -33,7 +33,7 @@ pub const LABEL_DROPPED: u8 = 255;
 const _: () = assert!(LABEL_DROPPED == trav_core::engine::LABEL_DROPPED);
 
 /// The kernels an instruction-set name selects (`auto`: the fastest this CPU has; else
-/// `portable`, `avx2`, `avx-vnni`, `avx512-vnni`).
+/// `portable`, `avx2`, `avx-vnni`, `avx512-vnni`, `neon`, `neon-dot`, `neon-i8mm`).
 ///
 /// # Errors
 /// An unknown name, or a path this CPU does not support (the message lists those it does).
@@ -47,8 +47,10 @@ pub fn kernels(name: &str) -> Result<trav_core::kernels::Kernels> {
         .filter_map(|(i, k)| k.map(|_| i.name()))
         .collect();
     let isa = Isa::from_name(name).ok_or_else(|| {
+        let all: Vec<&str> = Isa::ALL.iter().map(|i| i.name()).collect();
         anyhow!(
-            "unknown --isa `{name}`: use auto, portable, avx2, avx-vnni or avx512-vnni (this CPU: {})",
+            "unknown --isa `{name}`: use auto, {} (this CPU: {})",
+            all.join(", "),
             have.join(", ")
         )
     })?;

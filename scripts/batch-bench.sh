@@ -2,7 +2,9 @@
 # Throughput of `trav-batch infer` with 1 and 2 workers (one engine thread each) on the
 # same scans, side by side, alternating, REPEATS times; prints each run's scans per second
 # (the tasks' phase, as trav-batch reports it, and the whole command with Ray's start) and
-# the medians' ratio. A benchmark, not a test: results go in docs/BENCHMARKS.md.
+# the medians' ratio; then the machine's own ceiling: the same scans through `trav infer
+# --threads 1` in one process and split over two. A benchmark, not a test: results go in
+# docs/BENCHMARKS.md.
 #
 # Usage: scripts/batch-bench.sh [SCANS_DIR] [N] [REPEATS]
 #   SCANS_DIR  a folder of .bin scans (default: /work/shared/data/semantickitti, else data/)
@@ -37,6 +39,18 @@ for r in $(seq "$REPEATS"); do
         echo "run $r workers $w: $tasks scans/s (tasks), ${whole% *} scans/s (whole command, ${whole#* } s)"
         echo "$w $tasks ${whole% *}" >> "$WORK/rates"
     done
+done
+# The machine's own ceiling, side by side: the same scans through `trav infer --threads 1`,
+# one process after the other, and split between two processes at once.
+TRAV=$TARGET/release/trav
+[ -x "$TRAV" ] || cargo build -q --release -p trav-host --bin trav
+mapfile -t scans < <(find "$WORK/in" -name '*.bin' | sort)
+half=$(( ${#scans[@]} / 2 ))
+serial() { for f in "$@"; do "$TRAV" infer "$f" --threads 1 --out "$WORK/raw_$BASHPID" > /dev/null; done; }
+for r in $(seq "$REPEATS"); do
+    t0=$(date +%s.%N); serial "${scans[@]}"; t1=$(date +%s.%N)
+    serial "${scans[@]:0:$half}" & serial "${scans[@]:$half}"; wait; t2=$(date +%s.%N)
+    "$PY" -c "a=$t1-$t0; b=$t2-$t1; n=${#scans[@]}; print(f'run $r trav infer: one process {n/a:.3f} scans/s, two processes {n/b:.3f} scans/s, ratio {a/b:.2f}x')"
 done
 "$PY" - "$WORK/rates" <<'EOF'
 import statistics, sys

@@ -210,3 +210,17 @@ def test_the_model_travels_to_a_worker_without_its_files(tmp_path, monkeypatch):
     cli("infer", scan, "--model", card, "--out", tmp_path / "c")
     assert same_file(tmp_path / "b.npy", tmp_path / "c.npy")
     assert same_file(tmp_path / "b.ply", tmp_path / "c.ply")
+
+
+def test_a_worker_dying_past_its_retries_fails_its_items_only(tmp_path, monkeypatch):
+    folder = tmp_path / "in"
+    for i in range(3):
+        sub(SEQ / f"velodyne/00000{i}.bin", 20, folder, f"00000{i}.bin")
+    monkeypatch.setenv("TRAV_BATCH_KILL_ONCE", f"000002.bin={tmp_path / 'killed'}")
+    out = tmp_path / "out"
+    assert batch("infer", folder, "--out", out, "--workers", 2, "--retries", 0,
+                 "--no-progress") == 3
+    m = {Path(k[0]).name: v for k, v in last(out).items()}
+    assert {k: v["status"] for k, v in m.items()} == {
+        "000000.bin": "done", "000001.bin": "done", "000002.bin": "failed"}
+    assert "after 0 retries" in m["000002.bin"]["error"], m["000002.bin"]["error"]

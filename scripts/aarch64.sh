@@ -52,7 +52,7 @@ A64_TARGET=/build/target
 HOST_A64_TARGET=$CH$A64_TARGET
 LOGS=${TRAV_AARCH64_LOGS:-$BASE/logs}
 
-log() { printf '\n== aarch64: %s\n' "$*"; }
+log() { printf '\n== aarch64: %s\n' "$*" >&2; }
 die() { printf 'aarch64: %s\n' "$*" >&2; exit 1; }
 
 setup() {
@@ -169,8 +169,10 @@ suite() {
     printf '    %-18s %-12s %4d s  %s\n' "$name" "$cpu" $((SECONDS - t0)) \
         "$(grep -E '^test result' "$f" | tail -n 1)"
     local det skipped
-    det=$(sed -n 's/.*detected: \([a-z0-9-]*\).*/\1/p' "$f" | sort -u | tr '\n' ' ')
-    skipped=$(sed -n 's/.*SKIPPED: the \([a-z0-9-]*\) kernels.*/\1/p' "$f" | sort -u | tr '\n' ' ')
+    # (two test threads interleave their stderr: match the known path names only)
+    local names='portable|avx2|avx-vnni|avx512-vnni|neon|neon-dot|neon-i8mm'
+    det=$(grep -oE "detected: ($names)" "$f" | sed 's/detected: //' | sort -u | tr '\n' ' ' || true)
+    skipped=$(grep -oE "SKIPPED: the ($names)" "$f" | sed 's/SKIPPED: the //' | sort -u | tr '\n' ' ' || true)
     [ -z "$det$skipped" ] || echo "      paths: detected ${det:-(not reported)}; skipped ${skipped:-none}"
     [ $rc = 0 ] || { grep -E 'FAILED|panicked' "$f" | head -n 20; die "$name failed on $cpu (exit $rc, log ${f#"$ROOT"/})"; }
 }
@@ -198,7 +200,7 @@ same_bits() {
         "$t86" infer "$scan" --out "$out/$b-x86.npy" >/dev/null
         for isa in portable neon neon-dot neon-i8mm; do
             local t0=$SECONDS
-            QEMU_CPU=max run_a64 "$A64_TARGET/$TRIPLE/release/trav" infer "$scan" \
+            QEMU_CPU=max run_a64 trav-qemu "$A64_TARGET/$TRIPLE/release/trav" infer "$scan" \
                 --out "$out/$b-$isa.npy" --isa "$isa" >"$out/$b-$isa.log" 2>&1 \
                 || { cat "$out/$b-$isa.log"; die "trav infer failed ($isa, $scan)"; }
             if cmp -s "$out/$b-x86.npy" "$out/$b-$isa.npy"; then
@@ -284,7 +286,7 @@ target-dir) echo "$HOST_A64_TARGET"; exit 0 ;;
 run)
     setup; mounts
     cargo_a64 build -q --release --target $TRIPLE -p trav-host --bin trav
-    QEMU_CPU=${QEMU_CPU:-cortex-a76} run_a64 "$A64_TARGET/$TRIPLE/release/trav" "$@"
+    QEMU_CPU=${QEMU_CPU:-cortex-a76} run_a64 trav-qemu "$A64_TARGET/$TRIPLE/release/trav" "$@"
     ;;
 test)
     setup; mounts
@@ -294,7 +296,9 @@ test)
         for name in trav_spec trav_kernels_simd trav_core trav_ffi; do suite "$cpu" $name; done
     done
     ffi_check
-    same_bits "$@"
+    # AARCH64_SAME_BITS=0 leaves the byte-identity runs (12 CLI runs under qemu) to
+    # `same-bits`.
+    [ "${AARCH64_SAME_BITS:-1}" = 0 ] || same_bits "$@"
     ;;
 ci)
     # What CI runs: every kernel path's bit tests (kernels-simd, the core's kernel proptests:

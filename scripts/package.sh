@@ -21,21 +21,35 @@
 # or a model card, TRAV_MODEL=models/minkunet34c_v0.5.json (its weights, calibration, voxel
 # size and threshold).
 #
-# Usage: scripts/package.sh PREFIX [--check]
+# Usage: scripts/package.sh PREFIX [--check] [--target aarch64-unknown-linux-gnu]
 #   --check  also compile the example through `pkg-config --cflags --libs` against PREFIX
 #            (static and shared) and run both, then through the CMake config (cmake is
 #            installed with apt-get when missing and running as root; skipped otherwise).
+#   --target aarch64-unknown-linux-gnu: an aarch64 prefix, built in scripts/aarch64.sh's
+#            chroot (its cross toolchain); --check then compiles the example with
+#            aarch64-linux-gnu-gcc through the prefix's pkg-config flags and runs it under
+#            qemu (static and shared; no CMake check). PREFIX must lie inside the
+#            repository (the chroot sees only the repository).
 # Honours CARGO_TARGET_DIR (default: target) and CC (default: cc).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
-if [ $# -lt 1 ] || [ $# -gt 2 ] || { [ $# -eq 2 ] && [ "$2" != --check ]; }; then
-    echo "usage: scripts/package.sh PREFIX [--check]" >&2
-    exit 2
-fi
-mkdir -p "$1"
-PREFIX=$(cd "$1" && pwd)
-CHECK=${2:-}
+usage() { echo "usage: scripts/package.sh PREFIX [--check] [--target aarch64-unknown-linux-gnu]" >&2; exit 2; }
+[ $# -ge 1 ] || usage
+PREFIX_ARG=$1
+shift
+CHECK=
+CROSS=
+while [ $# -gt 0 ]; do
+    case "$1" in
+    --check) CHECK=--check ;;
+    --target) [ "${2:-}" = aarch64-unknown-linux-gnu ] || usage; CROSS=$2; shift ;;
+    *) usage ;;
+    esac
+    shift
+done
+mkdir -p "$PREFIX_ARG"
+PREFIX=$(cd "$PREFIX_ARG" && pwd)
 TARGET=${CARGO_TARGET_DIR:-$ROOT/target}
 RUSTFLAGS_PKG=${TRAV_RUSTFLAGS:-}
 if [ -n "${TRAV_RUSTFLAGS:-}" ]; then
@@ -51,19 +65,29 @@ ABI_MAJOR=$((16#$ABI >> 16))
 ABI_MINOR=$((16#$ABI & 0xffff))
 step() { printf '\n== package: %s\n' "$*"; }
 
-step "build libtrav_ffi.a / libtrav_ffi.so (release, panic=abort, RUSTFLAGS=${RUSTFLAGS_PKG:-none})"
-FLAGS_ENV=()
-[ -n "$RUSTFLAGS_PKG" ] && FLAGS_ENV=(RUSTFLAGS="$RUSTFLAGS_PKG")
-env "${FLAGS_ENV[@]}" CARGO_TARGET_DIR="$BUILD_DIR" \
-    cargo rustc -p trav-ffi --release --lib --crate-type staticlib,cdylib \
-    --config 'profile.release.panic="abort"'
+step "build libtrav_ffi.a / libtrav_ffi.so (release, panic=abort, RUSTFLAGS=${RUSTFLAGS_PKG:-none}${CROSS:+, $CROSS})"
+if [ -n "$CROSS" ]; then
+    case "$PREFIX/" in "$ROOT"/*) ;; *) echo "package: --target needs PREFIX inside $ROOT" >&2; exit 2 ;; esac
+    [ -z "$RUSTFLAGS_PKG" ] || { echo "package: TRAV_RUSTFLAGS is not passed to the aarch64 build" >&2; exit 2; }
+    bash scripts/aarch64.sh cargo rustc -p trav-ffi --release --lib --target "$CROSS" \
+        --crate-type staticlib,cdylib --config 'profile.release.panic="abort"'
+    BUILD_DIR=$(bash scripts/aarch64.sh target-dir)
+    LIB_DIR=$BUILD_DIR/$CROSS/release
+else
+    FLAGS_ENV=()
+    [ -n "$RUSTFLAGS_PKG" ] && FLAGS_ENV=(RUSTFLAGS="$RUSTFLAGS_PKG")
+    env "${FLAGS_ENV[@]}" CARGO_TARGET_DIR="$BUILD_DIR" \
+        cargo rustc -p trav-ffi --release --lib --crate-type staticlib,cdylib \
+        --config 'profile.release.panic="abort"'
+    LIB_DIR=$BUILD_DIR/release
+fi
 
 step "install into $PREFIX"
 install -d "$PREFIX/include" "$PREFIX/lib/pkgconfig" "$PREFIX/lib/cmake/trav" \
     "$PREFIX/share/trav/examples"
 install -m 644 ffi/include/trav.h "$PREFIX/include/trav.h"
-install -m 644 "$BUILD_DIR/release/libtrav_ffi.a" "$PREFIX/lib/libtrav_ffi.a"
-install -m 755 "$BUILD_DIR/release/libtrav_ffi.so" "$PREFIX/lib/libtrav_ffi.so"
+install -m 644 "$LIB_DIR/libtrav_ffi.a" "$PREFIX/lib/libtrav_ffi.a"
+install -m 755 "$LIB_DIR/libtrav_ffi.so" "$PREFIX/lib/libtrav_ffi.so"
 install -m 644 tests/c/trav_hello.c "$PREFIX/share/trav/examples/trav_hello.c"
 
 # pkg-config: the prefix is written in absolute (as autotools and CMake installs do).
@@ -133,9 +157,33 @@ else()
   endif()
 endif()
 EOF
-echo "installed trav $VERSION (C ABI $ABI_MAJOR.$ABI_MINOR) into $PREFIX"
+echo "installed trav $VERSION (C ABI $ABI_MAJOR.$ABI_MINOR${CROSS:+, $CROSS}) into $PREFIX"
 
 [ "$CHECK" = --check ] || exit 0
+
+if [ -n "$CROSS" ]; then
+    # The aarch64 prefix: the example through the prefix's pkg-config flags, cross-compiled
+    # in the chroot and run under qemu (the .pc files hold the prefix's absolute path, which
+    # the chroot sees at the same place).
+    step "check ($CROSS): the example through pkg-config, static and shared, under qemu"
+    command -v pkg-config >/dev/null 2>&1 || {
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq pkg-config >/dev/null; }
+    export PKG_CONFIG_PATH="$PREFIX/lib/pkgconfig"
+    ex=$PREFIX/share/trav/examples
+    # shellcheck disable=SC2046  # word splitting of pkg-config's flags is intended
+    bash scripts/aarch64.sh exec aarch64-linux-gnu-gcc -std=c11 -Wall -Wextra -Werror -O2 \
+        "$ex/trav_hello.c" $(pkg-config --cflags --libs trav-static) -o "$ex/hello_static"
+    # shellcheck disable=SC2046
+    bash scripts/aarch64.sh exec aarch64-linux-gnu-gcc -std=c11 -Wall -Wextra -Werror -O2 \
+        "$ex/trav_hello.c" $(pkg-config --cflags --libs trav) -o "$ex/hello_shared"
+    bash scripts/aarch64.sh exec trav-qemu "$ex/hello_static" >"$ex/hello_static.log"
+    bash scripts/aarch64.sh exec env LD_LIBRARY_PATH="$PREFIX/lib" trav-qemu "$ex/hello_shared" \
+        >"$ex/hello_shared.log"
+    cmp "$ex/hello_static.log" "$ex/hello_shared.log"
+    rm -f "$ex/hello_static" "$ex/hello_shared" "$ex/hello_static.log" "$ex/hello_shared.log"
+    echo "aarch64: static and shared builds print the same under qemu"
+    exit 0
+fi
 
 # A consumer that knows nothing of this repository: only the prefix, through pkg-config.
 step "check: the example through pkg-config, static and shared"

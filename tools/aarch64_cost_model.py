@@ -26,14 +26,14 @@ Usage: python3 tools/aarch64_cost_model.py   (prints the Markdown tables)
 # Per-path inner loop, from the objdump (one loop iteration):
 #   neon-dot : 6 rows x 8 channels x 16 inputs = 768 MACs in 61 instructions:
 #              48 sdot (by element), 10 loads (6 row q + 8 weight q in 4 ldp), 3 integer
-#   neon-i8mm: 6 rows x 8 channels x 8 inputs = 384 MACs in 26 instructions:
-#              12 smmla, 4 zip, 4 loads (7 q), 6 integer / branch
+#   neon-i8mm: 6 rows x 8 channels x 8 inputs = 384 MACs in 27 instructions:
+#              12 smmla, 4 zip, 4 loads (7 q), 7 integer / branch
 #   neon     : 2 rows x 16 channels x 4 inputs = 128 MACs in 42 instructions:
 #              16 smull, 16 sadalp, 4 ext, 4 loads (ldp x2, ld1r x2), 2 integer / branch
 PATHS = {
     # name: (MACs per iteration, instructions, cycles per iteration on a 2 x 128-bit core)
     "neon-dot": (768, 61, 48 / 2),            # V-bound: 48 sdot at 2 / cycle
-    "neon-i8mm": (384, 26, (12 + 4) / 2),     # N2 / V1 class: 12 smmla + 4 zip at 2 / cycle
+    "neon-i8mm": (384, 27, (12 + 4) / 2),     # N2 / V1 class: 12 smmla + 4 zip at 2 / cycle
     "neon": (128, 42, max(16, 16, (16 + 16 + 4) / 2)),  # SMULL V0-only, SADALP V1-only
 }
 # Per 8-channel pass of 6 rows (neon-dot): accumulator set-up + the epilogue (12 load-add-

@@ -9,9 +9,9 @@ cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=never
 echo "== cargo test --workspace (release: the golden tests run the network on real scans)"
 cargo test --workspace --release
-echo "== trav-core without default features, and with defmt (checked, as smoltcp does)"
+echo "== trav-core alone, without the SIMD kernels (the portable firmware build)"
 cargo test -p trav-core --no-default-features --release
-cargo check -p trav-core --features defmt
+# (the defmt derives are checked by .ci/run's clippy step, which turns trav-core/defmt on)
 echo "== C ABI: no_std gate, no-panic link check, C programs under valgrind"
 bash scripts/ffi-check.sh
 echo "== firmware packaging: static + shared library, trav.h, pkg-config, CMake into a prefix"

@@ -5,7 +5,6 @@
 //!
 //! Must not: hold any ROS state (the node does).
 
-use numpy::IntoPyArray;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -96,11 +95,12 @@ impl CloudProcessor {
     fn process<'py>(
         &self,
         py: Python<'py>,
-        cdr: Vec<u8>,
+        cdr: &[u8],
         threshold: Option<f32>,
     ) -> PyResult<Bound<'py, PyDict>> {
+        // `bytes` are immutable and the caller holds them for the call: read in place.
         let o = py
-            .detach(|| cloud::process(&self.net, &self.exec, &cdr, &self.settings, threshold))
+            .detach(|| cloud::process(&self.net, &self.exec, cdr, &self.settings, threshold))
             .map_err(err)?;
         let d = PyDict::new(py);
         d.set_item("labeled", PyBytes::new(py, &o.labeled))?;
@@ -122,7 +122,6 @@ impl CloudProcessor {
         d.set_item("decode_ms", o.decode_s * 1e3)?;
         d.set_item("infer_ms", o.infer_s * 1e3)?;
         d.set_item("encode_ms", o.encode_s * 1e3)?;
-        d.set_item("probs", o.prediction.probs.into_pyarray(py))?;
         Ok(d)
     }
 

@@ -7,6 +7,7 @@ Every failure of a cloud is logged and reported on /diagnostics, and the next cl
 processed as usual.
 """
 
+import ctypes
 import math
 import threading
 import time
@@ -30,6 +31,22 @@ import trav
 NODE_NAME = "trav"
 
 
+def keep_freed_memory():
+    """Tells glibc's malloc to keep freed memory for reuse (mmap threshold 32 MiB, no trim
+    below 1 GiB): each cloud's buffers (the network's workspace, the MB-sized outputs) then
+    come back from the heap instead of fresh pages, whose first-touch faults cost more than
+    the outputs' encoding on a busy VM (measured: the labelled cloud of an HDL-64 scan
+    8-27 ms right after the network without it, 1.0 ms with it). RSS stays at its first
+    cloud's peak instead of going up and down. No effect elsewhere than glibc."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        libc.mallopt(m_mmap_threshold, 32 << 20)
+        libc.mallopt(m_trim_threshold, 1 << 30)
+    except (OSError, AttributeError):
+        pass
+
+
 def _desc(text, kind, read_only=True, lo=None, hi=None, step=None, integer=False):
     d = ParameterDescriptor(description=text, type=kind, read_only=read_only)
     if lo is not None:
@@ -46,6 +63,7 @@ class TravNode(Node):
     """The `trav` node (see the repository README, "On a robot with ROS 2")."""
 
     def __init__(self, **kwargs):
+        keep_freed_memory()
         super().__init__(NODE_NAME, **kwargs)
         P = ParameterType
         self.declare_parameter(
@@ -262,6 +280,7 @@ class TravNode(Node):
             self._publish_diag(DiagnosticStatus.ERROR, f"cloud refused: {e}", None)
             return
         t1 = time.perf_counter()
+        each = {}
         for pub, key in (
             (self.pub_labeled, "labeled"),
             (self.pub_trav, "traversable"),
@@ -269,8 +288,11 @@ class TravNode(Node):
             (self.pub_grid, "grid"),
         ):
             if pub in wanted:
+                ta = time.perf_counter()
                 pub.publish(o[key])
+                each[key] = (time.perf_counter() - ta) * 1e3
         t2 = time.perf_counter()
+        o["publish_each_ms"] = each
         o["process_ms"] = (t1 - t0) * 1e3
         o["publish_ms"] = (t2 - t1) * 1e3
         o["latency_ms"] = (time.monotonic() - t_rx) * 1e3
@@ -316,6 +338,8 @@ class TravNode(Node):
                 ("encode ms", f"{o['encode_ms']:.3f}"),
                 ("processing ms", f"{o['process_ms']:.3f}"),
                 ("publish ms", f"{o['publish_ms']:.3f}"),
+                ("publish ms by output", " ".join(
+                    f"{k} {v:.3f}" for k, v in o["publish_each_ms"].items())),
                 ("receive to published ms", f"{o['latency_ms']:.3f}"),
             ]
         st = DiagnosticStatus(

@@ -317,6 +317,18 @@ impl PointCloud2 {
                 _ => f64::from_le_bytes(b(8)) as f32,
             }
         };
+        if !big && [fx, fy, fz].iter().all(|f| f.datatype == FLOAT32) {
+            // The common layout (little-endian float32 x, y, z): the same values, read
+            // without the per-value dispatch.
+            let (ox, oy, oz) = (fx.offset as usize, fy.offset as usize, fz.offset as usize);
+            let f = |r: &[u8], o: usize| f32::from_le_bytes([r[o], r[o + 1], r[o + 2], r[o + 3]]);
+            return Ok((0..self.len())
+                .map(|i| {
+                    let r = self.record(i);
+                    Point::new(f(r, ox), f(r, oy), f(r, oz))
+                })
+                .collect());
+        }
         Ok((0..self.len())
             .map(|i| {
                 let r = self.record(i);

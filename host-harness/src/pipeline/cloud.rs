@@ -1,8 +1,9 @@
 //! One `sensor_msgs/msg/PointCloud2` (CDR bytes, as a bag or the middleware carries it)
 //! through the network, and every output a robot consumes, as CDR bytes: the labelled cloud
-//! (the input's records with `traversability` and `label` appended, what `trav infer BAG`
-//! writes to `labels.mcap`), x, y, z clouds of the traversable and the non-traversable
-//! points, and the planner's `nav_msgs/msg/OccupancyGrid`. Shared by `trav infer BAG` and
+//! (x, y, z, `traversability`, `label` per input point; `trav infer BAG` writes the input's
+//! whole records with the two fields appended, [`labeled_cdr`]), x, y, z clouds of the
+//! traversable and the non-traversable points, and the planner's
+//! `nav_msgs/msg/OccupancyGrid`. Shared by `trav infer BAG` and
 //! the ROS 2 node (through the Python package).
 //!
 //! Must not: touch files or the middleware (the front ends publish and write), or change a
@@ -11,7 +12,7 @@
 use super::network::{Network, Prediction};
 use super::preprocess::Dropped;
 use super::{LABEL_NOT_TRAVERSABLE, LABEL_TRAVERSABLE};
-use crate::io::ros2::{self, Header, PointCloud2, PointField, Values};
+use crate::io::ros2::{self, Header, PointCloud2, PointField};
 use anyhow::{Context, Result, anyhow, ensure};
 use std::time::Instant;
 use trav_core::Point;
@@ -81,8 +82,9 @@ pub struct CloudSettings {
 /// What one cloud gave.
 #[derive(Clone, Debug)]
 pub struct CloudOutputs {
-    /// The input cloud with `traversability` (float32, NaN for dropped points) and `label`
-    /// (uint8 1 / 0 / 255) appended, CDR; stamp and frame of the input.
+    /// One record per input point: x, y, z, `traversability` (float32, NaN for dropped
+    /// points), `label` (uint8 1 / 0 / 255) ([`labeled_xyz_cdr`]), CDR; stamp and frame of
+    /// the input.
     pub labeled: Vec<u8>,
     /// x, y, z (float32) of the traversable points, CDR, in the output frame.
     pub traversable: Vec<u8>,
@@ -135,25 +137,160 @@ pub fn decode(cdr: &[u8], max_points: usize) -> Result<(PointCloud2, Vec<Point>)
 }
 
 /// The labelled cloud of `trav infer BAG`'s `labels.mcap`: the input's records with
-/// `traversability` and `label` appended, CDR (little-endian encapsulation).
+/// `traversability` and `label` appended, CDR (little-endian encapsulation). The same bytes
+/// as two [`PointCloud2::add_field`] calls and [`PointCloud2::to_cdr`], in one pass (no
+/// per-value allocation: a few milliseconds less per HDL-64 scan).
 ///
 /// # Errors
-/// A cloud whose records would exceed `u32` bytes.
+/// A cloud whose records would exceed `u32` bytes, values that do not match its records.
 pub fn labeled_cdr(cloud: &mut PointCloud2, p: &Prediction) -> Result<Vec<u8>> {
-    cloud.add_field("traversability", Values::F32(&p.probs), 0)?;
-    cloud.add_field("label", Values::U8(&p.labels), 0)?;
+    let n = cloud.len();
+    ensure!(
+        p.probs.len() == n && p.labels.len() == n,
+        "{} probabilities and {} labels for {n} points",
+        p.probs.len(),
+        p.labels.len()
+    );
+    ensure!(
+        cloud
+            .fields
+            .iter()
+            .all(|f| f.name != "traversability" && f.name != "label"),
+        "the cloud already has a `traversability` or `label` field"
+    );
+    let too_big = || anyhow!("labelled records would exceed u32 bytes");
+    let old = cloud.point_step;
+    // As add_field: the float32 at the next multiple of 4, the uint8 right after it.
+    let t_off = old.checked_next_multiple_of(4).ok_or_else(too_big)?;
+    let step = t_off.checked_add(5).ok_or_else(too_big)?;
+    let row_step = cloud.width.checked_mul(step).ok_or_else(too_big)?;
+    let (w, old_u, row) = (cloud.width as usize, old as usize, cloud.row_step as usize);
+    // `from_cdr` checked that the data holds every record.
+    ensure!(
+        n == 0 || cloud.data.len() >= (cloud.height as usize - 1) * row + w * old_u,
+        "data shorter than the header says"
+    );
+    let pad = (t_off - old) as usize;
+    let mut data = Vec::with_capacity(n * step as usize);
+    for r in 0..cloud.height as usize {
+        let rec_row = &cloud.data[r * row..r * row + w * old_u];
+        for (c, rec) in rec_row.chunks_exact(old_u.max(1)).take(w).enumerate() {
+            let i = r * w + c;
+            if old_u > 0 {
+                data.extend_from_slice(rec);
+            }
+            data.resize(data.len() + pad, 0);
+            let v = p.probs[i];
+            data.extend_from_slice(&if cloud.is_bigendian {
+                v.to_be_bytes()
+            } else {
+                v.to_le_bytes()
+            });
+            data.push(p.labels[i]);
+        }
+        if old_u == 0 {
+            // Records of zero bytes (no fields): only the appended ones.
+            for c in 0..w {
+                let i = r * w + c;
+                data.resize(data.len() + pad, 0);
+                let v = p.probs[i];
+                data.extend_from_slice(&if cloud.is_bigendian {
+                    v.to_be_bytes()
+                } else {
+                    v.to_le_bytes()
+                });
+                data.push(p.labels[i]);
+            }
+        }
+    }
+    cloud.fields.push(PointField {
+        name: "traversability".to_owned(),
+        offset: t_off,
+        datatype: ros2::FLOAT32,
+        count: 1,
+    });
+    cloud.fields.push(PointField {
+        name: "label".to_owned(),
+        offset: t_off + 4,
+        datatype: ros2::UINT8,
+        count: 1,
+    });
+    cloud.point_step = step;
+    cloud.row_step = row_step;
+    cloud.data = data;
     Ok(cloud.to_cdr(false))
+}
+
+/// Bytes per record of [`labeled_xyz_cdr`]: x, y, z, traversability (float32), label (uint8),
+/// padded to a multiple of 4.
+pub const LABELED_POINT_STEP: u32 = 20;
+
+/// The node's labelled cloud: one record per input point, in the input's rows and columns,
+/// of x, y, z (the float32 values the network saw), `traversability` (float32, NaN for
+/// dropped points) and `label` (uint8 1 / 0 / 255), little-endian, [`LABELED_POINT_STEP`]
+/// bytes; stamp, frame and `is_dense` of the input. CDR.
+///
+/// # Errors
+/// Values that do not match the cloud's records, a cloud over `u32` bytes.
+pub fn labeled_xyz_cdr(cloud: &PointCloud2, points: &[Point], p: &Prediction) -> Result<Vec<u8>> {
+    let n = cloud.len();
+    ensure!(
+        points.len() == n && p.probs.len() == n && p.labels.len() == n,
+        "{} points, {} probabilities and {} labels for {n} records",
+        points.len(),
+        p.probs.len(),
+        p.labels.len()
+    );
+    let row_step = cloud
+        .width
+        .checked_mul(LABELED_POINT_STEP)
+        .context("cloud over u32 bytes")?;
+    let mut data = Vec::with_capacity(n * LABELED_POINT_STEP as usize);
+    for ((q, &v), &l) in points.iter().zip(&p.probs).zip(&p.labels) {
+        let mut rec = [0u8; LABELED_POINT_STEP as usize];
+        rec[0..4].copy_from_slice(&q.x.to_le_bytes());
+        rec[4..8].copy_from_slice(&q.y.to_le_bytes());
+        rec[8..12].copy_from_slice(&q.z.to_le_bytes());
+        rec[12..16].copy_from_slice(&v.to_le_bytes());
+        rec[16] = l;
+        data.extend_from_slice(&rec);
+    }
+    let field = |name: &str, offset: u32, datatype: u8| PointField {
+        name: name.to_owned(),
+        offset,
+        datatype,
+        count: 1,
+    };
+    let c = PointCloud2 {
+        header: cloud.header.clone(),
+        height: cloud.height,
+        width: cloud.width,
+        fields: vec![
+            field("x", 0, ros2::FLOAT32),
+            field("y", 4, ros2::FLOAT32),
+            field("z", 8, ros2::FLOAT32),
+            field("traversability", 12, ros2::FLOAT32),
+            field("label", 16, ros2::UINT8),
+        ],
+        is_bigendian: false,
+        point_step: LABELED_POINT_STEP,
+        row_step,
+        data,
+        is_dense: cloud.is_dense,
+    };
+    Ok(c.to_cdr(false))
 }
 
 /// An unordered x, y, z float32 (little-endian) cloud of the points labelled `label`.
 fn xyz_cdr(header: &Header, points: &[Point], labels: &[u8], label: u8) -> Result<Vec<u8>> {
-    let mut data = Vec::new();
-    let mut n = 0usize;
+    let n = labels.iter().filter(|&&l| l == label).count();
+    let mut data = Vec::with_capacity(n * 12);
     for (p, _) in points.iter().zip(labels).filter(|&(_, &l)| l == label) {
-        for v in [p.x, p.y, p.z] {
-            data.extend_from_slice(&v.to_le_bytes());
-        }
-        n += 1;
+        let mut rec = [0u8; 12];
+        rec[0..4].copy_from_slice(&p.x.to_le_bytes());
+        rec[4..8].copy_from_slice(&p.y.to_le_bytes());
+        rec[8..12].copy_from_slice(&p.z.to_le_bytes());
+        data.extend_from_slice(&rec);
     }
     let field = |name: &str, offset: u32| PointField {
         name: name.to_owned(),
@@ -189,12 +326,12 @@ pub fn process(
     threshold: Option<f32>,
 ) -> Result<CloudOutputs> {
     let t0 = Instant::now();
-    let (mut cloud, points) = decode(cdr, s.max_points)?;
+    let (cloud, points) = decode(cdr, s.max_points)?;
     let t1 = Instant::now();
     let p = net.predict_at(&points, &s.pre, s.voxel, exec, threshold)?;
     let t2 = Instant::now();
     let header = cloud.header.clone();
-    let labeled = labeled_cdr(&mut cloud, &p)?;
+    let labeled = labeled_xyz_cdr(&cloud, &points, &p)?;
     let (out_header, out_points) = match &s.base {
         Some((frame, tf)) => (
             Header {
@@ -275,5 +412,105 @@ mod tests {
         assert_eq!(c.points().unwrap(), vec![pts[0], pts[2]]);
         let cdr = xyz_cdr(&Header::default(), &pts, &[255, 255, 255], 1).unwrap();
         assert!(PointCloud2::from_cdr(&cdr).unwrap().is_empty());
+    }
+
+    #[test]
+    fn labeled_cdr_equals_add_field_for_every_layout() {
+        use crate::io::ros2::Values;
+        let pts: Vec<Point> = (0..30)
+            .map(|i| Point::new(i as f32, -(i as f32), 0.5 * i as f32))
+            .collect();
+        let probs: Vec<f32> = (0..30)
+            .map(|i| {
+                if i % 7 == 0 {
+                    f32::NAN
+                } else {
+                    i as f32 / 30.0
+                }
+            })
+            .collect();
+        let labels: Vec<u8> = probs
+            .iter()
+            .map(|p| if p.is_nan() { 255 } else { u8::from(*p >= 0.5) })
+            .collect();
+        let pred = Prediction {
+            probs: probs.clone(),
+            probs_u8: vec![0; 30],
+            labels: labels.clone(),
+            voxels: 0,
+            dropped: Dropped::default(),
+            isa: None,
+        };
+        let xs: Vec<f32> = pts.iter().map(|p| p.x).collect();
+        for (big, step, row_pad, height) in [(false, 12, 0, 1), (true, 14, 0, 1), (false, 19, 5, 3)]
+        {
+            let mut c = PointCloud2::unordered(Header::default(), 30, big).unwrap();
+            c.add_field("x", Values::F32(&xs), 0).unwrap();
+            c.add_field("y", Values::F32(&xs), 0).unwrap();
+            c.add_field("z", Values::F32(&xs), 0).unwrap();
+            c.pad(step, 0).unwrap();
+            if height > 1 {
+                // An organised cloud with padded rows.
+                c.height = height;
+                c.width = 30 / height;
+                c.row_step = c.width * c.point_step;
+                c.pad(step, row_pad).unwrap();
+            }
+            let mut want = c.clone();
+            want.add_field("traversability", Values::F32(&probs), 0)
+                .unwrap();
+            want.add_field("label", Values::U8(&labels), 0).unwrap();
+            let got = labeled_cdr(&mut c, &pred).unwrap();
+            assert_eq!(
+                got,
+                want.to_cdr(false),
+                "big {big} step {step} rows {height}"
+            );
+        }
+    }
+
+    #[test]
+    fn labeled_xyz_keeps_rows_stamp_and_values() {
+        let pts: Vec<Point> = (0..6)
+            .map(|i| Point::new(i as f32, 1.0, f32::NAN))
+            .collect();
+        let mut c = PointCloud2::unordered(
+            Header {
+                sec: 7,
+                nanosec: 8,
+                frame_id: "os".into(),
+            },
+            6,
+            true,
+        )
+        .unwrap();
+        c.height = 2;
+        c.width = 3;
+        let pred = Prediction {
+            probs: vec![0.5, f32::NAN, 0.25, 1.0, 0.0, 0.75],
+            probs_u8: vec![0; 6],
+            labels: vec![1, 255, 0, 1, 0, 1],
+            voxels: 0,
+            dropped: Dropped::default(),
+            isa: None,
+        };
+        let back = PointCloud2::from_cdr(&labeled_xyz_cdr(&c, &pts, &pred).unwrap()).unwrap();
+        assert_eq!(
+            (back.height, back.width, back.point_step),
+            (2, 3, LABELED_POINT_STEP)
+        );
+        assert_eq!(back.header, c.header);
+        assert!(!back.is_bigendian);
+        let got = back.points().unwrap();
+        assert!(
+            got.iter()
+                .zip(&pts)
+                .all(|(a, b)| a.x == b.x && a.z.is_nan())
+        );
+        let rec = |i: usize| &back.data[i * 20..(i + 1) * 20];
+        assert_eq!(f32::from_le_bytes(rec(2)[12..16].try_into().unwrap()), 0.25);
+        assert!(f32::from_le_bytes(rec(1)[12..16].try_into().unwrap()).is_nan());
+        assert_eq!(rec(1)[16], 255);
+        assert!(labeled_xyz_cdr(&c, &pts[..5], &pred).is_err());
     }
 }

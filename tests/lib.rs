@@ -5,6 +5,8 @@ use std::path::PathBuf;
 
 #[path = "fuzz.rs"]
 pub mod fuzz;
+#[path = "tiny.rs"]
+pub mod tiny;
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {

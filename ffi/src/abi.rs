@@ -423,6 +423,65 @@ pub unsafe extern "C" fn trav_engine_run(
     label_len: usize,
     stats_out: *mut trav_run_stats,
 ) -> trav_status {
+    // SAFETY: forwarded contract of this function.
+    unsafe {
+        engine_run_in(
+            engine, points, prob_out, prob_len, label_out, label_len, stats_out, None,
+        )
+    }
+}
+
+/// `trav_engine_run` with `model` in place of the compiled-in network: the same pointer,
+/// layout, overlap and capacity checks, carving and statistics. Host builds only (the
+/// `host` feature, never in the C libraries): the `*_geometry` fuzz targets run the C
+/// boundary on a tiny MinkUNet with it (milliseconds a run). The arena (sized by
+/// `trav_workspace_size` for the compiled-in model) must also hold `model`'s network,
+/// else `ERR_BUFFER_TOO_SMALL`; `voxel_size` must still be the compiled-in model's.
+///
+/// # Safety
+/// As `trav_engine_run`.
+#[cfg(feature = "host")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn engine_run_with_model(
+    engine: *mut trav_engine,
+    points: *const trav_points,
+    prob_out: *mut u8,
+    prob_len: usize,
+    label_out: *mut u8,
+    label_len: usize,
+    stats_out: *mut trav_run_stats,
+    model: &trav_core::model::QuantizedModel<'_>,
+) -> trav_status {
+    // SAFETY: forwarded contract of this function.
+    unsafe {
+        engine_run_in(
+            engine,
+            points,
+            prob_out,
+            prob_len,
+            label_out,
+            label_len,
+            stats_out,
+            Some(model),
+        )
+    }
+}
+
+/// The body of `trav_engine_run` over `model` (`None`: the compiled-in one).
+///
+/// # Safety
+/// As `trav_engine_run`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn engine_run_in(
+    engine: *mut trav_engine,
+    points: *const trav_points,
+    prob_out: *mut u8,
+    prob_len: usize,
+    label_out: *mut u8,
+    label_len: usize,
+    stats_out: *mut trav_run_stats,
+    model: Option<&trav_core::model::QuantizedModel<'_>>,
+) -> trav_status {
     if engine.is_null() || points.is_null() || (prob_out.is_null() && label_out.is_null()) {
         return trav_status::ErrNull;
     }
@@ -463,7 +522,12 @@ pub unsafe extern "C" fn trav_engine_run(
         Some(unsafe { core::slice::from_raw_parts_mut(label_out, label_len) })
     };
     // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
-    unsafe { finish(engine::run(arena, bytes, &layout, probs, labels), stats_out) }
+    unsafe {
+        finish(
+            engine::run(arena, bytes, &layout, probs, labels, model),
+            stats_out,
+        )
+    }
 }
 
 /// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed: after a

@@ -315,11 +315,16 @@ pub const MODEL_VOXEL_SIZE: f64 = crate::types::DEFAULT_VOXEL_SIZE;
 /// (both its u8 and accumulator forms, `QuantizedModel::with_threshold`), the model's own
 /// otherwise.
 pub fn model_for(settings: &trav_settings) -> QuantizedModel<'static> {
+    with_override(trav_core::weights::MODEL, settings)
+}
+
+/// `model` at the threshold a run applies (see [`model_for`]).
+fn with_override<'m>(model: QuantizedModel<'m>, settings: &trav_settings) -> QuantizedModel<'m> {
     let t = settings.threshold_override;
     if t >= 0.0 {
-        trav_core::weights::MODEL.with_threshold(f64::from(t))
+        model.with_threshold(f64::from(t))
     } else {
-        trav_core::weights::MODEL
+        model
     }
 }
 
@@ -360,10 +365,14 @@ fn level_counts(
     Ok(out)
 }
 
-/// One full run (preprocessing, voxelisation, the compiled-in int8 network) over the engine
-/// in `arena`, the points in `bytes` (laid out as `layout` says, `layout.byte_len()` checked
-/// by the caller). Writes `count` u8 probabilities to `probs_out` and `count` labels to
-/// `labels_out` (each when given), only on success.
+/// One full run (preprocessing, voxelisation, the int8 network) over the engine in `arena`,
+/// the points in `bytes` (laid out as `layout` says, `layout.byte_len()` checked by the
+/// caller). Writes `count` u8 probabilities to `probs_out` and `count` labels to
+/// `labels_out` (each when given), only on success. The network is `model` (`None`: the
+/// compiled-in one, what the C ABI runs; `Some` only from the host-only
+/// `abi::engine_run_with_model`, which the fuzz targets use to run the same code on a
+/// tiny model, milliseconds a run). The arena is sized for the
+/// compiled-in model: a model needing more than it gets `ERR_BUFFER_TOO_SMALL`.
 ///
 /// Order of checks: the engine header, a features-only engine (`ERR_NO_NETWORK`),
 /// `voxel_size` against the model's
@@ -375,8 +384,9 @@ pub fn run(
     layout: &trav_points,
     probs_out: Option<&mut [u8]>,
     labels_out: Option<&mut [u8]>,
+    model: Option<&QuantizedModel<'_>>,
 ) -> Result<trav_run_stats, trav_status> {
-    let r = run_in(arena, bytes, layout, probs_out, labels_out);
+    let r = run_in(arena, bytes, layout, probs_out, labels_out, model);
     settle(arena, r)
 }
 
@@ -386,6 +396,7 @@ fn run_in(
     layout: &trav_points,
     probs_out: Option<&mut [u8]>,
     labels_out: Option<&mut [u8]>,
+    model: Option<&QuantizedModel<'_>>,
 ) -> Result<trav_run_stats, Failure> {
     let h = read_header(arena)?;
     let (caps, settings) = (h.caps, h.settings);
@@ -407,7 +418,10 @@ fn run_in(
     if short(&probs_out) || short(&labels_out) {
         return Err(trav_status::ErrBufferTooSmall.into());
     }
-    let model = model_for(&settings);
+    let model = match model {
+        Some(m) => with_override(*m, &settings),
+        None => model_for(&settings),
+    };
     let thr = model.threshold_u8;
     let kern = settings.kernels()?;
     let net_engine = Engine::new(&model)

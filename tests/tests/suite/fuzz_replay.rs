@@ -36,6 +36,54 @@ fn corpora_replay_without_panics() {
     }
 }
 
+#[test]
+fn geometry_corpora_replay_without_panics() {
+    for c in corpus("core_geometry") {
+        fuzz::core_geometry(&c);
+    }
+    for c in corpus("engine_geometry") {
+        fuzz::engine_geometry(&c);
+    }
+    for c in corpus("differential") {
+        fuzz::differential(&c);
+    }
+}
+
+/// Eight steps of the point-cloud mutator from each committed seed, each result run
+/// through its body: the mutator stays within its room and its inputs never panic a body.
+#[test]
+fn mutated_seeds_never_panic_the_geometry_targets() {
+    use fuzz::CloudLayout;
+    type Body = fn(&[u8]);
+    let targets: [(&str, Body, CloudLayout); 3] = [
+        ("core_geometry", fuzz::core_geometry, CloudLayout::Triples),
+        (
+            "engine_geometry",
+            fuzz::engine_geometry,
+            CloudLayout::Header,
+        ),
+        ("differential", fuzz::differential, CloudLayout::Triples),
+    ];
+    let mut mutated = 0;
+    for (name, body, layout) in targets {
+        for (i, seed) in corpus(name).into_iter().enumerate() {
+            let mut data = seed.clone();
+            let mut size = data.len();
+            data.resize(4096, 0);
+            for step in 0..8u32 {
+                let s = (i as u32) << 16 | step;
+                if let Some(n) = fuzz::mutate_cloud(&mut data, size, s, layout) {
+                    assert!(n <= data.len(), "{name}: {n} past the room");
+                    size = n;
+                    mutated += 1;
+                }
+                body(&data[..size]);
+            }
+        }
+    }
+    assert!(mutated > 30, "{mutated} mutations");
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
@@ -48,6 +96,19 @@ proptest! {
     #[test]
     fn random_scans_never_panic_the_core(data in proptest::collection::vec(any::<u8>(), 0..4000)) {
         fuzz::core_pipeline(&data);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 32, ..ProptestConfig::default() })]
+
+    #[test]
+    fn random_bytes_never_panic_the_geometry_targets(
+        data in proptest::collection::vec(any::<u8>(), 0..1500)
+    ) {
+        fuzz::core_geometry(&data);
+        fuzz::engine_geometry(&data);
+        fuzz::differential(&data);
     }
 }
 

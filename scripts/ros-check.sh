@@ -15,7 +15,7 @@ TARGET=$(cd "$TARGET" && pwd)
 VENV=$TARGET/py-venv
 [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
 PIP=("$VENV/bin/python" -m pip install -q --disable-pip-version-check)
-"${PIP[@]}" numpy pytest ros-rclpy ros-rmw-fastrtps-cpp ros-sensor-msgs ros-nav-msgs \
+"${PIP[@]}" numpy pytest mcap ros-rclpy ros-rmw-fastrtps-cpp ros-sensor-msgs ros-nav-msgs \
     ros-diagnostic-msgs ros-geometry-msgs ros-std-msgs
 # --force-reinstall --no-deps: the wheels of this tree (the Rust build is cached in TARGET).
 CARGO_TARGET_DIR=$TARGET "${PIP[@]}" --force-reinstall --no-deps ./python ./ros

@@ -385,3 +385,43 @@ def test_latest_wins_while_busy(node):
     with t.lock:
         done = [s for s in range(4000, 4006) if s in t.out["labeled"]]
     assert len(done) < 6, "a burst faster than the node is thinned, not queued"
+
+
+def write_bag(path, msgs, topic="/points"):
+    """A rosbag2-style MCAP of CDR PointCloud2 messages (uncompressed chunks of 1 MiB: one
+    per whole-frame cloud)."""
+    from mcap.writer import CompressionType, Writer
+    from rclpy.serialization import serialize_message
+
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.NONE)
+        w.start(profile="ros2", library="trav-tests")
+        sid = w.register_schema("sensor_msgs/msg/PointCloud2", "ros2msg", b"")
+        ch = w.register_channel(topic=topic, message_encoding="cdr", schema_id=sid)
+        for i, m in enumerate(msgs):
+            t = (i + 1) * 100_000_000
+            w.add_message(ch, log_time=t, data=serialize_message(m), publish_time=t)
+        w.finish()
+
+
+def test_play_a_cut_bag(node, tmp_path):
+    proc, t = node
+    pts = rows(OUSTER)
+    ref = reference(tmp_path, pts, "play")
+    stamps = (5001, 5002, 5003)
+    bag = tmp_path / "drive.mcap"
+    write_bag(bag, [cloud(pts, s, "organised") for s in stamps])
+    data = bag.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 5 // 6])  # in the third cloud; footer lost
+    exe = Path(sys.executable).parent / "trav-ros"
+    r = subprocess.run([str(exe), "play", str(cut), "--topic", "/points", "--as", IN,
+                        "--rate", "0.5", "--wait", "10"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    log = r.stdout + r.stderr
+    assert "played 2 clouds" in log and "cut off after 2 complete messages" in log, log
+    t.wait(lambda: 5002 in t.out["labeled"], "the played clouds", timeout=30)
+    check(t, {k: v[5002] for k, v in t.out.items()}, pts, ref)
+    assert 5003 not in t.out["labeled"]
+    assert proc.poll() is None

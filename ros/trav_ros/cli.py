@@ -37,8 +37,7 @@ def main(argv=None):
         return 0
     from trav_ros import node
 
-    node.main(["trav-ros"] + list(argv))
-    return 0
+    return node.main(["trav-ros"] + list(argv))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,9 @@ import threading
 import time
 
 import rclpy
+import rclpy.exceptions
+import rclpy.executors
+import rclpy.logging
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import OccupancyGrid
 from rcl_interfaces.msg import (
@@ -371,14 +374,20 @@ class TravNode(Node):
 def main(args=None):
     rclpy.init(args=args)
     node = None
+    status = 0
     try:
         node = TravNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
         pass
+    except (rclpy.exceptions.InvalidParameterValueException, ValueError, RuntimeError) as e:
+        # A bad launch parameter or model: the reason, not a traceback.
+        rclpy.logging.get_logger(NODE_NAME).fatal(f"cannot start: {e}")
+        status = 2
     finally:
         if node is not None:
             node.stop()
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+    return status

@@ -5,10 +5,10 @@
 //! started. This module is what each side calls, so that the results are those of the
 //! single-machine commands, bit for bit:
 //!
-//! - [`InferJob`]: one scan to `trav infer`'s files ([`InferJob::scan`]), or a range of a
-//!   bag's clouds to their `.npy` and the messages of `labels.mcap` ([`InferJob::bag_range`]);
-//!   [`write_bag_outputs`] writes `labels.mcap` and `latency.csv` from those messages in bag
-//!   order, as `trav infer BAG --topic T` does;
+//! - [`InferJob`]: one scan to `trav infer`'s files ([`InferJob::scan`]), or clouds of a
+//!   bag, read where the job started ([`BagStream`]), to their `.npy` and the messages of
+//!   `labels.mcap` ([`InferJob::clouds`]); [`BagOutputs`] writes `labels.mcap` and
+//!   `latency.csv` from those messages in bag order, as `trav infer BAG --topic T` does;
 //! - [`EvalNetworks`] (on the workers): the networks of a `trav eval` command line and each
 //!   scan's per-point probabilities, at the angles the rotation study asks;
 //!   [`EvalJob`] (where the job started): the scans of that command, which probabilities it
@@ -84,7 +84,7 @@ pub struct ScanDone {
 }
 
 /// One cloud of a bag through the network: its `.npy` is written, the rest goes into
-/// `labels.mcap` and `latency.csv` ([`write_bag_outputs`]).
+/// `labels.mcap` and `latency.csv` ([`BagOutputs`]).
 #[derive(Clone, Debug)]
 pub struct BagCloud {
     /// Index of the cloud among the topic's messages (bag order, from 0).
@@ -195,49 +195,35 @@ impl InferJob {
         })
     }
 
-    /// Runs the clouds `start..end` of `topic` (indices among the topic's messages) and
-    /// writes each one's `NNNNNN.npy` into `dir`; one result per cloud, in order (an error
-    /// for a cloud that does not decode or run; the others go on).
+    /// Runs clouds read from a bag ([`BagStream`]) and writes each one's `NNNNNN.npy`
+    /// into `dir`; one result per cloud, in order (an error for a cloud that does not
+    /// decode or run; the others go on).
     ///
     /// # Errors
-    /// An unreadable bag, or a wrong topic ([`bag_clouds`]).
-    pub fn bag_range(
+    /// An uncreatable `dir`.
+    pub fn clouds(
         &self,
-        bag_path: &Path,
         topic: &str,
-        start: usize,
-        end: usize,
+        clouds: &[RawCloud],
         dir: &Path,
     ) -> Result<Vec<Result<BagCloud>>> {
-        bag_clouds(bag_path, topic)?;
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let mut out = Vec::new();
-        let mut n = 0usize;
-        for m in bag::messages(bag_path)? {
-            if n >= end {
-                break;
-            }
-            let m = m.with_context(|| format!("reading {}", bag_path.display()))?;
-            if m.channel.topic != topic {
-                continue;
-            }
-            if n >= start {
-                let what = || format!("message {n} of {topic} (log time {} ns)", m.log_time);
-                out.push(self.cloud(n, &m, dir).with_context(what));
-            }
-            n += 1;
-        }
-        if n < end {
-            bail!(
-                "{} has {n} messages on {topic}, not {end}",
-                bag_path.display()
-            );
-        }
-        Ok(out)
+        Ok(clouds
+            .iter()
+            .map(|c| {
+                self.cloud(c, dir).with_context(|| {
+                    format!(
+                        "message {} of {topic} (log time {} ns)",
+                        c.index, c.log_time
+                    )
+                })
+            })
+            .collect())
     }
 
     /// One cloud, as the loop of `trav infer BAG` runs it.
-    fn cloud(&self, n: usize, m: &mcap::Message<'_>, dir: &Path) -> Result<BagCloud> {
+    fn cloud(&self, m: &RawCloud, dir: &Path) -> Result<BagCloud> {
+        let n = m.index;
         let t0 = Instant::now();
         let mut cloud = PointCloud2::from_cdr(&m.data)?;
         let points = cloud.points()?;
@@ -281,6 +267,76 @@ impl InferJob {
             grid_cdr,
             csv_row,
         })
+    }
+}
+
+/// One message of a bag's cloud topic, as read: what a worker needs to run it.
+#[derive(Clone, Debug)]
+pub struct RawCloud {
+    /// Index among the topic's messages (bag order, from 0).
+    pub index: usize,
+    /// Log time, ns.
+    pub log_time: u64,
+    /// Publish time, ns.
+    pub publish_time: u64,
+    /// The `sensor_msgs/msg/PointCloud2`, CDR.
+    pub data: Vec<u8>,
+}
+
+/// The clouds of a bag topic in bag order, read once (streamed, as `trav infer BAG`
+/// reads them) and handed out in batches, so workers need not see the bag nor read it.
+pub struct BagStream {
+    path: PathBuf,
+    topic: String,
+    messages: Box<dyn Iterator<Item = mcap::McapResult<mcap::Message<'static>>> + Send>,
+    next: usize,
+}
+
+impl BagStream {
+    /// Opens `topic` of a bag.
+    ///
+    /// # Errors
+    /// As [`bag_clouds`].
+    pub fn open(bag_path: &Path, topic: &str) -> Result<Self> {
+        bag_clouds(bag_path, topic)?;
+        Ok(Self {
+            path: bag_path.to_path_buf(),
+            topic: topic.to_owned(),
+            // crate::io::bag::messages's reader, owning its file (that function's iterator
+            // borrows the path).
+            messages: Box::new(mcap::io::MessageReader::new(std::io::BufReader::new(
+                std::fs::File::open(bag_path)
+                    .with_context(|| format!("opening {}", bag_path.display()))?,
+            ))),
+            next: 0,
+        })
+    }
+
+    /// The next at most `n` clouds (none at the end).
+    ///
+    /// # Errors
+    /// A malformed record (the stream cannot go on past it).
+    pub fn next_batch(&mut self, n: usize) -> Result<Vec<RawCloud>> {
+        let mut out = Vec::new();
+        while out.len() < n {
+            let Some(m) = self.messages.next() else {
+                break;
+            };
+            let m = m.with_context(|| {
+                format!("reading {} after cloud {}", self.path.display(), self.next)
+            })?;
+            if m.channel.topic != self.topic {
+                continue;
+            }
+            out.push(RawCloud {
+                index: self.next,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+                data: m.data.into_owned(),
+            });
+            self.next += 1;
+        }
+        Ok(out)
     }
 }
 
@@ -333,39 +389,73 @@ pub fn bag_clouds(bag_path: &Path, topic: &str) -> Result<u64> {
     Ok(t.messages)
 }
 
-/// One cloud's share of `labels.mcap` and `latency.csv`: log time, publish time, the
-/// labelled cloud (CDR), its occupancy grid (CDR), its CSV row.
-pub type BagRecord<'a> = (u64, u64, &'a [u8], &'a [u8], &'a str);
+/// `dir/labels.mcap` and `dir/latency.csv` of a bag topic written from its clouds in bag
+/// order, one at a time, as `trav infer BAG --topic TOPIC --out DIR` writes them (the same
+/// channels, records and order).
+pub struct BagOutputs {
+    dir: PathBuf,
+    out: BagWriter,
+    cloud_ch: u16,
+    grid_ch: u16,
+    csv: String,
+}
 
-/// Writes `dir/labels.mcap` and `dir/latency.csv` of `topic` from its clouds in bag order,
-/// as `trav infer BAG --topic TOPIC --out DIR` does (the same channels, records and order).
-///
-/// # Errors
-/// Unwritable files.
-pub fn write_bag_outputs(dir: &Path, topic: &str, clouds: &[BagRecord<'_>]) -> Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let labels_path = dir.join("labels.mcap");
-    let mut out = BagWriter::create(&labels_path)?;
-    let cloud_ch = out.channel(
-        &format!("{topic}/traversability"),
-        ros2::POINTCLOUD2,
-        &ros2::pointcloud2_schema(),
-    )?;
-    let grid_ch = out.channel(
-        &format!("{topic}/occupancy_grid"),
-        ros2::OCCUPANCY_GRID,
-        &ros2::occupancy_grid_schema(),
-    )?;
-    let mut csv = String::from(LATENCY_HEADER);
-    for &(log_time, publish_time, cloud, grid, row) in clouds {
-        out.write(cloud_ch, log_time, publish_time, cloud)?;
-        out.write(grid_ch, log_time, publish_time, grid)?;
-        csv.push_str(row);
+impl BagOutputs {
+    /// Creates `dir/labels.mcap` with the channels of `topic`.
+    ///
+    /// # Errors
+    /// An unwritable folder.
+    pub fn create(dir: &Path, topic: &str) -> Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let mut out = BagWriter::create(&dir.join("labels.mcap"))?;
+        let cloud_ch = out.channel(
+            &format!("{topic}/traversability"),
+            ros2::POINTCLOUD2,
+            &ros2::pointcloud2_schema(),
+        )?;
+        let grid_ch = out.channel(
+            &format!("{topic}/occupancy_grid"),
+            ros2::OCCUPANCY_GRID,
+            &ros2::occupancy_grid_schema(),
+        )?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            out,
+            cloud_ch,
+            grid_ch,
+            csv: String::from(LATENCY_HEADER),
+        })
     }
-    out.finish()?;
-    let csv_path = dir.join("latency.csv");
-    std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
-    Ok(())
+
+    /// The next cloud: its log and publish times, the labelled cloud and its grid (CDR,
+    /// [`BagCloud`]), its `latency.csv` row.
+    ///
+    /// # Errors
+    /// A write error.
+    pub fn write(
+        &mut self,
+        log_time: u64,
+        publish_time: u64,
+        cloud: &[u8],
+        grid: &[u8],
+        csv_row: &str,
+    ) -> Result<()> {
+        self.out
+            .write(self.cloud_ch, log_time, publish_time, cloud)?;
+        self.out.write(self.grid_ch, log_time, publish_time, grid)?;
+        self.csv.push_str(csv_row);
+        Ok(())
+    }
+
+    /// Closes `labels.mcap` and writes `latency.csv`.
+    ///
+    /// # Errors
+    /// A write error.
+    pub fn finish(self) -> Result<()> {
+        self.out.finish()?;
+        let p = self.dir.join("latency.csv");
+        std::fs::write(&p, self.csv).with_context(|| format!("writing {}", p.display()))
+    }
 }
 
 /// The files a model consists of: the weights, and the card and calibration that go with

@@ -9,8 +9,9 @@ package's bindings of the code the `trav` commands run (`trav._batch`, `trav_hos
 so every file is the one `trav infer` / `trav eval` writes, bit for bit. Workers return
 their files' bytes; this process writes them (atomically), so workers need no shared
 folder for outputs, and the model's files travel through Ray's object store (a worker uses
-its own copy only when it holds the same bytes at the same path). Inputs are read by path
-on the workers: on a cluster they must be visible there (shared storage).
+its own copy only when it holds the same bytes at the same path). Scans are read by path
+on the workers (on a cluster: shared storage); a bag is streamed once by this process and
+its clouds' messages reach the tasks through the object store.
 
 DIR/manifest.jsonl gets one line per item as it ends: input, item (a bag's cloud index),
 outputs, status (done / failed), error, seconds, isa (kernel path), cpu, host, the
@@ -306,7 +307,8 @@ def _fault_hook(path, spec):
 
 
 def _infer_task(items, argv, model, opts):
-    """Runs scans / bag ranges; returns one result per item (never raises for an item)."""
+    """Runs scans and bag clouds (read by the driver); one result per scan or cloud (never
+    raises for an item)."""
     t_task = time.monotonic()
     host, cpu = socket.gethostname(), _cpu()
     try:
@@ -344,8 +346,7 @@ def _infer_task(items, argv, model, opts):
                                     seconds=time.monotonic() - t0))
                 continue
             try:
-                clouds = job.bag_range(Path(it["input"]), it["topic"], it["start"], it["end"],
-                                       Path(tmp))
+                clouds = job.clouds(it["topic"], it["raw"], Path(tmp))
             except Exception as e:  # noqa: BLE001
                 err = f"{type(e).__name__}: {e}"
                 out.extend(dict(base, key=k, status="failed", error=err) for k in _item_keys(it))
@@ -437,13 +438,18 @@ def _start_ray(args):
 
 
 def _run_tasks(ray, fn, tasks, workers, tpw, retries, on_results, on_lost):
-    """Runs `tasks` (argument tuples of `fn`) with at most `workers` in flight."""
+    """Runs `tasks` (argument tuples of `fn`, taken from the iterable as room frees up)
+    with at most `workers` in flight."""
     remote = ray.remote(num_cpus=tpw, max_retries=retries)(fn)
-    pending = list(reversed(tasks))
+    pending = iter(tasks)
     inflight = {}
-    while pending or inflight:
-        while pending and len(inflight) < workers:
-            t = pending.pop()
+    more = True
+    while more or inflight:
+        while more and len(inflight) < workers:
+            t = next(pending, None)
+            if t is None:
+                more = False
+                break
             inflight[remote.remote(*t)] = t
         ready, _ = ray.wait(list(inflight), num_returns=1, timeout=1.0)
         for ref in ready:
@@ -515,12 +521,7 @@ def _plan_infer(args, failed_early):
         except Exception as e:  # noqa: BLE001
             failed_early.append(((str(Path(path).resolve()), None), f"{type(e).__name__}: {e}"))
             return
-        step = args.batch or 8
-        for s in range(0, n, step):
-            add("bag", path, rel, topic=args.topic, start=s, end=min(n, s + step),
-                clouds=n)
-        if n == 0:
-            add("bag", path, rel, topic=args.topic, start=0, end=0, clouds=0)
+        add("bag", path, rel, topic=args.topic, start=0, end=n, clouds=n)
 
     for inp in args.inputs:
         if inp.is_dir():
@@ -560,27 +561,56 @@ def _infer(args, rest):
     def part_path(inp, index):
         return parts_root / bags[inp][0] / f"{index:06d}.part"
 
-    # Resume: the items done before (and, for a bag's clouds, their labels.mcap share).
-    todo = []
+    # Resume: the scans done before; a bag whose labels.mcap is done. A bag's clouds are
+    # read here, once, in batches (`tasks`), and a batch whose clouds are all done is skipped.
+    scans = []
     for it in items:
         keys = _item_keys(it)
-        if it["kind"] == "bag" and manifest.done((it["input"], "bag")):
+        if (it["kind"] == "bag" and manifest.done((it["input"], "bag"))) or (
+                it["kind"] == "scan" and manifest.done(keys[0])):
             progress.add(done=len(keys), skipped=len(keys))
-            continue
-        # A bag range runs again whole when one of its clouds is not done.
-        if all(manifest.done(k) and (it["kind"] == "scan" or part_path(*k).is_file())
-               for k in keys):
-            progress.add(done=len(keys), skipped=len(keys))
-            continue
-        todo.append(it)
+        elif it["kind"] == "scan":
+            scans.append(it)
     step = 1 if args.batch is None else args.batch
-    scans = [it for it in todo if it["kind"] == "scan"]
-    tasks = [([*scans[i:i + step]],) for i in range(0, len(scans), step)]
-    tasks += [([it],) for it in todo if it["kind"] == "bag"]
     model = _ship_model(ray, rest, ["--model"], default_if_absent=False)
     if model is None and _option(rest, "--engine") == "float":
         model = _ship_model(ray, rest, ["--model"], default_if_absent=True)
-    tasks = [(t[0], rest, model, _task_opts(args)) for t in tasks]
+    opts = _task_opts(args)
+
+    def tasks():
+        for i in range(0, len(scans), step):
+            yield (scans[i:i + step], rest, model, opts)
+        for it in items:
+            if it["kind"] != "bag" or manifest.done((it["input"], "bag")):
+                continue
+            n, s = it["clouds"], 0
+            try:
+                stream = _native().BagStream(Path(it["input"]), it["topic"])
+            except Exception as e:  # noqa: BLE001
+                lost(it, 0, n, f"{type(e).__name__}: {e}")
+                continue
+            while s < n:
+                try:
+                    raw = stream.next_batch(args.batch or 8)
+                    if not raw:
+                        raise RuntimeError(f"the bag ended after {s} of its {n} clouds")
+                except Exception as e:  # noqa: BLE001
+                    lost(it, s, n, f"{type(e).__name__}: {e}")
+                    break
+                chunk = dict(it, start=s, end=s + len(raw))
+                s += len(raw)
+                keys = _item_keys(chunk)
+                if all(manifest.done(k) and part_path(*k).is_file() for k in keys):
+                    progress.add(done=len(keys), skipped=len(keys))
+                    continue
+                yield ([dict(chunk, raw=raw)], rest, model, opts)
+
+    def lost(it, s, n, err):
+        for i in range(s, n):
+            manifest.record((it["input"], i), "failed", (), err)
+            stats["failed"] += 1
+            progress.add(failed=1)
+
     stats = {"failed": 0, "seconds": []}
 
     def on_results(results):
@@ -611,7 +641,7 @@ def _infer(args, rest):
                 progress.add(failed=1)
 
     t0 = time.monotonic()
-    _run_tasks(ray, _infer_task, tasks, workers, args.threads_per_worker, args.retries,
+    _run_tasks(ray, _infer_task, tasks(), workers, args.threads_per_worker, args.retries,
                on_results, on_lost)
     # Each bag whose clouds are all done: labels.mcap and latency.csv, in bag order.
     b = _native()
@@ -626,8 +656,10 @@ def _infer(args, rest):
                             "labels.mcap and latency.csv not written")
             stats["failed"] += 1
             continue
-        records = [pickle.loads(part_path(inp, i).read_bytes()) for i in range(n)]
-        b.write_bag_outputs(out / rel, topic, records)
+        w = b.BagOutputs(out / rel, topic)
+        for i in range(n):
+            w.write(*pickle.loads(part_path(inp, i).read_bytes()))
+        w.finish()
         manifest.record((inp, "bag"), "done", [f"{rel}/labels.mcap", f"{rel}/latency.csv"])
         shutil.rmtree(parts_root / rel, ignore_errors=True)
     progress.show(final=True)

@@ -59,25 +59,33 @@ impl InferJob {
             .map_err(err)
     }
 
-    /// Runs the clouds `start..end` of a bag topic, writing `dir/NNNNNN.npy`; a dict per
-    /// cloud: `index`, `error` (None or the message), and for a cloud that ran `npy`,
-    /// `log_time`, `publish_time`, `cloud` and `grid` (CDR bytes), `csv` (its latency row).
-    fn bag_range<'py>(
+    /// Runs clouds of `topic` read by a [`BagStream`] (`(index, log_time, publish_time,
+    /// cdr)` each), writing `dir/NNNNNN.npy`; a dict per cloud: `index`, `error` (None or
+    /// the message), and for a cloud that ran `npy`, `log_time`, `publish_time`, `cloud`
+    /// and `grid` (CDR bytes), `csv` (its latency row).
+    fn clouds<'py>(
         &self,
         py: Python<'py>,
-        bag: PathBuf,
         topic: String,
-        start: usize,
-        end: usize,
+        clouds: Vec<(usize, u64, u64, Vec<u8>)>,
         dir: PathBuf,
     ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        let raw: Vec<hb::RawCloud> = clouds
+            .into_iter()
+            .map(|(index, log_time, publish_time, data)| hb::RawCloud {
+                index,
+                log_time,
+                publish_time,
+                data,
+            })
+            .collect();
         let r = py
-            .detach(|| self.0.bag_range(&bag, &topic, start, end, &dir))
+            .detach(|| self.0.clouds(&topic, &raw, &dir))
             .map_err(err)?;
         let mut out = Vec::new();
-        for (k, c) in r.into_iter().enumerate() {
+        for (c, rc) in r.into_iter().zip(&raw) {
             let d = PyDict::new(py);
-            d.set_item("index", start + k)?;
+            d.set_item("index", rc.index)?;
             match c {
                 Ok(c) => {
                     d.set_item("error", py.None())?;
@@ -96,6 +104,44 @@ impl InferJob {
     }
 }
 
+/// `(index, log_time, publish_time, cdr bytes)` of a cloud read from a bag.
+type PyCloud<'py> = (usize, u64, u64, Bound<'py, PyBytes>);
+
+/// The clouds of a bag topic in bag order, read once where the job started.
+#[pyclass(frozen, module = "trav._batch")]
+struct BagStream(std::sync::Mutex<hb::BagStream>);
+
+#[pymethods]
+impl BagStream {
+    #[new]
+    fn new(py: Python<'_>, bag: PathBuf, topic: String) -> PyResult<Self> {
+        py.detach(|| hb::BagStream::open(&bag, &topic))
+            .map(|s| Self(std::sync::Mutex::new(s)))
+            .map_err(err)
+    }
+
+    /// The next at most `n` clouds as `(index, log_time, publish_time, cdr bytes)`.
+    fn next_batch<'py>(&self, py: Python<'py>, n: usize) -> PyResult<Vec<PyCloud<'py>>> {
+        let batch = py
+            .detach(|| match self.0.lock() {
+                Ok(mut s) => s.next_batch(n),
+                Err(_) => Err(anyhow::anyhow!("a previous read of this bag panicked")),
+            })
+            .map_err(err)?;
+        Ok(batch
+            .into_iter()
+            .map(|c| {
+                (
+                    c.index,
+                    c.log_time,
+                    c.publish_time,
+                    PyBytes::new(py, &c.data),
+                )
+            })
+            .collect())
+    }
+}
+
 /// Number of clouds on a bag topic (an error for a topic the bag lacks or that is not
 /// `sensor_msgs/msg/PointCloud2` in CDR).
 #[pyfunction]
@@ -103,26 +149,60 @@ fn bag_clouds(py: Python<'_>, bag: PathBuf, topic: String) -> PyResult<u64> {
     py.detach(|| hb::bag_clouds(&bag, &topic)).map_err(err)
 }
 
-/// A cloud's `(log_time, publish_time, cloud, grid, csv_row)` as the worker returned it.
-type OwnedRecord = (u64, u64, Vec<u8>, Vec<u8>, String);
+/// `dir/labels.mcap` and `dir/latency.csv` of a bag topic, written a cloud at a time in bag
+/// order as `trav infer BAG --topic TOPIC` writes them.
+#[pyclass(frozen, module = "trav._batch")]
+struct BagOutputs(std::sync::Mutex<Option<hb::BagOutputs>>);
 
-/// Writes `dir/labels.mcap` and `dir/latency.csv` from `(log_time, publish_time, cloud,
-/// grid, csv_row)` per cloud in bag order, as `trav infer BAG --topic TOPIC` does.
-#[pyfunction]
-fn write_bag_outputs(
-    py: Python<'_>,
-    dir: PathBuf,
-    topic: String,
-    records: Vec<OwnedRecord>,
-) -> PyResult<()> {
-    py.detach(|| {
-        let r: Vec<hb::BagRecord<'_>> = records
-            .iter()
-            .map(|(l, p, c, g, s)| (*l, *p, c.as_slice(), g.as_slice(), s.as_str()))
-            .collect();
-        hb::write_bag_outputs(&dir, &topic, &r)
-    })
-    .map_err(err)
+impl BagOutputs {
+    fn with<R>(
+        &self,
+        f: impl FnOnce(&mut Option<hb::BagOutputs>) -> anyhow::Result<R>,
+    ) -> PyResult<R> {
+        let mut g = self
+            .0
+            .lock()
+            .map_err(|_| PyRuntimeError::new_err("a previous write panicked"))?;
+        f(&mut g).map_err(err)
+    }
+}
+
+#[pymethods]
+impl BagOutputs {
+    #[new]
+    fn new(py: Python<'_>, dir: PathBuf, topic: String) -> PyResult<Self> {
+        py.detach(|| hb::BagOutputs::create(&dir, &topic))
+            .map(|o| Self(std::sync::Mutex::new(Some(o))))
+            .map_err(err)
+    }
+
+    /// The next cloud: `(log_time, publish_time, cloud, grid, csv_row)` as a worker gave it.
+    fn write(
+        &self,
+        py: Python<'_>,
+        log_time: u64,
+        publish_time: u64,
+        cloud: Vec<u8>,
+        grid: Vec<u8>,
+        csv_row: String,
+    ) -> PyResult<()> {
+        py.detach(|| {
+            self.with(|o| match o {
+                Some(o) => o.write(log_time, publish_time, &cloud, &grid, &csv_row),
+                None => Err(anyhow::anyhow!("the bag's outputs are finished")),
+            })
+        })
+    }
+
+    /// Closes `labels.mcap` and writes `latency.csv`.
+    fn finish(&self, py: Python<'_>) -> PyResult<()> {
+        py.detach(|| {
+            self.with(|o| match o.take() {
+                Some(o) => o.finish(),
+                None => Err(anyhow::anyhow!("the bag's outputs are finished")),
+            })
+        })
+    }
 }
 
 /// The files of a model (weights, card, calibration; those that exist).
@@ -229,10 +309,11 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     let b = PyModule::new(py, "trav._batch")?;
     b.add_class::<InferJob>()?;
+    b.add_class::<BagStream>()?;
     b.add_class::<EvalNetworks>()?;
     b.add_class::<EvalJob>()?;
     b.add_function(wrap_pyfunction!(bag_clouds, &b)?)?;
-    b.add_function(wrap_pyfunction!(write_bag_outputs, &b)?)?;
+    b.add_class::<BagOutputs>()?;
     b.add_function(wrap_pyfunction!(model_files, &b)?)?;
     b.add_function(wrap_pyfunction!(default_model, &b)?)?;
     m.add_submodule(&b)?;

@@ -425,3 +425,27 @@ def test_play_a_cut_bag(node, tmp_path):
     check(t, {k: v[5002] for k, v in t.out.items()}, pts, ref)
     assert 5003 not in t.out["labeled"]
     assert proc.poll() is None
+
+
+def test_base_frame_moves_the_class_clouds_and_the_grid():
+    """`base_frame` + `sensor_to_base`: the class clouds and the grid in the base frame, the
+    labelled cloud untouched (through trav.CloudProcessor, the node's processing)."""
+    from rclpy.serialization import serialize_message
+
+    pts = rows(KITTI, CROP)
+    cdr = serialize_message(cloud(pts, 1))
+    plain = trav.CloudProcessor(threads=2).process(cdr)
+    up = trav.CloudProcessor(threads=2, base_frame="base_link",
+                             sensor_to_base=[0.5, 0.0, 1.5, 0.0, 0.0, 0.0]).process(cdr)
+    assert up["labeled"] == plain["labeled"]
+    a = deserialize_message(plain["traversable"], PointCloud2)
+    b = deserialize_message(up["traversable"], PointCloud2)
+    assert (a.header.frame_id, b.header.frame_id) == ("velodyne", "base_link")
+    xa, xb = field(a, "x"), field(b, "x")
+    za, zb = field(a, "z"), field(b, "z")
+    assert len(xa) == len(xb) > 1000
+    assert np.allclose(xb, xa + 0.5, atol=1e-5) and np.allclose(zb, za + 1.5, atol=1e-5)
+    g = deserialize_message(up["grid"], OccupancyGrid)
+    assert g.header.frame_id == "base_link"
+    with pytest.raises(ValueError):
+        trav.CloudProcessor(base_frame="base_link", sensor_to_base=[float("nan")] * 6)

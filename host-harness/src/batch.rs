@@ -19,11 +19,11 @@
 //! Must not: schedule, retry, print, or know which scheduler runs it.
 
 use crate::cli::eval::Args as EvalArgs;
+use crate::cli::eval::{ModelSpec, NetEngine, spec_for};
 use crate::cli::infer::Args as InferArgs;
 use crate::eval::report::{RunInfo, Table1Row};
 use crate::eval::{
-    BaselineEngine, Engine, EvalOptions, EvalScan, Evaluation, FloatEngine, Int8Engine, evaluate,
-    rotate_z, sanitize,
+    BaselineEngine, Engine, EvalOptions, EvalScan, Evaluation, evaluate, rotate_z, sanitize,
 };
 use crate::io::bag::{self, BagWriter};
 use crate::io::ros2::{self, PointCloud2, Values};
@@ -493,81 +493,28 @@ fn parse_eval(argv: &[String]) -> Result<EvalArgs> {
     Ok(a)
 }
 
-/// The settings `trav eval` runs a network with (crate::cli::eval's `spec_for`).
+/// The settings `trav eval` runs its networks with.
 struct Spec {
-    path: PathBuf,
-    voxel: f64,
-    threshold: f32,
-    pre: PreprocessConfig,
+    model: ModelSpec,
     calib: Option<PathBuf>,
     int8_threshold: Option<f32>,
 }
 
 fn spec_of(a: &EvalArgs) -> Result<Spec> {
     let model = ModelRef::resolve(&a.model.clone().unwrap_or_else(default_model))?;
-    if !model.weights.is_file() {
-        bail!(
-            "model {} not found (give --model; the shipped default is {})",
-            model.weights.display(),
-            default_model().display()
-        );
-    }
-    let card = model.card.as_ref();
-    let mut pre = PreprocessConfig::default();
-    if let Some(c) = card {
-        pre.crop_radius = c.preprocessing.crop_radius_m;
-        pre.cell_size = c.preprocessing.cell_size_m;
-        pre.normals = trav_core::preprocess::NormalSearch::Hybrid {
-            radius: c.preprocessing.normal_radius_m,
-            max_nn: c.preprocessing.normal_max_nn,
-        };
-    }
-    let voxel = a.voxel.or(card.map(|c| c.voxel_size)).unwrap_or(0.2);
-    if !(voxel.is_finite() && voxel > 0.0) {
-        bail!("--voxel must be a positive number of metres");
-    }
-    let threshold = a
-        .threshold
-        .or(card.map(|c| c.threshold as f32))
-        .unwrap_or(0.5);
     Ok(Spec {
-        path: model.weights.clone(),
-        voxel,
-        threshold,
-        pre,
+        model: spec_for(&model, a.voxel, a.threshold)?,
         calib: a.calib.clone().or_else(|| model.calibration.clone()),
         int8_threshold: a.threshold.or_else(|| model.card_threshold()),
     })
 }
 
 /// A network engine of an evaluation.
-type Net = Box<dyn Engine + Send>;
+type Net = NetEngine;
 
-/// The network engines `trav eval --engine E` runs (crate::cli::eval's `network_engines`).
+/// The network engines `trav eval --engine E` runs.
 fn network_engines(kind: &str, s: &Spec) -> Result<Vec<Net>> {
-    let float = || -> Result<Net> {
-        Ok(Box::new(FloatEngine::load(
-            &s.path,
-            s.voxel,
-            s.threshold,
-            s.pre,
-        )?))
-    };
-    let int8 = || -> Result<Net> {
-        Ok(Box::new(Int8Engine::load(
-            &s.path,
-            s.calib.as_deref(),
-            s.voxel,
-            s.int8_threshold,
-            s.pre,
-        )?))
-    };
-    match kind {
-        "float" => Ok(vec![float()?]),
-        "int8" => Ok(vec![int8()?]),
-        "both" => Ok(vec![float()?, int8()?]),
-        other => bail!("unknown engine `{other}` (float, int8, both)"),
-    }
+    crate::cli::eval::network_engines(kind, &s.model, s.calib.as_deref(), s.int8_threshold)
 }
 
 /// The networks of a `trav eval` command line, on a worker.
@@ -840,8 +787,8 @@ impl EvalJob {
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
         let ev: Evaluation =
             evaluate(&entries, &self.map, &refs, &self.options(Some(out.clone())))?;
-        let model_name = self.spec.path.display().to_string();
-        let table1 = Table1Row::from_evaluation(&ev, &model_name, self.spec.voxel);
+        let model_name = self.spec.model.path.display().to_string();
+        let table1 = Table1Row::from_evaluation(&ev, &model_name, self.spec.model.voxel);
         let run = RunInfo {
             dataset: self.args.dataset.clone(),
             root: self.args.root.display().to_string(),
@@ -854,8 +801,8 @@ impl EvalJob {
                 .map(str::to_string)
                 .collect(),
             model: model_name,
-            voxel: self.spec.voxel,
-            threshold: self.spec.threshold,
+            voxel: self.spec.model.voxel,
+            threshold: self.spec.model.threshold,
             baseline: self.baseline.as_ref().map(|(p, _)| p.display().to_string()),
             version: env!("CARGO_PKG_VERSION").to_string(),
         };

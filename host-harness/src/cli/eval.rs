@@ -101,15 +101,28 @@ pub struct Args {
     pub out: PathBuf,
 }
 
-/// A network's weights with the settings to run it.
-struct ModelSpec {
-    path: PathBuf,
-    voxel: f64,
-    threshold: f32,
-    pre: PreprocessConfig,
+/// A network's weights with the settings `trav eval` runs it with (also the batch driver's,
+/// [`crate::batch`]).
+pub(crate) struct ModelSpec {
+    /// The weights.
+    pub(crate) path: PathBuf,
+    /// Voxel size, metres.
+    pub(crate) voxel: f64,
+    /// Threshold of the float engine.
+    pub(crate) threshold: f32,
+    /// Preprocessing.
+    pub(crate) pre: PreprocessConfig,
 }
 
-fn spec_for(model: &ModelRef, voxel: Option<f64>, threshold: Option<f32>) -> Result<ModelSpec> {
+/// A network engine of an evaluation (`Send`: the batch driver's workers hold them).
+pub(crate) type NetEngine = Box<dyn Engine + Send>;
+
+/// The settings of `model`, `voxel` and `threshold` overriding its card's.
+pub(crate) fn spec_for(
+    model: &ModelRef,
+    voxel: Option<f64>,
+    threshold: Option<f32>,
+) -> Result<ModelSpec> {
     if !model.weights.is_file() {
         bail!(
             "model {} not found (give --model; the shipped default is {})",
@@ -152,13 +165,15 @@ fn spec_with(
     })
 }
 
-fn network_engines(
+/// The network engines `--engine KIND` runs: `float`, `int8` (with `calib` and the int8
+/// `threshold`) or `both`.
+pub(crate) fn network_engines(
     kind: &str,
     spec: &ModelSpec,
     calib: Option<&Path>,
     threshold: Option<f32>,
-) -> Result<Vec<Box<dyn Engine>>> {
-    let float = || -> Result<Box<dyn Engine>> {
+) -> Result<Vec<NetEngine>> {
+    let float = || -> Result<NetEngine> {
         Ok(Box::new(FloatEngine::load(
             &spec.path,
             spec.voxel,
@@ -166,7 +181,7 @@ fn network_engines(
             spec.pre,
         )?))
     };
-    let int8 = || -> Result<Box<dyn Engine>> {
+    let int8 = || -> Result<NetEngine> {
         Ok(Box::new(Int8Engine::load(
             &spec.path, calib, spec.voxel, threshold, spec.pre,
         )?))
@@ -227,7 +242,7 @@ pub fn run(args: &Args) -> Result<()> {
         bev_scans: args.bev_scans,
         progress: !args.no_progress,
     };
-    let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
+    let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref() as &dyn Engine).collect();
     let ev = evaluate(&entries, &map, &refs, &opts)?;
     let model_name = spec.path.display().to_string();
     let mut table1 = Table1Row::from_evaluation(&ev, &model_name, spec.voxel);
@@ -324,7 +339,7 @@ fn table_rows(
             model.calibration.as_deref(),
             Some(spec.threshold),
         )?;
-        let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref()).collect();
+        let refs: Vec<&dyn Engine> = engines.iter().map(|e| e.as_ref() as &dyn Engine).collect();
         let opts = EvalOptions {
             range_m: args.range,
             rotation_step_deg: 0.0,

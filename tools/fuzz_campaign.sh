@@ -18,9 +18,27 @@ SECONDS_EACH=${1:-300}; shift || true
 if [ $# -gt 0 ]; then TARGETS=("$@"); else
   TARGETS=(core_geometry engine_geometry differential engine_run core_pipeline scan_parsers
            checkpoint_parsers); fi
-cargo +nightly fuzz build -O >/dev/null
-BIN="target/$(rustc +nightly -vV | sed -n 's/^host: //p')/release"
-echo "CPU: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores, $(date -u +%F)"
+# The fast targets (tiny MinkUNet) are built without libFuzzer's comparison tracing, which
+# took half their time under the address sanitizer and finds no magic values in point clouds;
+# the parsers and the shipped-model targets keep it. TRAV_FUZZ_SKIP_BUILD=1 runs the binaries
+# as they are (a campaign while other work changes the sources).
+FAST=" core_geometry engine_geometry differential "
+triple=$(rustc +nightly -vV | sed -n 's/^host: //p')
+want_fast=0; want_slow=0
+for t in "${TARGETS[@]}"; do
+  if [[ "$FAST" == *" $t "* ]]; then want_fast=1; else want_slow=1; fi
+done
+if [ "${TRAV_FUZZ_SKIP_BUILD:-0}" != 1 ]; then
+  [ $want_slow = 1 ] && cargo +nightly fuzz build -O >/dev/null
+  [ $want_fast = 1 ] && cargo +nightly fuzz build -O --no-trace-compares \
+    --target-dir target/fast >/dev/null
+fi
+bin_of() {
+  if [[ "$FAST" == *" $1 "* ]]; then echo "target/fast/$triple/release/$1"
+  else echo "target/$triple/release/$1"; fi
+}
+cpu() { grep -m1 "^$1" /proc/cpuinfo | cut -d: -f2 | xargs; }
+echo "CPU: $(cpu 'model name') (family $(cpu 'cpu family') model $(cpu 'model[[:space:]]')), $(nproc) cores, $(date -u +%F)"
 
 # libFuzzer's statistics of a progress line: "EXECS EDGES FEATURES CORPUS".
 stats_of() {
@@ -39,7 +57,7 @@ for t in "${TARGETS[@]}"; do
   start=$(date +%s)
   # The binary the build above made (`cargo fuzz run` would rebuild it whenever a source
   # changed during the campaign).
-  "$BIN/$t" -artifact_prefix="artifacts/$t/" "work/$t" "corpus/$t" \
+  "$(bin_of "$t")" -artifact_prefix="artifacts/$t/" "work/$t" "corpus/$t" \
     -max_total_time="$SECONDS_EACH" -print_final_stats=1 -rss_limit_mb=4096 \
     "${extra[@]}" >"$log" 2>&1 &
   pid=$!
@@ -53,7 +71,7 @@ for t in "${TARGETS[@]}"; do
   elapsed=$(( $(date +%s) - start ))
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -n 1)
   rate=$(sed -n 's/^stat::average_exec_per_sec: *//p' "$log" | tail -n 1)
-  first=$(stats_of "$(grep -E '^#[0-9]+ *INITED' "$log" | head -n 1)" || true)
+  first=$(stats_of "$(grep -E '^#[0-9]+[[:space:]]+INITED' "$log" | head -n 1)" || true)
   last=$(stats_of "$(grep -E '^#[0-9]+' "$log" | tail -n 1)" || true)
   read -r _ e0 f0 c0 <<<"${first:-? ? ? ?}"
   read -r _ e1 f1 c1 <<<"${last:-? ? ? ?}"

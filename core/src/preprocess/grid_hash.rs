@@ -627,6 +627,35 @@ impl<'a> BucketGrid<'a> {
                             break;
                         }
                     }
+                    // A shell holds about 24 ring^2 buckets: once the next one has more
+                    // buckets than there are cells left, one pass over the cells beyond
+                    // `ring` is cheaper. (Without it a sparse scan, whose k-th neighbour
+                    // lies many buckets away, cost ~8 ring^3 lookups per query: 221 cells
+                    // over 400 m took 10 s, found by the `engine_geometry` fuzz target.)
+                    let next = ring.saturating_add(1);
+                    let shell = next.saturating_mul(next).saturating_mul(24);
+                    let left = self.n_cells.saturating_sub(seen);
+                    if usize::try_from(shell).map_or(true, |b| b > left) {
+                        let all = self.sorted_pos.get(..self.n_cells).unwrap_or(&[]);
+                        for (slot, p) in (0u32..).zip(all) {
+                            let c = bucket_coords(p, &self.origin, self.edge);
+                            let far = c
+                                .iter()
+                                .zip(&bc)
+                                .any(|(&a, &b)| a.saturating_sub(b).saturating_abs() > ring);
+                            if far {
+                                let n = Neighbour {
+                                    d2: dist2(q, p),
+                                    cell: 0,
+                                    slot,
+                                };
+                                if sel.accepts(&n) {
+                                    sel.offer(n);
+                                }
+                            }
+                        }
+                        break;
+                    }
                     ring += 1;
                     self.scan_shell(bc, ring, |rs, re| {
                         seen += re - rs;
@@ -779,6 +808,32 @@ mod tests {
         })
         .unwrap();
         assert!(seen.iter().all(|&s| s));
+    }
+
+    /// A sparse cloud (60 cells metres apart, 5 cm buckets): the k-th neighbour lies
+    /// tens of buckets away, past the switch from shells to one pass over the rest,
+    /// which must find the same neighbours as brute force.
+    #[test]
+    fn knn_on_a_sparse_cloud_matches_brute_force() {
+        let mut pos = cloud(60, 1.0);
+        for (i, p) in pos.iter_mut().enumerate() {
+            let s = if i % 3 == 0 { 19.0 } else { 4.0 };
+            *p = [p[0] * s, p[1] * s, p[2] * s * 5.0];
+        }
+        let mut o = owned(pos.len());
+        let g = grid(&pos, 0.05, &mut o);
+        let mut scratch = vec![Neighbour::default(); 16];
+        g.for_each_knn(16, &mut scratch, |c, nb, _| {
+            let mut got: Vec<(f64, u32)> = nb.iter().map(|n| (n.d2, n.cell)).collect();
+            got.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            let want = brute(&pos, c as usize, f64::INFINITY, 16);
+            assert_eq!(got.len(), want.len());
+            for (a, b) in got.iter().zip(&want) {
+                assert_eq!(a.0, b.0, "cell {c}");
+            }
+            Ok(())
+        })
+        .unwrap();
     }
 
     #[test]

@@ -7,7 +7,7 @@
 # corpus at the start and the end), and prints last, one line per target:
 #   TARGET: N executions, E exec/s, C crashes
 # (C counts the crash, leak, timeout and out-of-memory inputs the run left in
-# fuzz/artifacts/<target>/). Needs the nightly toolchain and cargo-fuzz
+# fuzz/artifacts/<target>/; inputs slower than 10 s are counted apart, as slow units). Needs the nightly toolchain and cargo-fuzz
 # (`cargo install cargo-fuzz --locked`). Not part of CI (stable only); CI replays the
 # committed corpora (tests/tests/suite/fuzz_replay.rs).
 # Usage: bash tools/fuzz_campaign.sh [SECONDS] [TARGETS...]
@@ -49,7 +49,10 @@ summary=()
 for t in "${TARGETS[@]}"; do
   mkdir -p "work/$t" "artifacts/$t"
   log="work/$t.log"; tsv="work/$t.cov.tsv"
-  before=$(find "artifacts/$t" -type f | wc -l)
+  findings() { find "artifacts/$t" -type f \( -name 'crash-*' -o -name 'leak-*' \
+    -o -name 'timeout-*' -o -name 'oom-*' \) | wc -l; }
+  slow() { find "artifacts/$t" -type f -name 'slow-unit-*' | wc -l; }
+  before=$(findings); slow_before=$(slow)
   # The geometry and differential inputs: a 64-byte header and up to a few hundred points.
   extra=()
   case "$t" in core_geometry|engine_geometry|differential) extra=(-max_len=4096) ;; esac
@@ -75,8 +78,10 @@ for t in "${TARGETS[@]}"; do
   last=$(stats_of "$(grep -E '^#[0-9]+' "$log" | tail -n 1)" || true)
   read -r _ e0 f0 c0 <<<"${first:-? ? ? ?}"
   read -r _ e1 f1 c1 <<<"${last:-? ? ? ?}"
-  crashes=$(( $(find "artifacts/$t" -type f | wc -l) - before ))
-  echo "$t: ${elapsed} s, edges $e0 -> $e1, features $f0 -> $f1, corpus $c0 -> $c1: $status"
+  crashes=$(( $(findings) - before ))
+  slow_units=$(( $(slow) - slow_before ))
+  echo "$t: ${elapsed} s, edges $e0 -> $e1, features $f0 -> $f1, corpus $c0 -> $c1," \
+    "$slow_units slow units (over 10 s: fuzz/artifacts/$t/slow-unit-*): $status"
   summary+=("$t: ${execs:-?} executions, ${rate:-?} exec/s, $crashes crashes")
 done
 printf '%s\n' "${summary[@]}"

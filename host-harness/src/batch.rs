@@ -27,9 +27,9 @@ use crate::eval::{
 };
 use crate::io::bag::{self, BagWriter};
 use crate::io::ros2::{self, PointCloud2, Values};
-use crate::io::{LabelMap, PlyColumn, ScanEntry, SequenceFilter, npy, walk, write_ply};
+use crate::io::{LabelMap, ScanEntry, SequenceFilter, npy, walk};
 use crate::model_card::{ModelRef, default_model};
-use crate::pipeline::{LABEL_DROPPED, LABEL_NOT_TRAVERSABLE, LABEL_TRAVERSABLE, Network, Resolved};
+use crate::pipeline::{LABEL_DROPPED, LABEL_TRAVERSABLE, Network, Resolved};
 use crate::threads::Threads;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Parser;
@@ -38,11 +38,6 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use trav_core::grid::GridConfig;
 use trav_core::preprocess::PreprocessConfig;
-
-// The PLY colours of `trav infer` (crate::cli::infer).
-const GREEN: [u8; 3] = [0, 200, 0];
-const PURPLE: [u8; 3] = [128, 0, 160];
-const GREY: [u8; 3] = [128, 128, 128];
 
 /// Header of a bag's `latency.csv` (as `trav infer BAG` writes it).
 pub const LATENCY_HEADER: &str = "index,log_time_ns,stamp_sec,stamp_nanosec,points,kept,traversable,voxels,decode_ms,infer_ms,write_ms,total_ms\n";
@@ -162,21 +157,7 @@ impl InferJob {
         let ply_path = npy_path.with_extension("ply");
         npy::write_f32(&npy_path, &[p.probs.len()], &p.probs)
             .with_context(|| format!("writing {}", npy_path.display()))?;
-        let colors: Vec<[u8; 3]> = p
-            .labels
-            .iter()
-            .map(|&l| match l {
-                LABEL_TRAVERSABLE => GREEN,
-                LABEL_NOT_TRAVERSABLE => PURPLE,
-                _ => GREY,
-            })
-            .collect();
-        write_ply(
-            &ply_path,
-            &points,
-            &colors,
-            &[("label", PlyColumn::U8(&p.labels))],
-        )?;
+        crate::cli::infer::write_label_ply(&ply_path, &points, &p.labels)?;
         let mut files = vec![npy_path, ply_path];
         // `trav infer --grid` writes a map for the int8 engine only.
         if let (Some(prefix), Network::Int8(..)) = (grid, &self.net) {

@@ -26,6 +26,27 @@ const GREEN: [u8; 3] = [0, 200, 0];
 const PURPLE: [u8; 3] = [128, 0, 160];
 const GREY: [u8; 3] = [128, 128, 128];
 
+/// Writes `trav infer`'s PLY: the points coloured by label (traversable green, not purple,
+/// dropped grey) with a `label` column.
+///
+/// # Errors
+/// I/O errors.
+pub(crate) fn write_label_ply(
+    path: &std::path::Path,
+    points: &[trav_core::Point],
+    labels: &[u8],
+) -> Result<()> {
+    let colors: Vec<[u8; 3]> = labels
+        .iter()
+        .map(|&l| match l {
+            LABEL_TRAVERSABLE => GREEN,
+            LABEL_NOT_TRAVERSABLE => PURPLE,
+            _ => GREY,
+        })
+        .collect();
+    write_ply(path, points, &colors, &[("label", PlyColumn::U8(labels))])
+}
+
 /// Arguments of `trav infer`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -131,20 +152,7 @@ pub fn run(args: &Args) -> Result<()> {
     npy::write_f32(&npy_path, &[probs.len()], probs)
         .with_context(|| format!("writing {}", npy_path.display()))?;
     let labels = predict::float_labels(probs, r.threshold);
-    let colors: Vec<[u8; 3]> = labels
-        .iter()
-        .map(|&l| match l {
-            LABEL_TRAVERSABLE => GREEN,
-            LABEL_NOT_TRAVERSABLE => PURPLE,
-            _ => GREY,
-        })
-        .collect();
-    write_ply(
-        &ply_path,
-        &points,
-        &colors,
-        &[("label", PlyColumn::U8(&labels))],
-    )?;
+    write_label_ply(&ply_path, &points, &labels)?;
     let kept = labels.iter().filter(|&&l| l != LABEL_DROPPED).count();
     let trav = labels.iter().filter(|&&l| l == LABEL_TRAVERSABLE).count();
     let share = if kept > 0 {
@@ -220,21 +228,7 @@ fn run_int8_engine(args: &Args, res: &Resolved) -> Result<()> {
     let ply_path = npy_path.with_extension("ply");
     npy::write_f32(&npy_path, &[probs.len()], &probs)
         .with_context(|| format!("writing {}", npy_path.display()))?;
-    let colors: Vec<[u8; 3]> = r
-        .labels
-        .iter()
-        .map(|&l| match l {
-            LABEL_TRAVERSABLE => GREEN,
-            LABEL_NOT_TRAVERSABLE => PURPLE,
-            _ => GREY,
-        })
-        .collect();
-    write_ply(
-        &ply_path,
-        &points,
-        &colors,
-        &[("label", PlyColumn::U8(&r.labels))],
-    )?;
+    write_label_ply(&ply_path, &points, &r.labels)?;
     if let Some(prefix) = &args.grid {
         let c = trav_core::grid::GridConfig {
             max_z: args.grid_max_z,

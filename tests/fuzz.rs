@@ -10,8 +10,8 @@ use trav_core::engine::{Engine, LABEL_DROPPED};
 use trav_core::preprocess::PreprocessCapacity;
 use trav_core::preprocess::config::{NonFinitePolicy, NormalSearch, PreprocessConfig};
 use trav_core::workspace::NetworkCapacity;
-use trav_host::cli::compare::HostWorkspace;
-use trav_host::cli::features::HostPreprocess;
+use trav_host::pipeline::HostPreprocess;
+use trav_host::pipeline::HostWorkspace;
 
 /// Most points a pipeline input is turned into (keeps one execution in milliseconds).
 pub const MAX_FUZZ_POINTS: usize = 1500;

@@ -16,14 +16,14 @@ use std::time::Duration;
 use trav_core::engine::Engine;
 use trav_core::preprocess::config::PreprocessConfig;
 use trav_core::workspace::NetworkCapacity;
-use trav_host::cli::compare::HostWorkspace;
+use trav_host::pipeline::HostWorkspace;
 use trav_host::reference::{Geometry, macs, voxelize_owned};
 use trav_host::threads::Threads;
 
 fn bench(c: &mut Criterion) {
     let pts = trav_benches::kitti_points_in_crop().unwrap();
     let (features, _, _) =
-        trav_host::cli::features::preprocess(&pts, &PreprocessConfig::new()).unwrap();
+        trav_host::pipeline::preprocess::preprocess(&pts, &PreprocessConfig::new()).unwrap();
     let voxel = trav_core::weights::VOXEL_SIZE;
     let vox = voxelize_owned(&pts, &features, voxel).unwrap();
     let model = &trav_core::weights::MODEL;

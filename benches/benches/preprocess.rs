@@ -12,7 +12,7 @@ use std::hint::black_box;
 use std::path::PathBuf;
 use trav_core::point::StridedPoints;
 use trav_core::preprocess::{PreprocessConfig, preprocess};
-use trav_host::cli::features::HostPreprocess;
+use trav_host::pipeline::HostPreprocess;
 
 fn scan_path() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -25,8 +25,8 @@ use trav_core::kernels::Kernels;
 use trav_core::preprocess::PreprocessCapacity;
 use trav_core::preprocess::config::PreprocessConfig;
 use trav_core::workspace::NetworkCapacity;
-use trav_host::cli::compare::HostWorkspace;
-use trav_host::cli::features::HostPreprocess;
+use trav_host::pipeline::HostPreprocess;
+use trav_host::pipeline::HostWorkspace;
 use trav_host::threads::Threads;
 
 /// Runs the tasks of a section in `workers` fixed contiguous groups, one thread per group.

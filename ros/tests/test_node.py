@@ -387,6 +387,88 @@ def test_latest_wins_while_busy(node):
     assert len(done) < 6, "a burst faster than the node is thinned, not queued"
 
 
+def test_publish_only_with_subscribers(node):
+    """`publish_only_with_subscribers:=true`: while no output has a subscriber, clouds are
+    skipped without inference (counted); with one subscriber (the grid), only that output is
+    published. A second node, in namespace /quiet, so the module's node keeps its own."""
+    _, t = node
+    src = "/quiet_test/points"
+    exe = Path(sys.executable).parent / "trav-ros"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "trav_ros.cli"]
+    proc = subprocess.Popen(
+        cmd + ["--ros-args", "-r", "__ns:=/quiet", "-r", f"~/input/points:={src}",
+               "-p", "publish_only_with_subscribers:=true", "-p", "threads:=2"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    n = rclpy.create_node("trav_quiet_tester")
+    pub = n.create_publisher(PointCloud2, src, qos_profile_sensor_data)
+    cond = threading.Condition()
+    diags, grids = [], {}
+
+    def on_diag(msg):
+        with cond:
+            for s in msg.status:
+                if s.name.startswith("/quiet/trav:"):
+                    diags.append({kv.key: kv.value for kv in s.values})
+            cond.notify_all()
+
+    def on_grid(msg):
+        with cond:
+            grids[msg.header.stamp.sec] = msg
+            cond.notify_all()
+
+    def wait(pred, what, timeout=20.0):
+        end = time.monotonic() + timeout
+        with cond:
+            while not pred():
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                cond.wait(left)
+        return True
+
+    n.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 50)
+    t.ex.add_node(n)
+    pts = rows(KITTI, 20000)
+    try:
+        end = time.monotonic() + TIMEOUT
+        while pub.get_subscription_count() == 0:
+            assert time.monotonic() < end, "the /quiet node did not come up"
+            time.sleep(0.1)
+        skipped = lambda: any(int(d.get("scans skipped, no subscribers", 0)) > 0 for d in diags)
+        for i in range(5):
+            pub.publish(cloud(pts, 6000 + i))
+            if wait(skipped, "a cloud skipped for want of subscribers", timeout=5):
+                break
+        assert skipped(), "no cloud was skipped while nothing subscribed"
+        with cond:
+            assert all(int(d.get("scans processed", 0)) == 0 for d in diags), \
+                "no subscriber, yet a cloud was processed"
+        n.create_subscription(OccupancyGrid, "/quiet/trav/output/occupancy_grid", on_grid, 5)
+        stamp = None
+        for i in range(5):
+            stamp = 6100 + i
+            pub.publish(cloud(pts, stamp))
+            if wait(lambda: stamp in grids, "the grid", timeout=10):
+                break
+        assert stamp in grids, "the subscribed output never came"
+        assert wait(lambda: any(d.get("stamp", "").startswith(f"{stamp}.") for d in diags),
+                    "the processed cloud's diagnostics")
+        with cond:
+            d = next(d for d in diags if d.get("stamp", "").startswith(f"{stamp}."))
+        published = [w for w in d["publish ms by output"].split() if not w[0].isdigit()]
+        assert published == ["grid"], d["publish ms by output"]
+        assert proc.poll() is None
+    finally:
+        t.ex.remove_node(n)
+        n.destroy_node()
+        proc.terminate()
+        try:
+            proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+
+
 def write_bag(path, msgs, topic="/points"):
     """A rosbag2-style MCAP of CDR PointCloud2 messages (uncompressed chunks of 1 MiB: one
     per whole-frame cloud)."""

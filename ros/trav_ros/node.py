@@ -347,7 +347,7 @@ class TravNode(Node):
             ]
         st = DiagnosticStatus(
             level=level,
-            name=f"{self.get_name()}: traversability",
+            name=f"{self.get_fully_qualified_name()}: traversability",
             message=message,
             hardware_id="",
             values=[KeyValue(key=k, value=str(v)) for k, v in values],

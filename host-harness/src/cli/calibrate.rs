@@ -8,8 +8,9 @@
 //! in `trav_weights_gen::calibrate`.
 
 use crate::cli::compare::{compare_with_float, float_scan};
-use crate::cli::features::{PreprocessArgs, preprocess, read_points};
+use crate::cli::features::PreprocessArgs;
 use crate::int8::HostModel;
+use crate::pipeline::preprocess::{preprocess, read_points};
 use crate::reference::{FloatModel, Geometry, voxelize_owned};
 use anyhow::{Context, Result, anyhow, bail};
 use std::collections::BTreeMap;

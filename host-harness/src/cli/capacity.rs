@@ -6,8 +6,9 @@
 //! `trav_workspace_size_levels` returns for them (`trav_core::arena::arena_bytes`, the one
 //! sizing the C ABI uses). It runs no network and changes nothing.
 
-use super::features::{PreprocessArgs, preprocess, read_points};
+use super::features::PreprocessArgs;
 use super::voxelize::voxelize_owned;
+use crate::pipeline::preprocess::{preprocess, read_points};
 use anyhow::{Result, anyhow};
 use std::fmt::Write as _;
 use std::path::PathBuf;

@@ -2,8 +2,8 @@
 //! the same scans, side by side: per-point label agreement, mean |probability difference|,
 //! and F1 of each against the ground truth when the scan has labels.
 //!
-//! The int8 runner it uses lives in `crate::pipeline::int8` (re-exported here for existing
-//! callers). This module measures; it changes no model.
+//! The int8 runner it uses lives in `crate::pipeline::int8`. This module measures; it changes
+//! no model.
 
 use crate::cli::features::PreprocessArgs;
 use crate::int8::HostModel;
@@ -17,7 +17,7 @@ use trav_core::engine::LABEL_DROPPED;
 use trav_core::model::QuantizedModel;
 use trav_weights_gen::quantize::load_plan_with;
 
-pub use crate::pipeline::int8::{HostWorkspace, Int8Result, run_int8, run_int8_with};
+use crate::pipeline::int8::{Int8Result, run_int8};
 
 /// One scan, both engines.
 #[derive(Clone, Debug, PartialEq)]

@@ -1,8 +1,7 @@
 //! `trav features`: the per-point features `(n_z, Z)` of a scan as an `N x 2` float32 `.npy`.
 //!
 //! Also home of [`PreprocessArgs`] (the preprocessing options shared by the subcommands).
-//! The core's preprocessing buffers and the scan reader live in `crate::pipeline::preprocess`
-//! (re-exported here for existing callers).
+//! The core's preprocessing buffers and the scan reader live in `crate::pipeline::preprocess`.
 
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -11,7 +10,7 @@ use trav_core::preprocess::{
     NonFinitePolicy, NormalSearch, PreprocessConfig, PreprocessStats, config,
 };
 
-pub use crate::pipeline::preprocess::{HostPreprocess, preprocess, read_points};
+use crate::pipeline::preprocess::{preprocess, read_points};
 
 /// Preprocessing options (defaults: the authors' final code).
 #[derive(clap::Args, Debug, Clone)]

@@ -14,9 +14,7 @@ use anyhow::{Context, Result, anyhow, bail};
 
 mod bag;
 
-// The shared run path's pieces, re-exported for existing callers (`crate::pipeline` is
-// their home).
-pub use crate::pipeline::{
+use crate::pipeline::{
     LABEL_DROPPED, LABEL_NOT_TRAVERSABLE, LABEL_TRAVERSABLE, Resolved, kernels, resolve_model,
 };
 use std::path::PathBuf;

@@ -11,7 +11,6 @@ pub mod compare;
 pub mod eval;
 pub mod features;
 pub mod infer;
-pub mod predict;
 pub mod voxelize;
 
 /// Traversability of LiDAR scans.

@@ -1,7 +1,8 @@
 //! `trav voxelize`: counts of points kept and dropped (by reason), 3 cm cells and voxels at
 //! scale `v`.
 
-use super::features::{PreprocessArgs, preprocess, print_stats, read_points};
+use super::features::{PreprocessArgs, print_stats};
+use crate::pipeline::preprocess::{preprocess, read_points};
 use anyhow::Result;
 use std::path::PathBuf;
 use trav_core::voxel::{Slot, VoxelBuffers, VoxelCoord, VoxelStats, voxelize};

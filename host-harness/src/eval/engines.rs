@@ -55,7 +55,7 @@ impl FloatEngine {
     /// # Errors
     /// Unreadable checkpoint or unknown architecture.
     pub fn load(path: &Path, voxel: f64, threshold: f32, pre: PreprocessConfig) -> Result<Self> {
-        let (model, _) = crate::cli::predict::load_float(path, None)?;
+        let (model, _) = crate::pipeline::network::load_float(path, None)?;
         Ok(Self {
             model,
             voxel,
@@ -71,8 +71,12 @@ impl Engine for FloatEngine {
     }
 
     fn probabilities(&self, scan: &EvalScan<'_>) -> Result<Vec<f32>> {
-        let f =
-            crate::cli::predict::float_forward(&self.model, scan.points, &self.pre, self.voxel)?;
+        let f = crate::pipeline::network::float_forward(
+            &self.model,
+            scan.points,
+            &self.pre,
+            self.voxel,
+        )?;
         Ok(f.probs)
     }
 
@@ -81,7 +85,7 @@ impl Engine for FloatEngine {
     }
 }
 
-/// The int8 core (`trav_core::engine`, run by [`crate::cli::compare::run_int8`]): u8
+/// The int8 core (`trav_core::engine`, run by [`crate::pipeline::run_int8`]): u8
 /// probabilities as `u / 255`, NaN for dropped points; the threshold is the engine's
 /// `threshold_u8 / 255`, so a point is traversable here exactly when the core labels it so.
 #[derive(Debug)]
@@ -129,8 +133,8 @@ impl Engine for Int8Engine {
     fn probabilities(&self, scan: &EvalScan<'_>) -> Result<Vec<f32>> {
         let convs = self.model.convs();
         let model = self.model.model(&convs);
-        let r = crate::cli::compare::run_int8(&model, scan.points, &self.pre, self.voxel)?;
-        Ok(crate::cli::predict::int8_probs(&r.probs, &r.labels))
+        let r = crate::pipeline::run_int8(&model, scan.points, &self.pre, self.voxel)?;
+        Ok(crate::pipeline::network::int8_probs(&r.probs, &r.labels))
     }
 
     fn threshold(&self) -> f32 {

@@ -5,8 +5,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
 use sha2::{Digest, Sha256};
-use trav_host::cli::features::{preprocess, read_points};
 use trav_host::model_card::{ModelCard, default_model};
+use trav_host::pipeline::preprocess::{preprocess, read_points};
 use trav_host::reference::{FloatModel, Geometry, slice_to_points, voxelize_owned};
 use trav_tests::{data, fixture};
 

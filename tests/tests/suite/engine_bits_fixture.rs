@@ -17,8 +17,9 @@ use trav_core::engine::Engine;
 use trav_core::preprocess::{Neighbour, PreprocessConfig};
 use trav_core::workspace::NetworkCapacity;
 use trav_host::cli::capacity::level_voxels;
-use trav_host::cli::compare::HostWorkspace;
-use trav_host::cli::features::{HostPreprocess, preprocess};
+use trav_host::pipeline::HostPreprocess;
+use trav_host::pipeline::HostWorkspace;
+use trav_host::pipeline::preprocess::preprocess;
 use trav_tests::{data, fixture};
 
 const SCANS: [&str; 2] = [

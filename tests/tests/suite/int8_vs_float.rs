@@ -11,9 +11,11 @@
 
 use std::path::{Path, PathBuf};
 use trav_core::kernels::{Isa, Kernels};
-use trav_host::cli::compare::{ScanComparison, compare_scan, run_int8, run_int8_with};
-use trav_host::cli::features::{PreprocessArgs, read_points};
+use trav_host::cli::compare::{ScanComparison, compare_scan};
+use trav_host::cli::features::PreprocessArgs;
 use trav_host::int8::HostModel;
+use trav_host::pipeline::read_points;
+use trav_host::pipeline::{run_int8, run_int8_with};
 use trav_host::reference::FloatModel;
 use trav_weights_gen::quantize::load_plan_with;
 
@@ -201,7 +203,7 @@ fn assert_every_isa_gives(
     pts: &[trav_core::Point],
     voxel: f64,
     exec: &dyn trav_core::exec::Executor,
-    want: &trav_host::cli::compare::Int8Result,
+    want: &trav_host::pipeline::Int8Result,
     what: &str,
 ) {
     let cfg = pre().config();
@@ -227,7 +229,7 @@ fn preprocessing_bits_do_not_depend_on_threads() {
     let pts = read_points(&scans()[0]).unwrap();
     let cfg = pre().config();
     let run = |exec: &dyn trav_core::exec::Executor| {
-        let mut hp = trav_host::cli::features::HostPreprocess::new(
+        let mut hp = trav_host::pipeline::HostPreprocess::new(
             trav_core::preprocess::PreprocessCapacity::for_points(pts.len()),
         );
         let mut out = vec![[0.0f32; 2]; pts.len()];

@@ -7,7 +7,7 @@ use trav_core::preprocess::{
     PreprocessStats, preprocess,
 };
 use trav_core::{Error, Point};
-use trav_host::cli::features::HostPreprocess;
+use trav_host::pipeline::HostPreprocess;
 use trav_tests::data;
 
 /// A 20 x 20 patch of ground on a 3.5 cm grid (one point per 3 cm cell), tilted slightly.

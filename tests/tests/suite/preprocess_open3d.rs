@@ -13,8 +13,8 @@
 use serde_json::Value;
 use trav_core::point::StridedPoints;
 use trav_core::preprocess::{PreprocessConfig, preprocess};
-use trav_host::cli::features::HostPreprocess;
 use trav_host::io::{npy, read_scan};
+use trav_host::pipeline::HostPreprocess;
 use trav_tests::{fixture, repo_root};
 
 struct Golden {

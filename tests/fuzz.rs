@@ -469,8 +469,7 @@ struct Needs {
     point_to_voxel: Vec<u32>,
 }
 
-/// The scan's needs; `geometry`: also the sparse geometry against brute force (scans of up
-/// to 160 voxels).
+/// The scan's needs; `geometry`: also the sparse geometry against brute force.
 fn needs(points: &[Point], config: &PreprocessConfig, voxel: f64, geometry: bool) -> Option<Needs> {
     let n = points.len();
     let mut pre = OwnedPreprocess::new(PreprocessCapacity::for_points(n.max(1)));
@@ -478,11 +477,9 @@ fn needs(points: &[Point], config: &PreprocessConfig, voxel: f64, geometry: bool
     let ps = pre.buffers().run(points, config, &mut feats).ok()?;
     let vox = trav_host::reference::voxelize_owned(points, &feats, voxel).ok()?;
     assert_eq!(vox.stats.voxelised, ps.kept, "{ps:?} {:?}", vox.stats);
-    let geom = if geometry || vox.coords.len() <= 160 {
+    let geom = if geometry {
         let g = trav_host::reference::Geometry::build(&vox.coords).ok()?;
-        if geometry {
-            check_geometry(&g);
-        }
+        check_geometry(&g);
         Some(g)
     } else {
         None
@@ -625,7 +622,7 @@ use trav_core::Error;
 /// normal search, NaN policy, quantisation, instruction set, workers, each capacity ample
 /// or within a few of what the scan needs, `run` or `run_sharing`) and up to
 /// [`MAX_GEOMETRY_POINTS`] raw `f32` triples. Checks: the sparse geometry against brute force
-/// (up to 160 voxels); a run fails exactly when a capacity is below the need, with the first
+/// (a quarter of the inputs); a run fails exactly when a capacity is below the need, with the first
 /// such capacity named; a successful run's statistics add up, its labels follow its
 /// probabilities, and its probabilities are those of `Engine::forward_voxels` on the
 /// independently voxelised scan.
@@ -1048,7 +1045,9 @@ impl Mix {
 /// The differential target's header: which half runs and the shape of the layer.
 #[derive(Arbitrary, Clone, Copy, Debug)]
 pub struct DiffHeader {
-    /// Even: one random layer; odd: the tiny network on a scene.
+    /// 1 (mod 16): the tiny network on a scene; else one random layer. A network input
+    /// costs some thirty layer inputs (up to nine forward passes, the 16-bit ones slowest,
+    /// and the float one), so at one in two the target ran at 11-19 executions a second.
     pub mode: u8,
     /// Kernel volume choice.
     pub k: u8,
@@ -1271,13 +1270,13 @@ fn diff_network(h: &DiffHeader, body: &[u8]) {
     let mut int8 = Vec::new();
     for (name, m) in t.all() {
         let mut ws = OwnedWorkspace::new(m.config, cap, None);
-        // Portable on one worker, then every path (portable again included) on the
-        // header's workers.
+        // Portable on one worker, then every path on the header's workers (portable again
+        // only when that is more than one worker: on one it is the first run again).
         let mut first: Option<Vec<u8>> = None;
-        for (i, kern) in std::iter::once(Kernels::PORTABLE)
-            .chain(paths())
-            .enumerate()
-        {
+        let again = paths()
+            .into_iter()
+            .filter(|k| exec.0 > 1 || k.isa() != Isa::Portable);
+        for (i, kern) in std::iter::once(Kernels::PORTABLE).chain(again).enumerate() {
             let e = Engine::new(m).unwrap().with_kernels(kern);
             let e = if i == 0 { e } else { e.with_executor(&exec) };
             let mut w = ws.workspace();
@@ -1340,7 +1339,7 @@ pub fn differential(data: &[u8]) {
     let Ok(h) = DiffHeader::arbitrary(&mut u) else {
         return;
     };
-    if h.mode % 2 == 0 {
+    if h.mode % 16 != 1 {
         diff_layer(&h);
     } else {
         diff_network(&h, body);

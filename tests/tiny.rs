@@ -107,6 +107,53 @@ pub fn tiny() -> &'static TinyModels {
     })
 }
 
+/// Buffers of dropped [`OwnedPreprocess`] and [`OwnedWorkspace`] values of this thread,
+/// handed to the next ones (cleared and filled as fresh ones are): a fuzz target builds
+/// several per input, and fresh MB-sized allocations cost it page faults and the address
+/// sanitizer's bookkeeping on every execution (about an eighth of `core_geometry`'s time,
+/// perf). The bytes a run sees are the same; only the allocations are reused.
+#[derive(Default)]
+struct Spare {
+    slots: Vec<Vec<Slot>>,
+    coords: Vec<Vec<VoxelCoord>>,
+    words: Vec<Vec<u32>>,
+    act: Vec<Vec<i8>>,
+    wide: Vec<Vec<i32>>,
+    feats: Vec<Vec<[f32; 2]>>,
+    bytes: Vec<Vec<u8>>,
+    neighbours: Vec<Vec<Neighbour>>,
+}
+
+thread_local! {
+    static SPARE: std::cell::RefCell<Spare> = std::cell::RefCell::new(Spare::default());
+}
+
+/// At most this many spare buffers of each kind are kept.
+const SPARE_KEEP: usize = 4;
+
+/// A buffer of `n` copies of `fill`, reusing a spare one of this thread when there is one.
+fn take<T: Clone>(pick: impl FnOnce(&mut Spare) -> &mut Vec<Vec<T>>, n: usize, fill: T) -> Vec<T> {
+    let mut v = SPARE
+        .try_with(|s| pick(&mut s.borrow_mut()).pop())
+        .ok()
+        .flatten()
+        .unwrap_or_default();
+    v.clear();
+    v.resize(n, fill);
+    v
+}
+
+/// Keeps `v` for [`take`] (dropped instead when enough are kept or the thread is ending).
+fn give<T>(pick: impl FnOnce(&mut Spare) -> &mut Vec<Vec<T>>, v: Vec<T>) {
+    let _ = SPARE.try_with(|s| {
+        let mut s = s.borrow_mut();
+        let list = pick(&mut s);
+        if list.len() < SPARE_KEEP {
+            list.push(v);
+        }
+    });
+}
+
 /// Owned preprocessing buffers of a capacity.
 pub struct OwnedPreprocess {
     cap: PreprocessCapacity,
@@ -119,8 +166,12 @@ impl OwnedPreprocess {
     pub fn new(cap: PreprocessCapacity) -> Self {
         Self {
             cap,
-            words: vec![0; cap.words()],
-            neighbours: vec![Neighbour::default(); cap.neighbours_len()],
+            words: take(|s| &mut s.words, cap.words(), 0),
+            neighbours: take(
+                |s| &mut s.neighbours,
+                cap.neighbours_len(),
+                Neighbour::default(),
+            ),
         }
     }
 
@@ -154,13 +205,13 @@ impl OwnedWorkspace {
         Self {
             config,
             cap,
-            slots: vec![Slot::EMPTY; l.slots],
-            coords: vec![VoxelCoord::default(); l.coords],
-            index: vec![0; l.index],
-            act: vec![0; l.act],
-            wide: vec![0; l.wide],
-            feats: vec![[0.0; 2]; l.feats],
-            probs: vec![0; l.probs],
+            slots: take(|s| &mut s.slots, l.slots, Slot::EMPTY),
+            coords: take(|s| &mut s.coords, l.coords, VoxelCoord::default()),
+            index: take(|s| &mut s.words, l.index, 0),
+            act: take(|s| &mut s.act, l.act, 0),
+            wide: take(|s| &mut s.wide, l.wide, 0),
+            feats: take(|s| &mut s.feats, l.feats, [0.0; 2]),
+            probs: take(|s| &mut s.bytes, l.probs, 0),
         }
     }
 
@@ -178,5 +229,24 @@ impl OwnedWorkspace {
             &mut self.probs,
         )
         .unwrap()
+    }
+}
+
+impl Drop for OwnedPreprocess {
+    fn drop(&mut self) {
+        give(|s| &mut s.words, std::mem::take(&mut self.words));
+        give(|s| &mut s.neighbours, std::mem::take(&mut self.neighbours));
+    }
+}
+
+impl Drop for OwnedWorkspace {
+    fn drop(&mut self) {
+        give(|s| &mut s.slots, std::mem::take(&mut self.slots));
+        give(|s| &mut s.coords, std::mem::take(&mut self.coords));
+        give(|s| &mut s.words, std::mem::take(&mut self.index));
+        give(|s| &mut s.act, std::mem::take(&mut self.act));
+        give(|s| &mut s.wide, std::mem::take(&mut self.wide));
+        give(|s| &mut s.feats, std::mem::take(&mut self.feats));
+        give(|s| &mut s.bytes, std::mem::take(&mut self.probs));
     }
 }

@@ -117,10 +117,22 @@ class Scan:
         self.target = label_map(dataset)[lab[keep]]
 
 
-def augment(xyz, feats, target, rng, dropout=0.1, jitter=0.01, scale=(0.95, 1.05), box=0.0):
+def augment(xyz, feats, target, rng, dropout=0.1, jitter=0.01, scale=(0.95, 1.05), box=0.0,
+            z_range=0.0, far_boxes=0.0):
     """Rotation about z, mirroring in x/y, uniform scaling, point dropout, jitter, and
     (box > 0) a random box x box metre window around a random kept point, which keeps
-    CPU training affordable without changing what the network sees per voxel."""
+    CPU training affordable without changing what the network sees per voxel.
+
+    z_range > 0 changes the feature Z as another scan's z extent would: Z is min-max
+    normalised over the scan, so a different mounting height alone leaves it unchanged, but
+    a different scene (a taller tree, a lower road ahead, the crop reaching a slope) moves
+    z_min and z_max, which maps Z to a * Z + b. a is drawn log-uniform in
+    [1 / (1 + z_range), 1 + z_range] and b uniform in [-z_range / 4, z_range / 4] (the
+    sensor-height shift of issue 26 in the form this feature can see).
+
+    far_boxes is the share of windows whose centre is drawn with probability proportional
+    to the squared range (uniform over area) instead of uniform over points: points are
+    dense near the sensor, so point-uniform windows rarely show the far sparse rings."""
     a = rng.uniform(0, 2 * np.pi)
     c, s = np.cos(a), np.sin(a)
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
@@ -132,6 +144,15 @@ def augment(xyz, feats, target, rng, dropout=0.1, jitter=0.01, scale=(0.95, 1.05
     p += rng.normal(0, jitter, p.shape)
     keep = rng.random(p.shape[0]) >= rng.uniform(0, dropout)
     if box > 0:
-        c = p[rng.integers(0, p.shape[0])]
+        if far_boxes > 0 and rng.random() < far_boxes:
+            w = np.einsum("ij,ij->i", p[:, :2], p[:, :2])
+            c = p[rng.choice(p.shape[0], p=w / w.sum())] if w.sum() > 0 else p[rng.integers(0, p.shape[0])]
+        else:
+            c = p[rng.integers(0, p.shape[0])]
         keep &= (np.abs(p[:, 0] - c[0]) < box / 2) & (np.abs(p[:, 1] - c[1]) < box / 2)
-    return p[keep], feats[keep], target[keep]
+    f = feats[keep]
+    if z_range > 0:
+        gain = np.exp(rng.uniform(-np.log1p(z_range), np.log1p(z_range)))
+        f = f.copy()
+        f[:, 1] = (f[:, 1] * gain + rng.uniform(-z_range / 4, z_range / 4)).astype(np.float32)
+    return p[keep], f, target[keep]

@@ -201,7 +201,17 @@ def main(argv=None):
     ap.add_argument("--out", required=True)
     ap.add_argument("--export", default=None, help="path base of the exported model")
     ap.add_argument("--time-budget", type=float, default=0, help="stop after this many seconds (0 = none)")
+    ap.add_argument("--scale", default="0.95,1.05", help="LO,HI of the uniform scaling augmentation")
+    ap.add_argument("--z-range", type=float, default=0.0,
+                    help="Z feature gain/offset augmentation (data.augment; 0 = off)")
+    ap.add_argument("--far-boxes", type=float, default=0.0,
+                    help="share of --box windows centred uniformly over area, not over points")
+    ap.add_argument("--cosine", action="store_true",
+                    help="cosine learning-rate decay from --lr to 0 over --epochs")
+    ap.add_argument("--average", type=int, default=0,
+                    help="also evaluate the mean of the last K epochs' weights (checkpoint averaging)")
     a = ap.parse_args(argv)
+    scale = tuple(float(x) for x in a.scale.split(","))
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     rng = np.random.default_rng(a.seed)
@@ -247,7 +257,11 @@ def main(argv=None):
     from tqdm import tqdm
     iters = a.iters_per_epoch or max(1, len(train) // a.batch + (len(train) % a.batch > 0))
     t_start = time.time() - state["elapsed"]
+    window = []  # the last --average epochs' weights, for checkpoint averaging
     for epoch in range(state["epoch"], a.epochs):
+        if a.cosine:
+            for g in opt.param_groups:
+                g["lr"] = a.lr * 0.5 * (1 + np.cos(np.pi * epoch / a.epochs))
         model.net.train()
         bar = tqdm(range(iters), desc=f"epoch {epoch + 1}/{a.epochs}", unit="it", file=sys.stdout)
         t_epoch = time.time()
@@ -256,7 +270,8 @@ def main(argv=None):
             batch = []
             for i in rng.integers(0, len(train), a.batch):
                 s = train[int(i)]
-                xyz, f, t = data.augment(s.xyz, s.feats, s.target, rng, box=a.box)
+                xyz, f, t = data.augment(s.xyz, s.feats, s.target, rng, box=a.box, scale=scale,
+                                         z_range=a.z_range, far_boxes=a.far_boxes)
                 if a.max_points and xyz.shape[0] > a.max_points:
                     sel = rng.choice(xyz.shape[0], a.max_points, replace=False)
                     xyz, f, t = xyz[sel], f[sel], t[sel]
@@ -277,11 +292,30 @@ def main(argv=None):
         seq = " ".join(f"{g} {v['f1']:.4f}" for g, v in m["per_sequence"].items())
         print(f"epoch {epoch + 1}: val F1 {m['f1']:.4f} P {m['precision']:.4f} R {m['recall']:.4f} "
               f"thr {thr:.3f} [{seq}] ({ep_s:.0f} s/epoch, ~{left / 60:.0f} min left)", flush=True)
-        state["history"].append({"epoch": epoch, "val": m, "threshold": thr, "epoch_s": ep_s})
+        state["history"].append({"epoch": epoch, "val": m, "threshold": thr, "epoch_s": ep_s,
+                                 "lr": opt.param_groups[0]["lr"]})
         if m["f1"] > state["best_f1"]:
             state["best_f1"] = m["f1"]
             state["best"] = {"epoch": epoch + 1, "threshold": thr, "per_scan_thresholds": thrs, "val": m}
             torch.save({"model": model.net.state_dict(), "state": state}, os.path.join(a.out, "best.pt"))
+        if a.average > 1:
+            window = (window + [{k: v.detach().clone() for k, v in model.net.state_dict().items()}])[-a.average:]
+            if len(window) == a.average:
+                live = {k: v.clone() for k, v in model.net.state_dict().items()}
+                mean_sd = {k: (torch.stack([w[k].float() for w in window]).mean(0).to(v.dtype)
+                               if v.is_floating_point() else v) for k, v in live.items()}
+                model.net.load_state_dict(mean_sd)
+                athr, am, athrs = evaluate(model, val)
+                print(f"epoch {epoch + 1}: mean of epochs {epoch + 2 - a.average}-{epoch + 1}: "
+                      f"val F1 {am['f1']:.4f} P {am['precision']:.4f} R {am['recall']:.4f} thr {athr:.3f}",
+                      flush=True)
+                state["history"].append({"epoch": epoch, "averaged": a.average, "val": am, "threshold": athr})
+                if am["f1"] > state["best_f1"]:
+                    state["best_f1"] = am["f1"]
+                    state["best"] = {"epoch": epoch + 1, "averaged_epochs": [epoch + 2 - a.average, epoch + 1],
+                                     "threshold": athr, "per_scan_thresholds": athrs, "val": am}
+                    torch.save({"model": mean_sd, "state": state}, os.path.join(a.out, "best.pt"))
+                model.net.load_state_dict(live)
         torch.save({"model": model.net.state_dict(), "opt": opt.state_dict(), "state": state, "rng": rng}, last)
         if a.time_budget and time.time() - t_start > a.time_budget:
             print("time budget reached", flush=True)
@@ -312,7 +346,11 @@ def main(argv=None):
                          "iterations_run": len(its), "best_iteration": b["epoch"] * iters,
                          "wall_time_s": round(state["elapsed"], 1),
                          "init": state.get("init"), "cpu": cpu_name(),
-                         "augmentations": ["rotation_z", "mirror_xy", "scale_0.95_1.05", "dropout_0.1", "jitter_0.01m"],
+                         "augmentations": ["rotation_z", "mirror_xy", f"scale_{scale[0]}_{scale[1]}", "dropout_0.1",
+                                           "jitter_0.01m"] + ([f"z_range_{a.z_range}"] if a.z_range else [])
+                                          + ([f"far_boxes_{a.far_boxes}"] if a.far_boxes else []),
+                         "lr_schedule": "cosine" if a.cosine else "constant",
+                         "checkpoint_average": b.get("averaged_epochs"),
                          "loss": "BCEWithLogits per point after slicing"},
             "storage": "float16 safetensors, MinkowskiEngine state-dict keys",
         }

@@ -1184,7 +1184,7 @@ fn diff_layer(h: &DiffHeader) {
     }
     // 16-bit activations: one int8 input plane (the stem) or a 16-bit input, int8 or
     // 16-bit weights. 16-bit weight codes lie in `±w16::MAX` (the format's range: the packer
-    // clamps a code beyond it, which the oracle would not).
+    // refuses a code beyond it, `PackError::WeightOutOfRange`).
     let m = i64::from(trav_core::quant::w16::MAX);
     let w16: Vec<i16> = (0..k * c_in * c_out)
         .map(|_| r.range(-m, m) as i16)

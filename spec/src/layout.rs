@@ -69,6 +69,14 @@ pub enum PackError {
         /// Elements needed.
         needed: usize,
     },
+    /// A 16-bit weight code lies outside `±w16::MAX` ([`pack_conv_weights_w16`]), which the
+    /// two int8 parts cannot hold (clamping it would change the layer silently).
+    WeightOutOfRange {
+        /// Index of the first such code in `weights`.
+        index: usize,
+        /// The code.
+        code: i16,
+    },
 }
 
 /// Packs MinkowskiEngine weights `[K][C_in][C_out]` into the layout of the module
@@ -103,7 +111,8 @@ pub fn pack_conv_weights(
 /// documentation. Every byte of `packed[..packed_conv_len_w16(..)]` is written.
 ///
 /// # Errors
-/// As [`pack_conv_weights`].
+/// As [`pack_conv_weights`], and [`PackError::WeightOutOfRange`] for a code beyond
+/// `±w16::MAX` (nothing is written then either).
 pub fn pack_conv_weights_w16(
     k: usize,
     c_in: usize,
@@ -112,6 +121,14 @@ pub fn pack_conv_weights_w16(
     packed: &mut [i8],
 ) -> Result<(), PackError> {
     check_pack(k, c_in, c_out, weights.len())?;
+    let max = crate::quant::w16::MAX;
+    if let Some((index, &code)) = weights
+        .iter()
+        .enumerate()
+        .find(|(_, w)| i32::from(**w).abs() > max)
+    {
+        return Err(PackError::WeightOutOfRange { index, code });
+    }
     let w_at = |j: usize, ci: usize, vco: usize| -> i8 {
         let (panel, lane) = (vco / NR, vco % NR);
         let co = (panel / 2) * NR + lane;
@@ -282,5 +299,24 @@ mod tests {
         );
         assert!(p.iter().all(|&b| b == 7));
         assert!(packed_weights_symmetric(&p, 2));
+    }
+
+    #[test]
+    fn w16_codes_beyond_the_format_are_refused_not_clamped() {
+        let max = crate::quant::w16::MAX as i16;
+        let mut p = vec![7i8; packed_conv_len_w16(1, 2, 2)];
+        let ok = [max, -max, 0, 1];
+        assert_eq!(pack_conv_weights_w16(1, 2, 2, &ok, &mut p), Ok(()));
+        let mut q = vec![7i8; p.len()];
+        for (bad, index) in [([0, max + 1, 0, 0], 1), ([0, 0, 0, i16::MIN], 3)] {
+            assert_eq!(
+                pack_conv_weights_w16(1, 2, 2, &bad, &mut q),
+                Err(PackError::WeightOutOfRange {
+                    index,
+                    code: bad[index]
+                })
+            );
+            assert!(q.iter().all(|&b| b == 7), "nothing written");
+        }
     }
 }

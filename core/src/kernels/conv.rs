@@ -29,8 +29,9 @@ use trav_spec::layout::{
 const TILE_O: usize = 64;
 
 /// The core's error for a [`pack_conv_weights`](super::pack_conv_weights) failure:
-/// `InvalidConfig` for a zero dimension, `BufferTooSmall` for short `weights`
-/// (`K * C_in * C_out`) or `packed` ([`packed_conv_len`]).
+/// `InvalidConfig` for a zero dimension or a 16-bit weight code beyond its format,
+/// `BufferTooSmall` for short `weights` (`K * C_in * C_out`) or `packed`
+/// ([`packed_conv_len`]).
 impl From<PackError> for Error {
     fn from(e: PackError) -> Self {
         match e {
@@ -44,6 +45,9 @@ impl From<PackError> for Error {
             PackError::ShortPacked { needed } => Error::BufferTooSmall {
                 what: "packed weights",
                 needed: len_u32(needed),
+            },
+            PackError::WeightOutOfRange { .. } => Error::InvalidConfig {
+                what: "16-bit weight code beyond the format's range (w16::MAX)",
             },
         }
     }

@@ -193,8 +193,8 @@ def test_the_model_travels_to_a_worker_without_its_files(tmp_path, monkeypatch):
     argv = ["--model", str(card), "--threads", "1"]
     shipped = trav.batch._ship_model(ray, argv, ["--model"], default_if_absent=False)
     names = sorted(shipped["files"])
-    assert names == ["minkunet34c_v0.2.calib.json", "minkunet34c_v0.2.json",
-                     "minkunet34c_v0.2.safetensors", "minkunet34c_v0.5.calib.json",
+    assert names == ["minkunet34c_v0.2-r1.calib.json", "minkunet34c_v0.2-r1.json",
+                     "minkunet34c_v0.2-r1.safetensors", "minkunet34c_v0.5.calib.json",
                      "minkunet34c_v0.5.json"]
     # As on another machine: the paths the driver read do not exist here.
     shipped["files"] = {k: (str(tmp_path / "elsewhere" / k), n, h)

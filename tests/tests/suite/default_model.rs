@@ -71,11 +71,12 @@ fn rust_float_path_matches_the_training_tool_on_the_held_out_scan() {
 }
 
 /// A card named as the model (`--model models/minkunet34c_v0.5.json`, the Python package's
-/// `model=`) runs the default weights with the card's voxel size, threshold and calibration,
-/// in both engines, and the int8 engine agrees with the float one there; the default weights
-/// named directly still take the model compiled into the core.
+/// `model=`) runs its weights (the previous default's, `minkunet34c_v0.2-r1.safetensors`)
+/// with the card's voxel size, threshold and calibration, in both engines, and the int8
+/// engine agrees with the float one there; the default weights named directly still take
+/// the model compiled into the core.
 #[test]
-fn the_0_5_m_card_runs_the_default_weights_with_its_own_settings() {
+fn the_0_5_m_card_runs_its_weights_with_its_own_settings() {
     use trav_host::pipeline::network::{Network, int8_model};
     use trav_host::pipeline::resolve_model;
     let models = default_model().parent().unwrap().to_path_buf();
@@ -83,7 +84,10 @@ fn the_0_5_m_card_runs_the_default_weights_with_its_own_settings() {
     let run = resolve_model(Some(&card), None, None).unwrap();
     assert_eq!(
         run.model.canonicalize().unwrap(),
-        default_model().canonicalize().unwrap()
+        models
+            .join("minkunet34c_v0.2-r1.safetensors")
+            .canonicalize()
+            .unwrap()
     );
     assert_eq!(run.voxel, 0.5);
     assert_eq!(run.threshold, 0.714);

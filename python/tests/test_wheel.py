@@ -3,6 +3,7 @@ TRAV_MODEL_DIR naming a folder that does not exist, in a process started outside
 `trav.Model()` runs the int8 model compiled into the extension, bit for bit as the CLI does;
 only the float engine and other cards need weight files."""
 
+import json
 import os
 import subprocess
 import sys
@@ -34,7 +35,8 @@ def test_model_runs_without_the_models_folder(tmp_path):
                        env=env, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     voxel, threshold = r.stdout.splitlines()[0].split()
-    assert float(voxel) == 0.2 and abs(float(threshold) - 0.627827) < 1e-6
+    card = json.loads((REPO / "models/minkunet34c_v0.2.json").read_text())
+    assert float(voxel) == 0.2 and abs(float(threshold) - card["threshold"]) < 1e-6
     assert "float engine needs the model's weights file" in r.stdout
     # The same package with the repository's model files (equal to the CLI: test_trav.py).
     import trav

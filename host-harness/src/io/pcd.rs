@@ -27,6 +27,11 @@ enum Data {
     BinaryCompressed,
 }
 
+/// Largest `COUNT` of one field. PCL's widest descriptors have a few hundred values (VFH 308,
+/// SHOT 352, ESF 640); the bound keeps every size computed from the header (bytes per
+/// point, values per row) far from overflow and from header-sized allocations.
+const MAX_FIELD_COUNT: usize = 1 << 16;
+
 #[derive(Clone, Debug)]
 struct Field {
     name: String,
@@ -155,6 +160,9 @@ fn parse_header(bytes: &[u8]) -> Result<Header> {
             if count == 0 {
                 bail!("PCD field {name} has COUNT 0");
             }
+            if count > MAX_FIELD_COUNT {
+                bail!("PCD field {name} has COUNT {count}, more than {MAX_FIELD_COUNT}");
+            }
             Ok(Field {
                 name,
                 ty: scalar_of(&ty, size)?,
@@ -231,7 +239,20 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Scan> {
             let Ok(text) = std::str::from_utf8(body) else {
                 bail!("PCD ascii data is not text");
             };
-            let per_point: usize = h.fields.iter().map(|f| f.count).sum();
+            let per_point = h
+                .fields
+                .iter()
+                .try_fold(0usize, |acc, f| acc.checked_add(f.count))
+                .context("PCD COUNT values overflow")?;
+            // Every value takes a byte and a separator: a row of more values than the data
+            // can hold is an error, never an allocation sized by the header (a fuzzed COUNT
+            // of 10^15 asked for petabytes here).
+            if n > 0 && per_point > body.len() / 2 + 1 {
+                bail!(
+                    "PCD ascii data of {} bytes cannot hold one point of {per_point} values (COUNT)",
+                    body.len()
+                );
+            }
             // The first token of each field is the one we read.
             let starts: Vec<usize> = h
                 .fields
@@ -245,7 +266,7 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Scan> {
             let mut toks = text.split_ascii_whitespace();
             let cap = n.min(body.len() / (2 * per_point.max(1)) + 1);
             points.reserve(cap);
-            let mut row = vec![""; per_point];
+            let mut row = vec![""; if n == 0 { 0 } else { per_point }];
             for i in 0..n {
                 for slot in row.iter_mut() {
                     *slot = toks
@@ -500,6 +521,25 @@ mod tests {
         assert!(lzf_decompress(&[(1 << 5), 9], 3).is_err()); // reference before the start
         assert!(lzf_decompress(&[5, b'a'], 6).is_err()); // literal past the input
         assert!(lzf_decompress(&input, 12).is_err()); // wrong length
+    }
+
+    #[test]
+    fn huge_counts_are_errors_not_allocations() {
+        let head = |count: &str, data: &str| {
+            format!(
+                "VERSION 0.7\nFIELDS x y z n\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 {count}\n\
+                 WIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA {data}\n1 2 3 4\n"
+            )
+        };
+        // The scan_parsers campaign's input: COUNT 999999999133331 in an ascii file.
+        for data in ["ascii", "binary"] {
+            let e = parse_pcd(head("999999999133331", data).as_bytes()).unwrap_err();
+            assert!(e.to_string().contains("COUNT"), "{e}");
+        }
+        // Within the bound but more values than the data holds.
+        let e = parse_pcd(head("60000", "ascii").as_bytes()).unwrap_err();
+        assert!(e.to_string().contains("cannot hold one point"), "{e}");
+        assert!(parse_pcd(head("1", "ascii").as_bytes()).is_ok());
     }
 
     #[test]

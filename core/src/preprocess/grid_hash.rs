@@ -118,6 +118,19 @@ impl<'s> Selector<'s> {
         }
     }
 
+    /// Offers the cell at `slot` (position `p`) as a neighbour of `q` when it is accepted
+    /// ([`Self::accepts`], then [`Self::offer`]).
+    fn consider(&mut self, q: &[f64; 3], slot: u32, p: &[f64; 3]) {
+        let n = Neighbour {
+            d2: dist2(q, p),
+            cell: 0,
+            slot,
+        };
+        if self.accepts(&n) {
+            self.offer(n);
+        }
+    }
+
     /// True when `n` would be kept.
     #[inline]
     pub fn accepts(&self, n: &Neighbour) -> bool {
@@ -603,14 +616,7 @@ impl<'a> BucketGrid<'a> {
                         continue;
                     };
                     for (slot, p) in (rs..).zip(pp) {
-                        let n = Neighbour {
-                            d2: dist2(q, p),
-                            cell: 0,
-                            slot,
-                        };
-                        if sel.accepts(&n) {
-                            sel.offer(n);
-                        }
+                        sel.consider(q, slot, p);
                     }
                 }
                 // Further rings, for the cells whose k-th neighbour may lie beyond ring 1.
@@ -644,14 +650,7 @@ impl<'a> BucketGrid<'a> {
                                 .zip(&bc)
                                 .any(|(&a, &b)| a.saturating_sub(b).saturating_abs() > ring);
                             if far {
-                                let n = Neighbour {
-                                    d2: dist2(q, p),
-                                    cell: 0,
-                                    slot,
-                                };
-                                if sel.accepts(&n) {
-                                    sel.offer(n);
-                                }
+                                sel.consider(q, slot, p);
                             }
                         }
                         break;
@@ -663,14 +662,7 @@ impl<'a> BucketGrid<'a> {
                             return;
                         };
                         for (slot, p) in (rs as u32..).zip(pp) {
-                            let n = Neighbour {
-                                d2: dist2(q, p),
-                                cell: 0,
-                                slot,
-                            };
-                            if sel.accepts(&n) {
-                                sel.offer(n);
-                            }
+                            sel.consider(q, slot, p);
                         }
                     });
                 }

@@ -269,6 +269,7 @@ use std::collections::{HashMap, HashSet};
 use trav_core::exec::Executor;
 use trav_core::kernels::{Isa, Kernels};
 use trav_core::model::QuantizedModel;
+use trav_core::sparse::{KernelMap, SparseGeometry};
 use trav_core::voxel::VoxelCoord;
 use trav_core::workspace::NetworkCapacity as Cap;
 
@@ -333,8 +334,8 @@ pub struct GeometryHeader {
     /// C ABI: a threshold override (`Some(t)`: `t / 255`).
     pub threshold: Option<u8>,
     /// Which of the slower cross-checks run (a quarter of the inputs each, [`Self::check`]):
-    /// 0 the probabilities against `Engine::forward_voxels`, 1 the sparse geometry against
-    /// brute force, 2 (C ABI) a second run.
+    /// 0 (unused: the network inputs always check `Engine::forward_voxels`), 1 the kernel
+    /// maps against brute force, 2 (C ABI) a second call.
     pub checks: u8,
 }
 
@@ -457,85 +458,121 @@ impl Executor for Reversed {
     }
 }
 
-/// What a scan needs: its points, 3 cm cells and the voxels of every level, and the
-/// level-0 voxels (coordinates, averaged features, voxel of every point), computed with
-/// buffers that cannot overflow.
+/// What a scan needs of each capacity: its points, 3 cm cells and the voxels of every level,
+/// measured by `Engine::geometry` with buffers that cannot overflow (serial, the module's
+/// own preprocessing buffers). Every level is also checked to be the set of parents of the
+/// level below (exact `i64` arithmetic); `brute`: every kernel map against brute force too.
 struct Needs {
     points: u32,
     cells: u32,
     levels: [u32; 5],
+}
+
+fn needs(
+    model: &QuantizedModel<'_>,
+    points: &[Point],
+    config: &PreprocessConfig,
+    voxel: f64,
+    brute: bool,
+) -> Result<Needs, Error> {
+    let n = points.len();
+    let ample = u32::try_from(n.max(1)).unwrap();
+    let mut pre = OwnedPreprocess::new(PreprocessCapacity::for_points(n.max(1)));
+    let mut ws = OwnedWorkspace::new(model.config, Cap::new(ample, ample), None);
+    let mut w = ws.workspace();
+    let engine = Engine::new(model).unwrap();
+    let (st, g) = engine.geometry(points, config, &mut pre.buffers(), voxel, &mut w)?;
+    let p = st.preprocess;
+    assert_eq!(st.voxels.voxelised, p.kept, "{st:?}");
+    assert_eq!(p.kept + p.dropped(), p.input, "{p:?}");
+    assert_eq!(st.levels, g.counts());
+    assert_eq!(st.levels[0], st.voxels.voxels);
+    check_levels(&g);
+    if brute {
+        check_maps(&g);
+    }
+    Ok(Needs {
+        points: u32::try_from(n).unwrap(),
+        cells: p.cells,
+        levels: st.levels,
+    })
+}
+
+/// The level-0 voxels of a scan (coordinates, averaged features, voxel of every point) by the
+/// host's voxelisation of the core's preprocessing, for the network checks.
+struct Voxels {
     coords: Vec<VoxelCoord>,
     features: Vec<[f32; 2]>,
     point_to_voxel: Vec<u32>,
 }
 
-/// The scan's needs; `geometry`: also the sparse geometry against brute force.
-fn needs(points: &[Point], config: &PreprocessConfig, voxel: f64, geometry: bool) -> Option<Needs> {
+fn voxels(points: &[Point], config: &PreprocessConfig, voxel: f64) -> Option<Voxels> {
     let n = points.len();
     let mut pre = OwnedPreprocess::new(PreprocessCapacity::for_points(n.max(1)));
     let mut feats = vec![[0.0f32; 2]; n];
     let ps = pre.buffers().run(points, config, &mut feats).ok()?;
     let vox = trav_host::reference::voxelize_owned(points, &feats, voxel).ok()?;
     assert_eq!(vox.stats.voxelised, ps.kept, "{ps:?} {:?}", vox.stats);
-    let geom = if geometry {
-        let g = trav_host::reference::Geometry::build(&vox.coords).ok()?;
-        check_geometry(&g);
-        Some(g)
-    } else {
-        None
-    };
-    // Voxels per level: the distinct parents `floor(c / 2^l)` (exact, in `i64`).
-    let mut levels = [0u32; 5];
-    let mut cur: HashSet<(i64, i64, i64)> = vox
-        .coords
-        .iter()
-        .map(|c| (i64::from(c.x), i64::from(c.y), i64::from(c.z)))
-        .collect();
-    for (l, v) in levels.iter_mut().enumerate() {
-        if l > 0 {
-            let s = 1i64 << l;
-            let p = |a: i64| a.div_euclid(s) * s;
-            cur = cur.iter().map(|&(x, y, z)| (p(x), p(y), p(z))).collect();
-        }
-        *v = u32::try_from(cur.len()).unwrap();
-        if let Some(g) = &geom {
-            assert_eq!(g.len(l), cur.len(), "level {l}");
-        }
-    }
-    Some(Needs {
-        points: u32::try_from(n).unwrap(),
-        cells: ps.cells,
-        levels,
+    Some(Voxels {
         coords: vox.coords,
         features: vox.features,
         point_to_voxel: vox.point_to_voxel,
     })
 }
 
-/// The sparse geometry against brute force: every level is the set of parents
-/// `floor(c / 2s) 2s` of the level below (unique), and every kernel-map entry is the voxel
-/// at the output's coordinate plus the entry's offset (exact `i64` arithmetic), or none.
-fn check_geometry(g: &trav_host::reference::Geometry) {
-    type C = (i64, i64, i64);
-    let key = |c: &VoxelCoord| (i64::from(c.x), i64::from(c.y), i64::from(c.z));
-    let index = |l: usize| -> HashMap<C, u32> {
-        g.coords[l]
-            .iter()
-            .enumerate()
-            .map(|(i, c)| (key(c), i as u32))
-            .collect()
-    };
-    let idx: Vec<HashMap<C, u32>> = (0..5).map(index).collect();
-    for (l, (i, c)) in idx.iter().zip(&g.coords).enumerate() {
-        assert_eq!(i.len(), c.len(), "level {l}: duplicates");
+type C3 = (i64, i64, i64);
+
+fn key(c: &VoxelCoord) -> C3 {
+    (i64::from(c.x), i64::from(c.y), i64::from(c.z))
+}
+
+/// `floor(c / s) s` per axis (exact).
+fn floor_to(c: C3, s: i64) -> C3 {
+    (
+        c.0.div_euclid(s) * s,
+        c.1.div_euclid(s) * s,
+        c.2.div_euclid(s) * s,
+    )
+}
+
+/// Every level of `g` holds unique coordinates, and level `l + 1` is exactly the set of
+/// parents `floor(c / 2s) 2s` of level `l`.
+fn check_levels(g: &SparseGeometry<'_>) {
+    let mut below: Option<HashSet<C3>> = None;
+    for (l, coords) in g.levels.iter().enumerate() {
+        let set: HashSet<C3> = coords.iter().map(key).collect();
+        assert_eq!(set.len(), coords.len(), "level {l}: duplicates");
+        if let Some(b) = below {
+            let parents: HashSet<C3> = b.iter().map(|&c| floor_to(c, 2i64 << (l - 1))).collect();
+            assert_eq!(parents, set, "level {l}");
+        }
+        below = Some(set);
     }
-    let look = |l: usize, c: C| idx[l].get(&c).copied().unwrap_or(trav_core::kernels::NONE);
+}
+
+/// Every kernel-map entry of `g` is the voxel at the output's coordinate plus the entry's
+/// offset (exact `i64` arithmetic), or none; every table is `n_out * k` long.
+fn check_maps(g: &SparseGeometry<'_>) {
+    let idx: Vec<HashMap<C3, u32>> = g
+        .levels
+        .iter()
+        .map(|c| {
+            c.iter()
+                .enumerate()
+                .map(|(i, c)| (key(c), i as u32))
+                .collect()
+        })
+        .collect();
+    let look = |l: usize, c: C3| idx[l].get(&c).copied().unwrap_or(trav_core::kernels::NONE);
+    let shape = |m: &KernelMap<'_>, k: u32, n: usize| {
+        assert_eq!((m.k, m.n_out as usize, m.nbr.len()), (k, n, k as usize * n));
+    };
     // Sub-manifold maps: offsets x fastest, centred.
-    let sub = |t: &trav_host::reference::geometry::Table, l: usize, size: i64| {
+    let sub = |m: &KernelMap<'_>, l: usize, size: i64| {
         let s = 1i64 << l;
         let k = (size * size * size) as usize;
-        assert_eq!(t.nbr.len(), k * g.coords[l].len());
-        for (o, c) in g.coords[l].iter().enumerate() {
+        shape(m, k as u32, g.levels[l].len());
+        for (o, c) in g.levels[l].iter().enumerate() {
             let (x, y, z) = key(c);
             for j in 0..k {
                 let ji = j as i64;
@@ -546,27 +583,19 @@ fn check_geometry(g: &trav_host::reference::Geometry) {
                     ji / (size * size) - h,
                 );
                 let want = look(l, (x + d.0 * s, y + d.1 * s, z + d.2 * s));
-                assert_eq!(t.nbr[o * k + j], want, "level {l} k{size} o {o} j {j}");
+                assert_eq!(m.nbr[o * k + j], want, "level {l} k{size} o {o} j {j}");
             }
         }
     };
-    sub(&g.k5, 0, 5);
-    for l in 0..5 {
-        sub(&g.k3[l], l, 3);
+    sub(&g.stem, 0, 5);
+    for (l, m) in g.k3.iter().enumerate() {
+        sub(m, l, 3);
     }
     for l in 0..4 {
         let (s, s2) = (1i64 << l, 2i64 << l);
-        let parent = |c: C| {
-            (
-                c.0.div_euclid(s2) * s2,
-                c.1.div_euclid(s2) * s2,
-                c.2.div_euclid(s2) * s2,
-            )
-        };
-        let parents: HashSet<C> = g.coords[l].iter().map(|c| parent(key(c))).collect();
-        let coarse: HashSet<C> = idx[l + 1].keys().copied().collect();
-        assert_eq!(parents, coarse, "level {}", l + 1);
-        for (o, c) in g.coords[l + 1].iter().enumerate() {
+        shape(&g.down[l], 8, g.levels[l + 1].len());
+        shape(&g.up[l], 8, g.levels[l].len());
+        for (o, c) in g.levels[l + 1].iter().enumerate() {
             let (x, y, z) = key(c);
             for j in 0..8usize {
                 let d = ((j & 1) as i64, ((j >> 1) & 1) as i64, (j >> 2) as i64);
@@ -574,8 +603,8 @@ fn check_geometry(g: &trav_host::reference::Geometry) {
                 assert_eq!(g.down[l].nbr[o * 8 + j], want, "down {l} o {o} j {j}");
             }
         }
-        for (f, c) in g.coords[l].iter().enumerate() {
-            let p = parent(key(c));
+        for (f, c) in g.levels[l].iter().enumerate() {
+            let p = floor_to(key(c), s2);
             let (x, y, z) = key(c);
             let j = usize::from(x != p.0) + 2 * usize::from(y != p.1) + 4 * usize::from(z != p.2);
             for jj in 0..8usize {
@@ -588,6 +617,24 @@ fn check_geometry(g: &trav_host::reference::Geometry) {
             }
         }
     }
+}
+
+/// FNV-1a of a whole input: which inputs also run the network. Taken from every byte, so a
+/// mutation re-draws it and the corpus cannot drift towards the slow inputs (a header field
+/// was kept by the mutator, and descendants of network inputs stayed network inputs).
+fn roll(data: &[u8]) -> u64 {
+    data.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// One input in this many runs the network in the `*_geometry` targets; the others stop
+/// after the kernel maps (`Engine::geometry`, `trav_engine_geometry`).
+pub const NETWORK_ONE_IN: u64 = 16;
+
+/// Whether a `*_geometry` input runs the network ([`NETWORK_ONE_IN`]).
+pub fn geometry_runs_network(data: &[u8]) -> bool {
+    roll(data).is_multiple_of(NETWORK_ONE_IN)
 }
 
 /// The error a run with capacities `caps` (points, cells, voxels per level after the
@@ -618,16 +665,87 @@ fn is_capacity(e: &Error) -> bool {
 
 use trav_core::Error;
 
+/// What one core call reported.
+struct Counts {
+    preprocess: trav_core::preprocess::PreprocessStats,
+    voxels: u32,
+    /// The geometry's level counts (`None` from a run, which does not report them).
+    levels: Option<[u32; 5]>,
+    /// Traversable points (a run only).
+    traversable: Option<u32>,
+}
+
+/// One core call of the header's kind with capacities `cap` and `max_cells` cells: the run
+/// (`network`: `Engine::run` / `run_sharing`, writing `probs` and `labels`) or
+/// `Engine::geometry` / `geometry_sharing`, whose kernel maps are checked against brute force
+/// when `brute`.
+#[allow(clippy::too_many_arguments)]
+fn core_call(
+    engine: &Engine<'_>,
+    h: &GeometryHeader,
+    network: bool,
+    brute: bool,
+    points: &[Point],
+    (cap, max_cells): (Cap, u32),
+    probs: &mut [u8],
+    labels: &mut [u8],
+) -> Result<Counts, Error> {
+    let (config, voxel) = (h.config(), h.voxel());
+    let model = engine.model();
+    let mut pre = OwnedPreprocess::new(PreprocessCapacity::new(
+        cap.max_points as usize,
+        max_cells as usize,
+    ));
+    let mut ws = OwnedWorkspace::new(model.config, cap, h.sharing.then_some(max_cells));
+    let mut w = ws.workspace();
+    let mut nb = vec![trav_core::preprocess::Neighbour::default(); 64];
+    let mc = max_cells as usize;
+    if network {
+        let st = if h.sharing {
+            engine.run_sharing(points, &config, mc, &mut nb, voxel, &mut w, probs, labels)
+        } else {
+            let mut b = pre.buffers();
+            engine.run(points, &config, &mut b, voxel, &mut w, probs, labels)
+        }?;
+        return Ok(Counts {
+            preprocess: st.preprocess,
+            voxels: st.voxels.voxels,
+            levels: None,
+            traversable: Some(st.traversable),
+        });
+    }
+    let (st, g) = if h.sharing {
+        engine.geometry_sharing(points, &config, mc, &mut nb, voxel, &mut w)
+    } else {
+        engine.geometry(points, &config, &mut pre.buffers(), voxel, &mut w)
+    }?;
+    assert_eq!(st.levels, g.counts());
+    if brute {
+        check_maps(&g);
+    }
+    Ok(Counts {
+        preprocess: st.preprocess,
+        voxels: st.voxels.voxels,
+        levels: Some(st.levels),
+        traversable: None,
+    })
+}
+
 /// The core with the tiny network (`crate::tiny`), one settings header (crop, voxel size,
 /// normal search, NaN policy, quantisation, instruction set, workers, each capacity ample
-/// or within a few of what the scan needs, `run` or `run_sharing`) and up to
-/// [`MAX_GEOMETRY_POINTS`] raw `f32` triples. Checks: the sparse geometry against brute force
-/// (a quarter of the inputs); a run fails exactly when a capacity is below the need, with the first
-/// such capacity named; a successful run's statistics add up, its labels follow its
-/// probabilities, and its probabilities are those of `Engine::forward_voxels` on the
-/// independently voxelised scan.
+/// or within a few of what the scan needs, the preprocessing in its own buffers or in the
+/// workspace) and up to [`MAX_GEOMETRY_POINTS`] raw `f32` triples. One input in
+/// [`NETWORK_ONE_IN`] (drawn from a hash of all its bytes) runs the network (`Engine::run`);
+/// the others stop after the kernel maps (`Engine::geometry`), the code that meets what a
+/// sensor sends. Checks: a call fails exactly when a capacity is below the need (measured
+/// with ample buffers), with the first such capacity named, and a scan rejected with ample
+/// buffers is rejected alike by every variant; a successful call reports the needs, its
+/// levels are the parents of the level below and (a quarter of the inputs) every kernel
+/// map is brute force's; a run's labels follow its probabilities, which are those of
+/// `Engine::forward_voxels` on the host's voxelisation of the scan.
 pub fn core_geometry(data: &[u8]) {
     let (h, body) = GeometryHeader::split(data);
+    let network = geometry_runs_network(data);
     let points = triples(body, MAX_GEOMETRY_POINTS);
     let config = h.config();
     let voxel = h.voxel();
@@ -638,28 +756,32 @@ pub fn core_geometry(data: &[u8]) {
         .unwrap()
         .with_kernels(h.kernels())
         .with_executor(&exec);
-    let Some(need) = needs(&points, &config, voxel, h.check(1)) else {
-        // The scan is rejected with ample buffers: so it is with any (and never for room).
-        let cap = Cap::new(n.max(1) as u32, n.max(1) as u32);
-        let mut ws = OwnedWorkspace::new(model.config, cap, None);
-        let mut pre = OwnedPreprocess::new(PreprocessCapacity::for_points(n.max(1)));
-        let (mut p, mut l) = (vec![0u8; n], vec![0u8; n]);
-        let r = engine.run(
-            &points,
-            &config,
-            &mut pre.buffers(),
-            voxel,
-            &mut ws.workspace(),
-            &mut p,
-            &mut l,
-        );
-        match r {
-            Err(e) => assert!(!is_capacity(&e), "{e:?} with ample buffers"),
-            Ok(st) => panic!("accepted what the preprocessing rejects: {st:?}"),
-        }
-        return;
-    };
     let ample = u32::try_from(n.max(1)).unwrap();
+    let mut probs = vec![7u8; n];
+    let mut labels = vec![7u8; n];
+    let need = match needs(model, &points, &config, voxel, false) {
+        Ok(nd) => nd,
+        Err(e) => {
+            // Rejected with ample buffers: so it is by every variant (never for room).
+            assert!(!is_capacity(&e), "{e:?} with ample buffers");
+            let wide = (Cap::new(ample, ample), ample);
+            let r = core_call(
+                &engine,
+                &h,
+                network,
+                false,
+                &points,
+                wide,
+                &mut probs,
+                &mut labels,
+            );
+            match r {
+                Err(x) => assert_eq!(x, e, "the variant's error differs"),
+                Ok(_) => panic!("accepted what the ample buffers reject ({e:?})"),
+            }
+            return;
+        }
+    };
     let [cp, cc, v @ ..] = h.caps;
     let max_points = cp.cap(need.points, ample);
     let max_cells = cc.cap(need.cells, ample);
@@ -669,37 +791,17 @@ pub fn core_geometry(data: &[u8]) {
     }
     let cap = Cap::per_level(max_points, levels);
     let expect = expected_overflow(&need, max_points, max_cells, cap.max_voxels);
-    let mut probs = vec![7u8; n];
-    let mut labels = vec![7u8; n];
-    let mut pre = OwnedPreprocess::new(PreprocessCapacity::new(
-        max_points as usize,
-        max_cells as usize,
-    ));
-    let r = if h.sharing {
-        let mut ws = OwnedWorkspace::new(model.config, cap, Some(max_cells));
-        let mut nb = vec![trav_core::preprocess::Neighbour::default(); 64];
-        engine.run_sharing(
-            &points,
-            &config,
-            max_cells as usize,
-            &mut nb,
-            voxel,
-            &mut ws.workspace(),
-            &mut probs,
-            &mut labels,
-        )
-    } else {
-        let mut ws = OwnedWorkspace::new(model.config, cap, None);
-        engine.run(
-            &points,
-            &config,
-            &mut pre.buffers(),
-            voxel,
-            &mut ws.workspace(),
-            &mut probs,
-            &mut labels,
-        )
-    };
+    let brute = h.check(1);
+    let r = core_call(
+        &engine,
+        &h,
+        network,
+        brute,
+        &points,
+        (cap, max_cells),
+        &mut probs,
+        &mut labels,
+    );
     let st = match (r, expect) {
         (Ok(st), None) => st,
         (Err(e), Some(x)) => {
@@ -707,36 +809,42 @@ pub fn core_geometry(data: &[u8]) {
             return;
         }
         (r, x) => panic!(
-            "{r:?}, expected {x:?}: needs {} {} {:?}, caps {max_points} {max_cells} {:?}",
-            need.points, need.cells, need.levels, cap.max_voxels
+            "{:?}, expected {x:?}: needs {} {} {:?}, caps {max_points} {max_cells} {:?}",
+            r.err(),
+            need.points,
+            need.cells,
+            need.levels,
+            cap.max_voxels
         ),
     };
     let p = st.preprocess;
     assert_eq!(p.cells, need.cells);
-    assert_eq!(st.voxels.voxels, need.levels[0]);
+    assert_eq!(st.voxels, need.levels[0]);
     assert_eq!(p.kept + p.dropped(), p.input, "{p:?}");
+    if let Some(lv) = st.levels {
+        assert_eq!(lv, need.levels);
+    }
+    let Some(traversable) = st.traversable else {
+        return;
+    };
+    let vox = voxels(&points, &config, voxel).unwrap();
     let thr = model.threshold_u8;
     let mut ws = OwnedWorkspace::new(model.config, Cap::new(ample, ample), None);
     let mut w = ws.workspace();
-    let vp = if h.check(0) {
-        let vp = engine.forward_voxels(&need.coords, &need.features, &mut w);
-        Some(vp.unwrap())
-    } else {
-        None
-    };
+    let vp = engine
+        .forward_voxels(&vox.coords, &vox.features, &mut w)
+        .unwrap();
     let mut trav = 0;
-    for ((&pi, &li), &v) in probs.iter().zip(&labels).zip(&need.point_to_voxel) {
+    for ((&pi, &li), &v) in probs.iter().zip(&labels).zip(&vox.point_to_voxel) {
         if v == trav_core::voxel::NO_VOXEL {
             assert_eq!((pi, li), (0, LABEL_DROPPED));
         } else {
-            if let Some(vp) = vp {
-                assert_eq!(pi, vp[v as usize], "forward_voxels differs");
-            }
+            assert_eq!(pi, vp[v as usize], "forward_voxels differs");
             assert_eq!(li, u8::from(pi >= thr));
             trav += u32::from(li == 1);
         }
     }
-    assert_eq!(trav, st.traversable);
+    assert_eq!(trav, traversable);
 }
 
 thread_local! {
@@ -746,18 +854,19 @@ thread_local! {
     };
 }
 
-/// `trav_engine_run` through the C boundary (`trav_ffi::engine_run_with_model`: the same
-/// checks and carving as the C entry point, on the tiny network) and
-/// `trav_engine_features`. The header chooses the point layout (mostly packed `f32`
+/// `trav_engine_geometry` through the C boundary (`trav_ffi::engine_geometry_with_model`:
+/// the same checks and carving as the C entry point, on the tiny network), or for one input
+/// in [`NETWORK_ONE_IN`] (a hash of all its bytes) `trav_engine_run`
+/// (`engine_run_with_model`), and `trav_engine_features`. The header chooses the point layout (mostly packed `f32`
 /// triples; otherwise any step and offsets, possibly not fitting), the settings, the
 /// capacities (points, cells, level-0 voxels and the coarse levels, each ample, derived or
 /// within a few of what the scan needs), the instruction set, the threshold override and
 /// which outputs are given (NULL, short). Checks: a failed call writes nothing, and fails
 /// with `ERR_CAPACITY` exactly when a capacity is below the scan's need, naming the first
-/// such capacity in `trav_engine_last_overflow`; a successful run reports the needs as its
-/// statistics, its probabilities are `Engine::forward_voxels`' on the independently
-/// voxelised scan, its labels follow them, a second run gives the same bits, and the
-/// features call agrees with it.
+/// such capacity in `trav_engine_last_overflow`; a successful call reports the needs as its
+/// statistics (the dry run writes nothing else), a run's probabilities are
+/// `Engine::forward_voxels`' on the host's voxelisation of the scan and its labels follow
+/// them, a second call gives the same bits, and the features call agrees with it.
 #[allow(unsafe_code, clippy::undocumented_unsafe_blocks)]
 pub fn engine_geometry(data: &[u8]) {
     use trav_ffi::*;
@@ -772,8 +881,9 @@ pub fn engine_geometry(data: &[u8]) {
         })
         .collect();
     let config = h.config();
+    let network = geometry_runs_network(data);
     let need = if fits && count > 0 {
-        needs(&points, &config, TINY_VOXEL, h.check(1))
+        needs(h.model(), &points, &config, TINY_VOXEL, h.check(1)).ok()
     } else {
         None
     };
@@ -893,17 +1003,21 @@ pub fn engine_geometry(data: &[u8]) {
                     std::ptr::null_mut()
                 }
             };
-            let st = unsafe {
-                engine_run_with_model(
-                    e,
-                    &pts,
-                    ptr(&mut p, want_p),
-                    out_len,
-                    ptr(&mut l, want_l),
-                    out_len,
-                    &mut stats,
-                    &model,
-                )
+            let st = if network {
+                unsafe {
+                    engine_run_with_model(
+                        e,
+                        &pts,
+                        ptr(&mut p, want_p),
+                        out_len,
+                        ptr(&mut l, want_l),
+                        out_len,
+                        &mut stats,
+                        &model,
+                    )
+                }
+            } else {
+                unsafe { engine_geometry_with_model(e, &pts, &mut stats, &model) }
             };
             (st, p, l, stats)
         };
@@ -932,7 +1046,7 @@ pub fn engine_geometry(data: &[u8]) {
             Err(trav_status::ErrInvalidArgument)
         } else if count > caps.max_points as usize {
             Err(trav_status::ErrCapacity)
-        } else if short {
+        } else if short && network {
             Err(trav_status::ErrBufferTooSmall)
         } else {
             match &need {
@@ -964,44 +1078,14 @@ pub fn engine_geometry(data: &[u8]) {
         assert_eq!(stats.points_in as usize, count);
         assert_eq!(stats.cells, nd.cells);
         assert_eq!(stats.voxels, nd.levels);
-        assert_eq!(
-            stats.isa,
-            u32::from(
-                Engine::new(&model)
-                    .unwrap()
-                    .with_kernels(settings.kernels().unwrap())
-                    .kernels()
-                    .isa() as u8
-            ) + 1
-        );
-        let ample_cap = Cap::new(ample, ample);
-        let mut ws = OwnedWorkspace::new(model.config, ample_cap, None);
-        let mut w = ws.workspace();
-        let vp = if h.check(0) {
-            let e = Engine::new(&model).unwrap();
-            Some(e.forward_voxels(&nd.coords, &nd.features, &mut w).unwrap())
-        } else {
-            None
-        };
-        let mut used = 0;
-        for (i, &v) in nd.point_to_voxel.iter().enumerate() {
-            let (pi, li) = (p[i], l[i]);
-            if v == trav_core::voxel::NO_VOXEL {
-                assert!(!want_p || pi == 0);
-                assert!(!want_l || li == LABEL_DROPPED);
-            } else {
-                used += 1;
-                if want_p && want_l {
-                    assert_eq!(li, u8::from(pi >= thr), "point {i}");
-                }
-                if let Some(vp) = vp {
-                    let q = vp[v as usize];
-                    assert!(!want_p || pi == q, "point {i}: {pi} != {q}");
-                    assert!(!want_l || li == u8::from(q >= thr));
-                }
-            }
+        if !network {
+            // The dry run: no network, nothing written but the statistics.
+            assert_eq!(
+                (stats.points_traversable, stats.threshold, stats.isa),
+                (0, 0.0, 0)
+            );
+            assert!(p.iter().chain(&l).all(|&b| b == 0xEE), "the dry run wrote");
         }
-        assert_eq!(used, stats.points_used);
         if h.check(2) {
             let (st2, p2, l2, s2) = run();
             assert_eq!(st2, trav_status::Ok);
@@ -1017,6 +1101,44 @@ pub fn engine_geometry(data: &[u8]) {
                 (stats.points_used, stats.cells, stats.voxels[0])
             );
         }
+        if !network {
+            return;
+        }
+        let vox = voxels(&points, &config, TINY_VOXEL).unwrap();
+        assert_eq!(
+            stats.isa,
+            u32::from(
+                Engine::new(&model)
+                    .unwrap()
+                    .with_kernels(settings.kernels().unwrap())
+                    .kernels()
+                    .isa() as u8
+            ) + 1
+        );
+        let ample_cap = Cap::new(ample, ample);
+        let mut ws = OwnedWorkspace::new(model.config, ample_cap, None);
+        let mut w = ws.workspace();
+        let e = Engine::new(&model).unwrap();
+        let vp = e
+            .forward_voxels(&vox.coords, &vox.features, &mut w)
+            .unwrap();
+        let mut used = 0;
+        for (i, &v) in vox.point_to_voxel.iter().enumerate() {
+            let (pi, li) = (p[i], l[i]);
+            if v == trav_core::voxel::NO_VOXEL {
+                assert!(!want_p || pi == 0);
+                assert!(!want_l || li == LABEL_DROPPED);
+            } else {
+                used += 1;
+                if want_p && want_l {
+                    assert_eq!(li, u8::from(pi >= thr), "point {i}");
+                }
+                let q = vp[v as usize];
+                assert!(!want_p || pi == q, "point {i}: {pi} != {q}");
+                assert!(!want_l || li == u8::from(q >= thr));
+            }
+        }
+        assert_eq!(used, stats.points_used);
     });
 }
 
@@ -1042,12 +1164,23 @@ impl Mix {
     }
 }
 
-/// The differential target's header: which half runs and the shape of the layer.
+/// One `differential` input in this many runs the tiny network (drawn from a hash of all its
+/// bytes, as [`NETWORK_ONE_IN`]); the others one random layer. A network input costs some
+/// thirty layer inputs (up to nine forward passes, the 16-bit ones slowest, and the float
+/// one): at one in two the target ran at 11-19 executions a second, at one in 16 of a
+/// header byte (which the mutator keeps) at 12-14.
+pub const DIFF_NETWORK_ONE_IN: u64 = 64;
+
+/// Whether a `differential` input runs the tiny network ([`DIFF_NETWORK_ONE_IN`]).
+pub fn differential_runs_network(data: &[u8]) -> bool {
+    roll(data).is_multiple_of(DIFF_NETWORK_ONE_IN)
+}
+
+/// The differential target's header: the shape of the layer.
 #[derive(Arbitrary, Clone, Copy, Debug)]
 pub struct DiffHeader {
-    /// 1 (mod 16): the tiny network on a scene; else one random layer. A network input
-    /// costs some thirty layer inputs (up to nine forward passes, the 16-bit ones slowest,
-    /// and the float one), so at one in two the target ran at 11-19 executions a second.
+    /// Unused (was the network / layer choice, now [`DIFF_NETWORK_ONE_IN`]); kept so the
+    /// committed corpus keeps its layout.
     pub mode: u8,
     /// Kernel volume choice.
     pub k: u8,
@@ -1260,7 +1393,7 @@ fn diff_network(h: &DiffHeader, body: &[u8]) {
         *p = Point::new(s(p.x), s(p.y), s(p.z));
     }
     let config = GeometryHeader::DEFAULT.config();
-    let Some(need) = needs(&points, &config, TINY_VOXEL, false) else {
+    let Some(need) = voxels(&points, &config, TINY_VOXEL) else {
         return;
     };
     let t = tiny();
@@ -1339,7 +1472,7 @@ pub fn differential(data: &[u8]) {
     let Ok(h) = DiffHeader::arbitrary(&mut u) else {
         return;
     };
-    if h.mode % 16 != 1 {
+    if !differential_runs_network(data) {
         diff_layer(&h);
     } else {
         diff_network(&h, body);

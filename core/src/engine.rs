@@ -7,6 +7,9 @@
 //!        -> u8 probability per voxel -> sliced to points -> label = prob >= threshold_u8
 //! ```
 //!
+//! [`Engine::geometry`] stops after the levels and kernel maps (the dry run: every capacity
+//! check and count of a run, a small share of its time).
+//!
 //! [`Engine`] borrows a [`QuantizedModel`] (plain data, usually the generated
 //! [`crate::weights::MODEL`]); every buffer comes from the caller ([`Workspace`],
 //! `PreprocessBuffers`, the output slices). Nothing is allocated, nothing panics, and the
@@ -17,11 +20,12 @@ use crate::Error;
 use crate::Point;
 use crate::exec::{Executor, Serial};
 use crate::kernels::{Isa, Kernels};
-use crate::model::minkunet::{Parts, forward};
+use crate::model::minkunet::{Parts, forward, geometry};
 use crate::model::quantized::QuantizedModel;
 use crate::preprocess::{
     Neighbour, PreprocessBuffers, PreprocessCapacity, PreprocessConfig, PreprocessStats,
 };
+use crate::sparse::{LEVELS, SparseGeometry};
 use crate::voxel::map::slots_for;
 use crate::voxel::{self, NO_VOXEL, VoxelBuffers, VoxelCoord, VoxelStats};
 use crate::workspace::Workspace;
@@ -40,6 +44,26 @@ pub struct RunStats {
     pub traversable: u32,
     /// The instruction set the convolutions ran on.
     pub isa: Isa,
+}
+
+/// What [`Engine::geometry`] found: the run's counts up to the network, and the voxels of
+/// every level (the coarse levels' needs, which [`VoxelStats`] does not hold).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GeometryStats {
+    /// Preprocessing counts.
+    pub preprocess: PreprocessStats,
+    /// Voxelisation counts (level 0).
+    pub voxels: VoxelStats,
+    /// Voxels of each level (`levels[0] == voxels.voxels`).
+    pub levels: [u32; LEVELS],
+}
+
+/// The front of a run: its counts and the network's buffers, level-0 voxels in place.
+struct Voxelised<'w> {
+    preprocess: PreprocessStats,
+    voxels: VoxelStats,
+    point_to_voxel: &'w [u32],
+    parts: Parts<'w>,
 }
 
 /// The integer engine over one quantised model, running its layers through an
@@ -176,8 +200,7 @@ impl<'m> Engine<'m> {
             n0,
             self.exec,
             self.kern,
-        )?;
-        ws.probs.get(..n0).ok_or(Error::ShapeMismatch)
+        )
     }
 
     /// The whole chain on one scan: `probs[i]` is point `i`'s u8 probability (0 for a
@@ -243,6 +266,151 @@ impl<'m> Engine<'m> {
         )
     }
 
+    /// Everything [`Engine::run`] does before the first convolution: preprocessing,
+    /// voxelisation, the five levels and every kernel map, with the same checks and the
+    /// same errors in the same order (a scan that passes here fails [`Engine::run`] only for
+    /// its output slices). Returns the counts and a view of the geometry, which stays in
+    /// the workspace: what a scan needs of each capacity, and what its network pass will
+    /// cost ([`SparseGeometry::pairs`]), at a small share of the run's time.
+    ///
+    /// # Errors
+    /// As [`Engine::run`], less the output slices' and the convolutions' errors.
+    pub fn geometry<'w>(
+        &self,
+        points: &[Point],
+        pre_config: &PreprocessConfig,
+        pre: &mut PreprocessBuffers<'_>,
+        voxel_size: f64,
+        ws: &'w mut Workspace<'_>,
+    ) -> Result<(GeometryStats, SparseGeometry<'w>), Error> {
+        self.geometry_in(points, pre_config, Pre::Own(pre), voxel_size, ws)
+    }
+
+    /// [`Engine::geometry`] with the preprocessing carved from the workspace, as
+    /// [`Engine::run_sharing`] does.
+    ///
+    /// # Errors
+    /// As [`Engine::run_sharing`], less the output slices' and the convolutions' errors.
+    pub fn geometry_sharing<'w>(
+        &self,
+        points: &[Point],
+        pre_config: &PreprocessConfig,
+        max_cells: usize,
+        neighbours: &mut [Neighbour],
+        voxel_size: f64,
+        ws: &'w mut Workspace<'_>,
+    ) -> Result<(GeometryStats, SparseGeometry<'w>), Error> {
+        let pre = Pre::Shared {
+            max_cells,
+            neighbours,
+        };
+        self.geometry_in(points, pre_config, pre, voxel_size, ws)
+    }
+
+    fn geometry_in<'w>(
+        &self,
+        points: &[Point],
+        pre_config: &PreprocessConfig,
+        pre: Pre<'_, '_>,
+        voxel_size: f64,
+        ws: &'w mut Workspace<'_>,
+    ) -> Result<(GeometryStats, SparseGeometry<'w>), Error> {
+        let v = self.voxelised(points, pre_config, pre, voxel_size, ws)?;
+        let n0 = v.voxels.voxels as usize;
+        let g = geometry(self.model, v.parts, n0, self.exec)?;
+        let stats = GeometryStats {
+            preprocess: v.preprocess,
+            voxels: v.voxels,
+            levels: g.counts(),
+        };
+        Ok((stats, g))
+    }
+
+    /// The front of every run: the point-capacity check, preprocessing into the workspace
+    /// (or the caller's buffers) and voxelisation; returns the network's buffers.
+    fn voxelised<'w>(
+        &self,
+        points: &[Point],
+        pre_config: &PreprocessConfig,
+        pre: Pre<'_, '_>,
+        voxel_size: f64,
+        ws: &'w mut Workspace<'_>,
+    ) -> Result<Voxelised<'w>, Error> {
+        let cap = ws.cap;
+        let np = points.len();
+        if np > cap.max_points as usize {
+            return Err(Error::TooManyPoints {
+                max: cap.max_points,
+            });
+        }
+        let Workspace {
+            slots,
+            coords,
+            index,
+            act,
+            wide,
+            feats,
+            probs,
+            ..
+        } = ws;
+        let p = cap.max_points as usize;
+        let v0 = cap.max_voxels[0] as usize;
+        let (pf, vf) = split(feats, p, "workspace feats")?;
+        let pf = pf.get_mut(..np).ok_or(Error::ShapeMismatch)?;
+        let (vidx, maps) = split(index, v0 + p, "workspace index")?;
+        let preprocess = match pre {
+            Pre::Own(b) => b.run_with(points, pre_config, pf, self.exec)?,
+            Pre::Shared {
+                max_cells,
+                neighbours,
+            } => {
+                // The kernel maps are written after the features: until then their words
+                // hold the preprocessing (the borrow ends with this block).
+                let pc = PreprocessCapacity {
+                    max_points: p,
+                    max_cells,
+                    max_neighbours: neighbours.len(),
+                };
+                PreprocessBuffers::carve(&mut *maps, &pc, neighbours)?
+                    .run_with(points, pre_config, pf, self.exec)?
+            }
+        };
+        let (counts, p2v) = split(vidx, v0, "workspace index")?;
+        let p2v = p2v.get_mut(..np).ok_or(Error::ShapeMismatch)?;
+        let (s0, _) = split(slots, slots_for(cap.max_voxels[0]), "workspace slots")?;
+        let (c0, _) = split(coords, v0, "workspace coords")?;
+        let vf = vf.get_mut(..v0).ok_or(Error::ShapeMismatch)?;
+        let voxels = voxel::voxelize(
+            points,
+            pf,
+            voxel_size,
+            VoxelBuffers {
+                slots: s0,
+                coords: c0,
+                features: vf,
+                counts,
+                point_to_voxel: p2v,
+            },
+        )?;
+        let n0 = voxels.voxels as usize;
+        let vf: &'w [[f32; 2]] = vf;
+        Ok(Voxelised {
+            preprocess,
+            voxels,
+            point_to_voxel: p2v,
+            parts: Parts {
+                cap,
+                slots,
+                coords,
+                maps,
+                act,
+                wide,
+                feats: vf.get(..n0).ok_or(Error::ShapeMismatch)?,
+                probs,
+            },
+        })
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn run_in(
         &self,
@@ -254,11 +422,10 @@ impl<'m> Engine<'m> {
         probs: &mut [u8],
         labels: &mut [u8],
     ) -> Result<RunStats, Error> {
-        let cap = ws.cap;
         let np = points.len();
-        if np > cap.max_points as usize {
+        if np > ws.cap.max_points as usize {
             return Err(Error::TooManyPoints {
-                max: cap.max_points,
+                max: ws.cap.max_points,
             });
         }
         let needed = u32::try_from(np).unwrap_or(u32::MAX);
@@ -274,66 +441,17 @@ impl<'m> Engine<'m> {
                 needed,
             });
         }
-        let p = cap.max_points as usize;
-        let v0 = cap.max_voxels[0] as usize;
-        let (pf, vf) = split(ws.feats, p, "workspace feats")?;
-        let pf = pf.get_mut(..np).ok_or(Error::ShapeMismatch)?;
-        let (vidx, maps) = split(ws.index, v0 + p, "workspace index")?;
-        let preprocess = match pre {
-            Pre::Own(b) => b.run_with(points, pre_config, pf, self.exec)?,
-            Pre::Shared {
-                max_cells,
-                neighbours,
-            } => {
-                // The kernel maps are written by `forward`, after the features: until then
-                // their words hold the preprocessing (the borrow ends with this block).
-                let pc = PreprocessCapacity {
-                    max_points: p,
-                    max_cells,
-                    max_neighbours: neighbours.len(),
-                };
-                PreprocessBuffers::carve(&mut *maps, &pc, neighbours)?
-                    .run_with(points, pre_config, pf, self.exec)?
-            }
-        };
-        let (counts, p2v) = split(vidx, v0, "workspace index")?;
-        let p2v = p2v.get_mut(..np).ok_or(Error::ShapeMismatch)?;
-        let (s0, _) = split(ws.slots, slots_for(cap.max_voxels[0]), "workspace slots")?;
-        let (c0, _) = split(ws.coords, v0, "workspace coords")?;
-        let vf = vf.get_mut(..v0).ok_or(Error::ShapeMismatch)?;
-        let vstats = voxel::voxelize(
-            points,
-            pf,
-            voxel_size,
-            VoxelBuffers {
-                slots: s0,
-                coords: c0,
-                features: vf,
-                counts,
-                point_to_voxel: p2v,
-            },
-        )?;
-        let n0 = vstats.voxels as usize;
-        forward(
-            self.model,
-            Parts {
-                cap,
-                slots: ws.slots,
-                coords: ws.coords,
-                maps,
-                act: ws.act,
-                wide: ws.wide,
-                feats: vf.get(..n0).ok_or(Error::ShapeMismatch)?,
-                probs: ws.probs,
-            },
-            n0,
-            self.exec,
-            self.kern,
-        )?;
+        let v = self.voxelised(points, pre_config, pre, voxel_size, ws)?;
+        let n0 = v.voxels.voxels as usize;
+        let voxel_probs = forward(self.model, v.parts, n0, self.exec, self.kern)?;
         let thr = self.model.threshold_u8;
         let mut traversable = 0u32;
-        for ((pr, lb), &v) in probs.iter_mut().zip(labels.iter_mut()).zip(p2v.iter()) {
-            match ws.probs.get(v as usize) {
+        for ((pr, lb), &v) in probs
+            .iter_mut()
+            .zip(labels.iter_mut())
+            .zip(v.point_to_voxel)
+        {
+            match voxel_probs.get(v as usize) {
                 Some(&q) if v != NO_VOXEL => {
                     *pr = q;
                     *lb = u8::from(q >= thr);
@@ -346,8 +464,8 @@ impl<'m> Engine<'m> {
             }
         }
         Ok(RunStats {
-            preprocess,
-            voxels: vstats,
+            preprocess: v.preprocess,
+            voxels: v.voxels,
             traversable,
             isa: self.kern.isa(),
         })

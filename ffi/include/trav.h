@@ -18,7 +18,10 @@
  * activations), in what was reserved space: the struct's size is unchanged.
  *
  * ABI 2.4: trav_model_info.weight_bits (8, or 16 for a model built with 16-bit weights),
- * likewise in reserved space. */
+ * likewise in reserved space.
+ *
+ * ABI 2.5: trav_engine_geometry() runs everything trav_engine_run() does before the network
+ * (levels and kernel maps, the same capacity checks) and reports the statistics. */
 
 #ifndef TRAV_H
 #define TRAV_H
@@ -29,7 +32,7 @@
 #include <stddef.h>
 #include <stdint.h>
 /* (major << 16) | minor of the ABI this header describes; compare with trav_abi_version(). */
-#define TRAV_ABI_VERSION 0x00020004u
+#define TRAV_ABI_VERSION 0x00020005u
 
 // Alignment, in bytes, the workspace passed to `trav_engine_init` must have.
 #define TRAV_WORKSPACE_ALIGN 16
@@ -490,7 +493,30 @@ trav_status trav_engine_features(struct trav_engine *engine, const struct trav_p
 // workspace.
 trav_status trav_engine_run(struct trav_engine *engine, const struct trav_points *points, uint8_t *prob_out, size_t prob_len, uint8_t *label_out, size_t label_len, struct trav_run_stats *stats_out);
 
-// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed: after a
+// Runs everything `trav_engine_run` does before the network on one scan: preprocessing,
+// voxelisation, all five voxel levels and every kernel map, with the same capacity checks
+// (ABI 2.5). When `stats_out` is not NULL it receives the statistics `trav_engine_run`
+// would report, all five voxel levels included, with `points_traversable`, `threshold` and
+// `isa` 0 (no network ran). `TRAV_STATUS_OK` means the scan fits the engine's capacities:
+// `trav_engine_run` on it fails only for its outputs. A dry run for sizing capacities from
+// recorded scans, and a fast check of a scan, at a small share of a run's time. On error
+// nothing is written; a capacity error is named by `trav_engine_last_overflow`.
+//
+// Errors, in the order checked: `ERR_NULL` (`engine` or `points` NULL),
+// `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine), `ERR_EMPTY_SCAN`,
+// `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT` (the point layout; `stats_out`
+// overlapping the points or the workspace; `trav_settings.voxel_size` other than the
+// model's), `ERR_CAPACITY` (more than `max_points`), `ERR_MODEL_UNAVAILABLE`, then what
+// the scan yields, as `trav_engine_run`.
+//
+// # Safety
+// `engine` came from `trav_engine_init` and its workspace is valid; `points` points to a
+// readable `trav_points` whose `data` holds `count * point_step` readable bytes; a non-NULL
+// `stats_out` points to a writable `trav_run_stats`; none of them overlaps another or the
+// workspace.
+trav_status trav_engine_geometry(struct trav_engine *engine, const struct trav_points *points, struct trav_run_stats *stats_out);
+
+// What the engine's last `trav_engine_run`, `trav_engine_geometry` or `trav_engine_features` overflowed: after a
 // call that returned `TRAV_STATUS_ERR_CAPACITY`, `out->what` names the capacity
 // (`TRAV_OVERFLOW_POINTS`, `_CELLS`, `_VOXELS` with `out->level`, `_HASH_TABLE`) and
 // `out->capacity` its value; after any other result on this engine (success or another

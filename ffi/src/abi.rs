@@ -426,7 +426,11 @@ pub unsafe extern "C" fn trav_engine_run(
     // SAFETY: forwarded contract of this function.
     unsafe {
         engine_run_in(
-            engine, points, prob_out, prob_len, label_out, label_len, stats_out, None,
+            engine,
+            points,
+            Some((prob_out, prob_len, label_out, label_len)),
+            stats_out,
+            None,
         )
     }
 }
@@ -457,32 +461,77 @@ pub unsafe fn engine_run_with_model(
         engine_run_in(
             engine,
             points,
-            prob_out,
-            prob_len,
-            label_out,
-            label_len,
+            Some((prob_out, prob_len, label_out, label_len)),
             stats_out,
             Some(model),
         )
     }
 }
 
-/// The body of `trav_engine_run` over `model` (`None`: the compiled-in one).
+/// Runs everything `trav_engine_run` does before the network on one scan: preprocessing,
+/// voxelisation, all five voxel levels and every kernel map, with the same capacity checks
+/// (ABI 2.5). When `stats_out` is not NULL it receives the statistics `trav_engine_run`
+/// would report, all five voxel levels included, with `points_traversable`, `threshold` and
+/// `isa` 0 (no network ran). `TRAV_STATUS_OK` means the scan fits the engine's capacities:
+/// `trav_engine_run` on it fails only for its outputs. A dry run for sizing capacities from
+/// recorded scans, and a fast check of a scan, at a small share of a run's time. On error
+/// nothing is written; a capacity error is named by `trav_engine_last_overflow`.
+///
+/// Errors, in the order checked: `ERR_NULL` (`engine` or `points` NULL),
+/// `ERR_INVALID_ARGUMENT` (`engine` is not an initialised engine), `ERR_EMPTY_SCAN`,
+/// `ERR_NULL` (`points->data` NULL), `ERR_INVALID_ARGUMENT` (the point layout; `stats_out`
+/// overlapping the points or the workspace; `trav_settings.voxel_size` other than the
+/// model's), `ERR_CAPACITY` (more than `max_points`), `ERR_MODEL_UNAVAILABLE`, then what
+/// the scan yields, as `trav_engine_run`.
+///
+/// # Safety
+/// `engine` came from `trav_engine_init` and its workspace is valid; `points` points to a
+/// readable `trav_points` whose `data` holds `count * point_step` readable bytes; a non-NULL
+/// `stats_out` points to a writable `trav_run_stats`; none of them overlaps another or the
+/// workspace.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn trav_engine_geometry(
+    engine: *mut trav_engine,
+    points: *const trav_points,
+    stats_out: *mut trav_run_stats,
+) -> trav_status {
+    // SAFETY: forwarded contract of this function.
+    unsafe { engine_run_in(engine, points, None, stats_out, None) }
+}
+
+/// `trav_engine_geometry` with `model` in place of the compiled-in network, as
+/// [`engine_run_with_model`] is `trav_engine_run`'s (host builds only).
+///
+/// # Safety
+/// As `trav_engine_geometry`.
+#[cfg(feature = "host")]
+pub unsafe fn engine_geometry_with_model(
+    engine: *mut trav_engine,
+    points: *const trav_points,
+    stats_out: *mut trav_run_stats,
+    model: &trav_core::model::QuantizedModel<'_>,
+) -> trav_status {
+    // SAFETY: forwarded contract of this function.
+    unsafe { engine_run_in(engine, points, None, stats_out, Some(model)) }
+}
+
+/// A run's output pointers and lengths: probabilities, then labels.
+type Outputs = (*mut u8, usize, *mut u8, usize);
+
+/// The body of `trav_engine_run` (`outputs` given) and `trav_engine_geometry` (`None`) over
+/// `model` (`None`: the compiled-in one).
 ///
 /// # Safety
 /// As `trav_engine_run`.
-#[allow(clippy::too_many_arguments)]
 unsafe fn engine_run_in(
     engine: *mut trav_engine,
     points: *const trav_points,
-    prob_out: *mut u8,
-    prob_len: usize,
-    label_out: *mut u8,
-    label_len: usize,
+    outputs: Option<Outputs>,
     stats_out: *mut trav_run_stats,
     model: Option<&trav_core::model::QuantizedModel<'_>>,
 ) -> trav_status {
-    if engine.is_null() || points.is_null() || (prob_out.is_null() && label_out.is_null()) {
+    let no_output = outputs.is_some_and(|(p, _, l, _)| p.is_null() && l.is_null());
+    if engine.is_null() || points.is_null() || no_output {
         return trav_status::ErrNull;
     }
     // SAFETY: forwarded contract of this function.
@@ -491,6 +540,8 @@ unsafe fn engine_run_in(
         Err(e) => return e,
     };
     engine::note_overflow(arena, trav_overflow::NONE);
+    let (prob_out, prob_len, label_out, label_len) =
+        outputs.unwrap_or((core::ptr::null_mut(), 0, core::ptr::null_mut(), 0));
     if prob_len > isize::MAX as usize || label_len > isize::MAX as usize {
         return trav_status::ErrInvalidArgument;
     }
@@ -509,28 +560,31 @@ unsafe fn engine_run_in(
     if any_overlap(&ranges) {
         return trav_status::ErrInvalidArgument;
     }
-    let probs = if prob_out.is_null() {
-        None
+    let want = if outputs.is_none() {
+        engine::Want::Geometry
     } else {
-        // SAFETY: non-NULL, `prob_len <= isize::MAX` writable bytes (contract), unaliased.
-        Some(unsafe { core::slice::from_raw_parts_mut(prob_out, prob_len) })
-    };
-    let labels = if label_out.is_null() {
-        None
-    } else {
-        // SAFETY: non-NULL, `label_len <= isize::MAX` writable bytes (contract), unaliased.
-        Some(unsafe { core::slice::from_raw_parts_mut(label_out, label_len) })
+        engine::Want::Outputs {
+            probs: if prob_out.is_null() {
+                None
+            } else {
+                // SAFETY: non-NULL, `prob_len <= isize::MAX` writable bytes (contract),
+                // unaliased.
+                Some(unsafe { core::slice::from_raw_parts_mut(prob_out, prob_len) })
+            },
+            labels: if label_out.is_null() {
+                None
+            } else {
+                // SAFETY: non-NULL, `label_len <= isize::MAX` writable bytes (contract),
+                // unaliased.
+                Some(unsafe { core::slice::from_raw_parts_mut(label_out, label_len) })
+            },
+        }
     };
     // SAFETY: forwarded contract of this function (a non-NULL `stats_out` is writable).
-    unsafe {
-        finish(
-            engine::run(arena, bytes, &layout, probs, labels, model),
-            stats_out,
-        )
-    }
+    unsafe { finish(engine::run(arena, bytes, &layout, want, model), stats_out) }
 }
 
-/// What the engine's last `trav_engine_run` or `trav_engine_features` overflowed: after a
+/// What the engine's last `trav_engine_run`, `trav_engine_geometry` or `trav_engine_features` overflowed: after a
 /// call that returned `TRAV_STATUS_ERR_CAPACITY`, `out->what` names the capacity
 /// (`TRAV_OVERFLOW_POINTS`, `_CELLS`, `_VOXELS` with `out->level`, `_HASH_TABLE`) and
 /// `out->capacity` its value; after any other result on this engine (success or another

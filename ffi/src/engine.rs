@@ -11,7 +11,7 @@ use trav_core::Point;
 use trav_core::engine::Engine;
 use trav_core::model::QuantizedModel;
 use trav_core::point::PointSource;
-use trav_core::preprocess::{PreprocessBuffers, PreprocessCapacity, preprocess};
+use trav_core::preprocess::{PreprocessBuffers, PreprocessCapacity, PreprocessStats, preprocess};
 use trav_core::sparse::Level;
 use trav_core::voxel::map::slots_for;
 use trav_core::voxel::{Slot, VoxelCoord, voxelize};
@@ -288,20 +288,7 @@ fn features_in(
 
     let mut voxels = [0u32; TRAV_LEVELS];
     voxels[0] = vs.voxels;
-    let stats = trav_run_stats {
-        points_in: ps.input,
-        points_used: ps.kept,
-        dropped_non_finite: ps.dropped_non_finite,
-        dropped_no_return: ps.dropped_no_return,
-        dropped_outside_crop: ps.dropped_outside_crop,
-        cells: ps.cells,
-        degenerate_cells: ps.degenerate_cells.saturating_add(ps.non_finite_normals),
-        voxels,
-        points_traversable: 0,
-        threshold: 0.0,
-        isa: 0,
-        reserved: [0; 3],
-    };
+    let stats = run_stats(&ps, voxels);
     let dst = out.get_mut(..needed).ok_or(trav_status::ErrInternal)?;
     dst.copy_from_slice(bytemuck::cast_slice(feats));
     Ok(stats)
@@ -365,13 +352,47 @@ fn level_counts(
     Ok(out)
 }
 
-/// One full run (preprocessing, voxelisation, the int8 network) over the engine in `arena`,
-/// the points in `bytes` (laid out as `layout` says, `layout.byte_len()` checked by the
-/// caller). Writes `count` u8 probabilities to `probs_out` and `count` labels to
-/// `labels_out` (each when given), only on success. The network is `model` (`None`: the
+/// The statistics of a call that ran no network: the preprocessing counts and `voxels`, the
+/// network's fields 0.
+fn run_stats(ps: &PreprocessStats, voxels: [u32; TRAV_LEVELS]) -> trav_run_stats {
+    trav_run_stats {
+        points_in: ps.input,
+        points_used: ps.kept,
+        dropped_non_finite: ps.dropped_non_finite,
+        dropped_no_return: ps.dropped_no_return,
+        dropped_outside_crop: ps.dropped_outside_crop,
+        cells: ps.cells,
+        degenerate_cells: ps.degenerate_cells.saturating_add(ps.non_finite_normals),
+        voxels,
+        points_traversable: 0,
+        threshold: 0.0,
+        isa: 0,
+        reserved: [0; 3],
+    }
+}
+
+/// What a call of [`run`] computes.
+pub enum Want<'o> {
+    /// The whole run: the u8 probabilities and labels (each when given).
+    Outputs {
+        /// `count` u8 probabilities.
+        probs: Option<&'o mut [u8]>,
+        /// `count` labels.
+        labels: Option<&'o mut [u8]>,
+    },
+    /// Everything before the network (`trav_engine_geometry`): the statistics only.
+    Geometry,
+}
+
+/// One run over the engine in `arena`, the points in `bytes` (laid out as `layout` says,
+/// `layout.byte_len()` checked by the caller). With [`Want::Outputs`]: preprocessing,
+/// voxelisation and the int8 network, writing `count` u8 probabilities and `count` labels
+/// (each when given), only on success. With [`Want::Geometry`]: the same up to the network
+/// (levels and kernel maps built, the same capacity checks), statistics only, with
+/// `points_traversable`, `threshold` and `isa` 0. The network is `model` (`None`: the
 /// compiled-in one, what the C ABI runs; `Some` only from the host-only
-/// `abi::engine_run_with_model`, which the fuzz targets use to run the same code on a
-/// tiny model, milliseconds a run). The arena is sized for the
+/// `abi::engine_run_with_model` / `abi::engine_geometry_with_model`, which the fuzz targets
+/// use to run the same code on a tiny model, milliseconds a run). The arena is sized for the
 /// compiled-in model: a model needing more than it gets `ERR_BUFFER_TOO_SMALL`.
 ///
 /// Order of checks: the engine header, a features-only engine (`ERR_NO_NETWORK`),
@@ -382,11 +403,10 @@ pub fn run(
     arena: &mut [u8],
     bytes: &[u8],
     layout: &trav_points,
-    probs_out: Option<&mut [u8]>,
-    labels_out: Option<&mut [u8]>,
+    want: Want<'_>,
     model: Option<&QuantizedModel<'_>>,
 ) -> Result<trav_run_stats, trav_status> {
-    let r = run_in(arena, bytes, layout, probs_out, labels_out, model);
+    let r = run_in(arena, bytes, layout, want, model);
     settle(arena, r)
 }
 
@@ -394,8 +414,7 @@ fn run_in(
     arena: &mut [u8],
     bytes: &[u8],
     layout: &trav_points,
-    probs_out: Option<&mut [u8]>,
-    labels_out: Option<&mut [u8]>,
+    want: Want<'_>,
     model: Option<&QuantizedModel<'_>>,
 ) -> Result<trav_run_stats, Failure> {
     let h = read_header(arena)?;
@@ -415,7 +434,9 @@ fn run_in(
         .into());
     }
     let short = |o: &Option<&mut [u8]>| o.as_ref().is_some_and(|b| b.len() < n);
-    if short(&probs_out) || short(&labels_out) {
+    if let Want::Outputs { probs, labels } = &want
+        && (short(probs) || short(labels))
+    {
         return Err(trav_status::ErrBufferTooSmall.into());
     }
     let model = match model {
@@ -441,34 +462,49 @@ fn run_in(
     }
     let net = rest.net;
     let cap = h.levels.network(&caps);
+    let mut ws = Workspace::new(
+        &model.config,
+        cap,
+        &mut *net.slots,
+        &mut *net.coords,
+        &mut *net.index,
+        &mut *net.act,
+        &mut *net.wide,
+        &mut *net.feats,
+        &mut *net.probs,
+    )?;
+    let (probs_out, labels_out) = match want {
+        Want::Geometry => {
+            let (gs, _) = net_engine.geometry_sharing(
+                pts,
+                &config,
+                caps.max_cells as usize,
+                pre.neighbours,
+                settings.voxel_size,
+                &mut ws,
+            )?;
+            if gs.levels[0] != gs.voxels.voxels || gs.voxels.voxelised != gs.preprocess.kept {
+                return Err(trav_status::ErrInternal.into());
+            }
+            return Ok(run_stats(&gs.preprocess, gs.levels));
+        }
+        Want::Outputs { probs, labels } => (probs, labels),
+    };
     let probs = net.run_probs.get_mut(..n).ok_or(trav_status::ErrInternal)?;
     let labels = net
         .run_labels
         .get_mut(..n)
         .ok_or(trav_status::ErrInternal)?;
-    let rs = {
-        let mut ws = Workspace::new(
-            &model.config,
-            cap,
-            &mut *net.slots,
-            &mut *net.coords,
-            &mut *net.index,
-            &mut *net.act,
-            &mut *net.wide,
-            &mut *net.feats,
-            &mut *net.probs,
-        )?;
-        net_engine.run_sharing(
-            pts,
-            &config,
-            caps.max_cells as usize,
-            pre.neighbours,
-            settings.voxel_size,
-            &mut ws,
-            probs,
-            labels,
-        )?
-    };
+    let rs = net_engine.run_sharing(
+        pts,
+        &config,
+        caps.max_cells as usize,
+        pre.neighbours,
+        settings.voxel_size,
+        &mut ws,
+        probs,
+        labels,
+    )?;
     // Level-0 coordinates are the first `n0` of the network's coordinates; rebuild the coarser
     // levels in the (now free) voxelisation and network buffers to count them.
     let n0 = rs.voxels.voxels as usize;
@@ -484,18 +520,10 @@ fn run_in(
         return Err(trav_status::ErrInternal.into());
     }
     let stats = trav_run_stats {
-        points_in: ps.input,
-        points_used: ps.kept,
-        dropped_non_finite: ps.dropped_non_finite,
-        dropped_no_return: ps.dropped_no_return,
-        dropped_outside_crop: ps.dropped_outside_crop,
-        cells: ps.cells,
-        degenerate_cells: ps.degenerate_cells.saturating_add(ps.non_finite_normals),
-        voxels,
         points_traversable: rs.traversable,
         threshold: f32::from(thr) / 255.0,
         isa: crate::types::isa_code(rs.isa),
-        reserved: [0; 3],
+        ..run_stats(&ps, voxels)
     };
     if let Some(dst) = probs_out {
         dst.get_mut(..n)

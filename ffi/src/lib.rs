@@ -82,10 +82,10 @@ pub use types::*;
 /// changed; `trav_engine_run` and `trav_model_info_get` were added; 2.2:
 /// `trav_level_capacities` with `trav_workspace_size_levels` / `trav_engine_init_levels`, and
 /// `trav_engine_last_overflow`; 2.3: `trav_model_info.activation_bits`, in former reserved
-/// space; 2.4: `trav_model_info.weight_bits`, likewise). An engine initialised by
+/// space; 2.4: `trav_model_info.weight_bits`, likewise; 2.5: `trav_engine_geometry`). An engine initialised by
 /// one version is used by that version only.
 /// `ffi/cbindgen.toml` writes the same number into the header (a unit test compares them).
-pub(crate) const ABI_VERSION: u32 = 0x0002_0004;
+pub(crate) const ABI_VERSION: u32 = 0x0002_0005;
 
 #[cfg(test)]
 mod tests;

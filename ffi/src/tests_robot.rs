@@ -133,6 +133,20 @@ impl Guarded {
         (st, p, l, stats)
     }
 
+    /// `trav_engine_geometry` on `bytes`; on error checks that the stats were not written.
+    fn geometry(&self, bytes: &[u8]) -> (trav_status, trav_run_stats) {
+        let pts = view(bytes);
+        let mut stats = trav_run_stats {
+            points_in: 4242,
+            ..trav_run_stats::default()
+        };
+        let st = unsafe { trav_engine_geometry(self.engine, &pts, &mut stats) };
+        if st != trav_status::Ok {
+            assert_eq!(stats.points_in, 4242, "{st:?} wrote stats");
+        }
+        (st, stats)
+    }
+
     fn overflow(&self) -> trav_overflow {
         let mut o = trav_overflow {
             what: 99,
@@ -251,21 +265,37 @@ fn a_coarse_level_beyond_its_capacity_is_named() {
         };
         lv.max_voxels[level - 1] -= 1;
         let e = Guarded::new(&caps_for(n, s.cells, s.voxels[0]), Some(&lv));
+        let named = trav_overflow {
+            what: TRAV_OVERFLOW_VOXELS,
+            level: level as u32,
+            capacity: s.voxels[level] - 1,
+            reserved: 0,
+        };
         let (st, ..) = e.run(&a);
         assert_eq!(st, trav_status::ErrCapacity, "level {level}");
-        assert_eq!(
-            e.overflow(),
-            trav_overflow {
-                what: TRAV_OVERFLOW_VOXELS,
-                level: level as u32,
-                capacity: s.voxels[level] - 1,
-                reserved: 0
-            }
-        );
+        assert_eq!(e.overflow(), named);
+        // The dry run fails as the run does.
+        assert_eq!(e.geometry(&a).0, trav_status::ErrCapacity, "level {level}");
+        assert_eq!(e.overflow(), named);
         lv.max_voxels[level - 1] += 1;
         let exact = Guarded::new(&caps_for(n, s.cells, s.voxels[0]), Some(&lv));
-        let (st, p, l, _) = exact.run(&a);
+        let (st, g) = exact.geometry(&a);
         assert_eq!(st, trav_status::Ok);
+        assert_eq!(exact.overflow().what, TRAV_OVERFLOW_NONE);
+        let (st, p, l, rs) = exact.run(&a);
+        assert_eq!(st, trav_status::Ok);
+        // The run's statistics but for what the network decides.
+        let net = trav_run_stats {
+            points_traversable: rs.points_traversable,
+            threshold: rs.threshold,
+            isa: rs.isa,
+            ..g
+        };
+        assert_eq!(
+            (net, g.points_traversable, g.isa),
+            (rs, 0, 0),
+            "level {level}"
+        );
         assert!(
             p == p_a && l == l_a,
             "level {level}: exact capacities changed the bits"
@@ -276,12 +306,25 @@ fn a_coarse_level_beyond_its_capacity_is_named() {
     let few = Guarded::new(&caps_for(n - 1, n, n), None);
     assert_eq!(few.run(&a).0, trav_status::ErrCapacity);
     assert_eq!(few.overflow().what, TRAV_OVERFLOW_POINTS);
+    assert_eq!(few.geometry(&a).0, trav_status::ErrCapacity);
+    assert_eq!(few.overflow().what, TRAV_OVERFLOW_POINTS);
     let few = Guarded::new(&caps_for(n, s.cells - 1, n), None);
     assert_eq!(few.run(&a).0, trav_status::ErrCapacity);
-    assert_eq!(
-        (few.overflow().what, few.overflow().capacity),
-        (TRAV_OVERFLOW_CELLS, s.cells - 1)
-    );
+    let cells = (TRAV_OVERFLOW_CELLS, s.cells - 1);
+    assert_eq!((few.overflow().what, few.overflow().capacity), cells);
+    assert_eq!(few.geometry(&a).0, trav_status::ErrCapacity);
+    assert_eq!((few.overflow().what, few.overflow().capacity), cells);
+    assert!(few.guards_intact());
+    // NULL engine or points.
+    let pts = view(&a);
+    let mut st = trav_run_stats::default();
+    let null = unsafe { trav_engine_geometry(core::ptr::null_mut(), &pts, &mut st) };
+    assert_eq!(null, trav_status::ErrNull);
+    let null = unsafe { trav_engine_geometry(wide.engine, core::ptr::null(), &mut st) };
+    assert_eq!(null, trav_status::ErrNull);
+    // NULL stats: the status alone.
+    let ok = unsafe { trav_engine_geometry(wide.engine, &pts, core::ptr::null_mut()) };
+    assert_eq!(ok, trav_status::Ok);
 }
 
 #[test]

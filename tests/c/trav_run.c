@@ -99,6 +99,19 @@ int main(int argc, char **argv) {
     if (st != TRAV_STATUS_OK) {
         return example_fail("trav_run", "trav_engine_run", st);
     }
+    /* The dry run (ABI 2.5): the same counts without the network. */
+    trav_run_stats dry;
+    memset(&dry, 0xff, sizeof dry);
+    st = trav_engine_geometry(engine, &points, &dry);
+    if (st != TRAV_STATUS_OK) {
+        return example_fail("trav_run", "trav_engine_geometry", st);
+    }
+    if (dry.points_used != stats.points_used || dry.cells != stats.cells ||
+        memcmp(dry.voxels, stats.voxels, sizeof dry.voxels) != 0 ||
+        dry.points_traversable != 0u || dry.isa != 0u) {
+        fprintf(stderr, "trav_run: trav_engine_geometry's statistics differ from the run's\n");
+        return 1;
+    }
 
     size_t used = 0, trav = 0;
     for (size_t i = 0; i < n; i++) {

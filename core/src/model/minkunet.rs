@@ -25,7 +25,7 @@ use crate::kernels::{
 use crate::model::quantized::{QConv, QuantizedModel};
 use crate::model::{ConvKind, ConvLayer, LayerId};
 use crate::quant::requant_clamp;
-use crate::sparse::{self, KernelMap, LEVELS, Level};
+use crate::sparse::{self, KernelMap, LEVELS, Level, SparseGeometry};
 use crate::voxel::map::slots_for;
 use crate::voxel::{Slot, VoxelCoord};
 use crate::workspace::{NetworkCapacity, SCRATCH, scratch_len, shared_words, skip_channels};
@@ -513,9 +513,6 @@ impl Stage<'_, '_, '_> {
     }
 }
 
-/// Runs the network on the `n0` level-0 voxels whose coordinates are the first `n0` entries
-/// of `p.coords` and whose features are `p.feats`; writes the u8 probability of every voxel
-/// into `p.probs[..n0]`.
 /// The kernel maps other than the stem's: 3x3x3 at every level, 2x2x2 down and up between
 /// consecutive levels.
 type OtherMaps<'t> = (
@@ -571,15 +568,15 @@ fn other_maps<'t>(
     Ok((k3, dn, up))
 }
 
-pub(crate) fn forward(
-    model: &QuantizedModel<'_>,
-    p: Parts<'_>,
+/// The five levels of a pass in the workspace's slots and coordinates: level 0 over the
+/// first `n0` coordinates (written by the voxelisation), each coarser one by
+/// [`Level::coarsen`].
+fn levels<'x>(
+    cap: NetworkCapacity,
+    mut slots: &'x mut [Slot],
+    mut coords: &'x mut [VoxelCoord],
     n0: usize,
-    exec: &dyn Executor,
-    kern: Kernels,
-) -> Result<(), Error> {
-    let cfg = &model.config;
-    let cap = p.cap;
+) -> Result<[Option<Level<'x>>; LEVELS], Error> {
     let capv = |l: usize| cap.max_voxels.get(l).copied().unwrap_or(0) as usize;
     if n0 > capv(0) {
         return Err(Error::TooManyVoxels {
@@ -590,9 +587,6 @@ pub(crate) fn forward(
     if n0 == 0 {
         return Err(Error::NothingInCrop);
     }
-    // Levels.
-    let mut slots = p.slots;
-    let mut coords = p.coords;
     let s0 = take(&mut slots, slots_for(capv(0) as u32), "workspace slots")?;
     let c0 = take(&mut coords, capv(0), "workspace coords")?;
     let c0: &[VoxelCoord] = c0;
@@ -610,24 +604,25 @@ pub(crate) fn forward(
             *e = Some(coarse);
         }
     }
-    let level = |l: usize| {
-        lv.get(l)
-            .and_then(Option::as_ref)
-            .ok_or(Error::ShapeMismatch)
-    };
-    let n = |l: usize| level(l).map(|x| x.len() as usize);
-    // Kernel maps: the stem's 5x5x5 map and all the others as two tasks of `exec` (each
-    // writes only its own part of the index buffer, so the split does not change them).
-    let mut maps = p.maps;
-    let shared = take(&mut maps, shared_words(cfg, &cap), "workspace index")?;
+    Ok(lv)
+}
+
+/// Every kernel map of a pass: the stem's 5x5x5 map in `shared` and all the others in
+/// `rest`, built as two tasks of `exec` (each writes only its own buffer, so the split does
+/// not change them).
+fn kernel_maps<'s, 'r>(
+    lv: &[Option<Level<'_>>; LEVELS],
+    shared: &'s mut [u32],
+    rest: &'r mut [u32],
+    exec: &dyn Executor,
+) -> Result<(KernelMap<'s>, OtherMaps<'r>), Error> {
     const NOT_BUILT: Error = Error::Internal {
         what: "executor: a task was not run",
     };
     let mut k5_res: Result<KernelMap<'_>, Error> = Err(NOT_BUILT);
     let mut rest_res: Result<OtherMaps<'_>, Error> = Err(NOT_BUILT);
     {
-        let lv = &lv;
-        let (mut k5_buf, mut rest_buf) = (Some(&mut *shared), Some(maps));
+        let (mut k5_buf, mut rest_buf) = (Some(shared), Some(rest));
         let (r5, rr) = (&mut k5_res, &mut rest_res);
         let mut t5 = move || {
             if let Some(b) = k5_buf.take() {
@@ -641,8 +636,75 @@ pub(crate) fn forward(
         };
         exec.run(&mut [&mut t5, &mut tr]);
     }
-    let k5 = k5_res?;
-    let (k3, dn, up) = rest_res?;
+    Ok((k5_res?, rest_res?))
+}
+
+/// The sparse geometry of a pass on `n0` level-0 voxels (what [`forward`] builds before its
+/// first convolution), left in the workspace's buffers and returned as a view of them.
+pub(crate) fn geometry<'x>(
+    model: &QuantizedModel<'_>,
+    p: Parts<'x>,
+    n0: usize,
+    exec: &dyn Executor,
+) -> Result<SparseGeometry<'x>, Error> {
+    let cap = p.cap;
+    let lv = levels(cap, p.slots, p.coords, n0)?;
+    let mut maps = p.maps;
+    let shared = take(
+        &mut maps,
+        shared_words(&model.config, &cap),
+        "workspace index",
+    )?;
+    let (stem, (k3, down, up)) = kernel_maps(&lv, shared, maps, exec)?;
+    let mut coords: [&[VoxelCoord]; LEVELS] = [&[]; LEVELS];
+    for (c, l) in coords.iter_mut().zip(&lv) {
+        *c = l.as_ref().ok_or(Error::ShapeMismatch)?.coords();
+    }
+    Ok(SparseGeometry {
+        levels: coords,
+        stem,
+        k3: filled(k3)?,
+        down: filled(down)?,
+        up: filled(up)?,
+    })
+}
+
+/// The maps of a fully built array (every entry is set by [`other_maps`]).
+fn filled<'t, const N: usize>(m: [Option<KernelMap<'t>>; N]) -> Result<[KernelMap<'t>; N], Error> {
+    if m.iter().any(Option::is_none) {
+        return Err(Error::ShapeMismatch);
+    }
+    let empty = KernelMap {
+        k: 0,
+        n_out: 0,
+        nbr: &[],
+    };
+    Ok(m.map(|x| x.unwrap_or(empty)))
+}
+
+/// Runs the network on the `n0` level-0 voxels whose coordinates are the first `n0` entries
+/// of `p.coords` and whose features are `p.feats`; writes the u8 probability of every voxel
+/// into `p.probs[..n0]` and returns them.
+pub(crate) fn forward<'x>(
+    model: &QuantizedModel<'_>,
+    p: Parts<'x>,
+    n0: usize,
+    exec: &dyn Executor,
+    kern: Kernels,
+) -> Result<&'x [u8], Error> {
+    let cfg = &model.config;
+    let cap = p.cap;
+    let capv = |l: usize| cap.max_voxels.get(l).copied().unwrap_or(0) as usize;
+    let lv = levels(cap, p.slots, p.coords, n0)?;
+    let level = |l: usize| {
+        lv.get(l)
+            .and_then(Option::as_ref)
+            .ok_or(Error::ShapeMismatch)
+    };
+    let n = |l: usize| level(l).map(|x| x.len() as usize);
+    let mut maps = p.maps;
+    let shared = take(&mut maps, shared_words(cfg, &cap), "workspace index")?;
+    let (k5, (k3, dn, up)) = kernel_maps(&lv, &mut *shared, maps, exec)?;
     // Activations that live for the whole pass (the scratch comes after the stem).
     let mut act = p.act;
     // Bytes per activation after the stem (1: int8, 2: the 16-bit planes of `a16`).
@@ -841,7 +903,8 @@ pub(crate) fn forward(
             )?,
         }
     }
-    let probs = p.probs.get_mut(..n0).ok_or(Error::BufferTooSmall {
+    let probs: &'x mut [u8] = p.probs;
+    let probs = probs.get_mut(..n0).ok_or(Error::BufferTooSmall {
         what: "workspace probs",
         needed: n0 as u32,
     })?;
@@ -851,5 +914,5 @@ pub(crate) fn forward(
             what: "quantized model: layers left over",
         });
     }
-    Ok(())
+    Ok(probs)
 }

@@ -58,6 +58,41 @@ impl<'a> KernelMap<'a> {
     }
 }
 
+/// The whole sparse geometry of one MinkUNet pass, as the engine builds it before the first
+/// convolution ([`crate::engine::Engine::geometry`]): the coordinates of the five levels and
+/// every kernel map, borrowed from the workspace.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SparseGeometry<'a> {
+    /// The coordinates of each level (stride `2^l`), in index order.
+    pub levels: [&'a [VoxelCoord]; LEVELS],
+    /// The stem's 5x5x5 sub-manifold map on level 0.
+    pub stem: KernelMap<'a>,
+    /// The 3x3x3 sub-manifold map of every level.
+    pub k3: [KernelMap<'a>; LEVELS],
+    /// The 2x2x2 stride-2 map from level `l` (inputs) to level `l + 1` (outputs).
+    pub down: [KernelMap<'a>; LEVELS - 1],
+    /// The 2x2x2 transposed map from level `l + 1` (inputs) to level `l` (outputs).
+    pub up: [KernelMap<'a>; LEVELS - 1],
+}
+
+impl SparseGeometry<'_> {
+    /// Voxels per level.
+    pub fn counts(&self) -> [u32; LEVELS] {
+        self.levels
+            .map(|c| u32::try_from(c.len()).unwrap_or(u32::MAX))
+    }
+
+    /// (Output, input) pairs over every map, each counted once (a layer's cost is its map's
+    /// pairs times its channels).
+    pub fn pairs(&self) -> u64 {
+        let maps = core::iter::once(&self.stem)
+            .chain(&self.k3)
+            .chain(&self.down)
+            .chain(&self.up);
+        maps.map(KernelMap::pairs).fold(0u64, u64::saturating_add)
+    }
+}
+
 /// The coordinate set of one tensor stride with its hash map.
 #[derive(Debug)]
 pub struct Level<'a> {

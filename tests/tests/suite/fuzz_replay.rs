@@ -38,6 +38,19 @@ fn corpora_replay_without_panics() {
 
 #[test]
 fn geometry_corpora_replay_without_panics() {
+    // Each corpus keeps inputs of both kinds: the network is drawn from a hash of the bytes.
+    for (target, runs) in [
+        (
+            "core_geometry",
+            fuzz::geometry_runs_network as fn(&[u8]) -> bool,
+        ),
+        ("engine_geometry", fuzz::geometry_runs_network),
+        ("differential", fuzz::differential_runs_network),
+    ] {
+        let c = corpus(target);
+        assert!(c.iter().any(|x| runs(x)), "{target}: no network input");
+        assert!(c.iter().any(|x| !runs(x)), "{target}: only network inputs");
+    }
     for c in corpus("core_geometry") {
         fuzz::core_geometry(&c);
     }

@@ -4,6 +4,7 @@
 
 mod default_model;
 mod engine_bits_fixture;
+mod engine_geometry;
 mod eval;
 mod ffi_header_fresh;
 mod float_minkowski;

@@ -266,6 +266,33 @@ pub fn engine_run(data: &[u8]) {
 
 use arbitrary::{Arbitrary, Unstructured};
 use std::collections::{HashMap, HashSet};
+
+/// A multiply-rotate hasher for the oracles' coordinate sets (std's SipHash took a tenth of
+/// `core_geometry`'s time in the brute-force map check): the keys are the fuzzer's own
+/// coordinates, so no flooding resistance is needed.
+#[derive(Default, Clone, Copy)]
+struct Fx(u64);
+
+impl std::hash::Hasher for Fx {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(u64::from(b));
+        }
+    }
+    fn write_i64(&mut self, v: i64) {
+        self.write_u64(v as u64);
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+}
+
+type FxBuild = std::hash::BuildHasherDefault<Fx>;
+type FxSet<T> = HashSet<T, FxBuild>;
+type FxMap<K, V> = HashMap<K, V, FxBuild>;
 use trav_core::exec::Executor;
 use trav_core::kernels::{Isa, Kernels};
 use trav_core::model::QuantizedModel;
@@ -538,12 +565,12 @@ fn floor_to(c: C3, s: i64) -> C3 {
 /// Every level of `g` holds unique coordinates, and level `l + 1` is exactly the set of
 /// parents `floor(c / 2s) 2s` of level `l`.
 fn check_levels(g: &SparseGeometry<'_>) {
-    let mut below: Option<HashSet<C3>> = None;
+    let mut below: Option<FxSet<C3>> = None;
     for (l, coords) in g.levels.iter().enumerate() {
-        let set: HashSet<C3> = coords.iter().map(key).collect();
+        let set: FxSet<C3> = coords.iter().map(key).collect();
         assert_eq!(set.len(), coords.len(), "level {l}: duplicates");
         if let Some(b) = below {
-            let parents: HashSet<C3> = b.iter().map(|&c| floor_to(c, 2i64 << (l - 1))).collect();
+            let parents: FxSet<C3> = b.iter().map(|&c| floor_to(c, 2i64 << (l - 1))).collect();
             assert_eq!(parents, set, "level {l}");
         }
         below = Some(set);
@@ -553,7 +580,7 @@ fn check_levels(g: &SparseGeometry<'_>) {
 /// Every kernel-map entry of `g` is the voxel at the output's coordinate plus the entry's
 /// offset (exact `i64` arithmetic), or none; every table is `n_out * k` long.
 fn check_maps(g: &SparseGeometry<'_>) {
-    let idx: Vec<HashMap<C3, u32>> = g
+    let idx: Vec<FxMap<C3, u32>> = g
         .levels
         .iter()
         .map(|c| {

@@ -1254,6 +1254,12 @@ fn agree(what: &str, oracle: Out, run: impl Fn(Kernels) -> Out) {
     }
 }
 
+/// Most multiply-accumulates of one `differential` layer pass. Without a bound the corpus
+/// drifted to the largest shapes (24 rows x 125 offsets x 72 x 72 channels, 15.5 M MACs a
+/// pass, a dozen passes an input under ASan): libFuzzer counts loop trips as features, and the
+/// target ran at 56 inputs a second.
+pub const LAYER_MACS: usize = 1 << 16;
+
 fn diff_layer(h: &DiffHeader) {
     use trav_core::kernels::reference::*;
     use trav_core::kernels::*;
@@ -1266,17 +1272,22 @@ fn diff_layer(h: &DiffHeader) {
         3 => 125,
         _ => 1 + usize::from(h.k / 8 % 30),
     };
-    let n_in = 1 + usize::from(h.n[0] % 24);
-    let n_out = if k == 1 && h.n[1].is_multiple_of(2) {
-        n_in
-    } else {
-        1 + usize::from(h.n[1] % 24)
-    };
     let pick_c = |b: u8| match b % 4 {
         0 => [2, 16, 32, 48][usize::from(b / 4 % 4)],
         _ => 1 + usize::from(b / 4 % 72),
     };
     let (c_in, c_out) = (pick_c(h.c[0]), pick_c(h.c[1]));
+    // At most [`LAYER_MACS`] a pass (one output row at least): every dimension still reaches
+    // its extremes, but not all at once.
+    let rows = (LAYER_MACS / (k * c_in * c_out)).max(1);
+    let pointwise = k == 1 && h.n[1].is_multiple_of(2);
+    let n_in = 1 + usize::from(h.n[0] % 24);
+    let n_in = if pointwise { n_in.min(rows) } else { n_in };
+    let n_out = if pointwise {
+        n_in
+    } else {
+        (1 + usize::from(h.n[1] % 24)).min(rows)
+    };
     let d = ConvDims {
         n_in,
         n_out,

@@ -659,6 +659,29 @@ fn roll(data: &[u8]) -> u64 {
 /// after the kernel maps (`Engine::geometry`, `trav_engine_geometry`).
 pub const NETWORK_ONE_IN: u64 = 16;
 
+/// Whether a `core_geometry` input sets its capacities from the scan's need (half the
+/// inputs, by another bit of the same hash). Those pay for a first pass with ample buffers
+/// that measures the need (the preprocessing's normals are most of an input's time); the
+/// others run once, every capacity ample.
+pub fn geometry_sets_capacities(data: &[u8]) -> bool {
+    (roll(data) >> 32) & 1 == 1
+}
+
+/// [`needs`] when `tight` (the capacities are set from them), else nothing to measure.
+fn needs_if(
+    tight: bool,
+    model: &QuantizedModel<'_>,
+    points: &[Point],
+    config: &PreprocessConfig,
+    voxel: f64,
+) -> Result<Option<Needs>, Error> {
+    if tight {
+        needs(model, points, config, voxel, false).map(Some)
+    } else {
+        Ok(None)
+    }
+}
+
 /// Whether a `*_geometry` input runs the network ([`NETWORK_ONE_IN`]).
 pub fn geometry_runs_network(data: &[u8]) -> bool {
     roll(data).is_multiple_of(NETWORK_ONE_IN)
@@ -747,6 +770,8 @@ fn core_call(
         engine.geometry(points, &config, &mut pre.buffers(), voxel, &mut w)
     }?;
     assert_eq!(st.levels, g.counts());
+    assert_eq!(st.levels[0], st.voxels.voxels);
+    check_levels(&g);
     if brute {
         check_maps(&g);
     }
@@ -764,12 +789,14 @@ fn core_call(
 /// workspace) and up to [`MAX_GEOMETRY_POINTS`] raw `f32` triples. One input in
 /// [`NETWORK_ONE_IN`] (drawn from a hash of all its bytes) runs the network (`Engine::run`);
 /// the others stop after the kernel maps (`Engine::geometry`), the code that meets what a
-/// sensor sends. Checks: a call fails exactly when a capacity is below the need (measured
-/// with ample buffers), with the first such capacity named, and a scan rejected with ample
-/// buffers is rejected alike by every variant; a successful call reports the needs, its
-/// levels are the parents of the level below and (a quarter of the inputs) every kernel
-/// map is brute force's; a run's labels follow its probabilities, which are those of
-/// `Engine::forward_voxels` on the host's voxelisation of the scan.
+/// sensor sends. Half the inputs ([`geometry_sets_capacities`]) set the capacities from the
+/// need, measured first with ample buffers; the others run once with every capacity ample.
+/// Checks: a call fails exactly when a capacity is below the need, with the first such
+/// capacity named, and a scan rejected with ample buffers is rejected alike by every variant
+/// (never for room); a successful call reports the needs; its levels are the parents of the
+/// level below and (a quarter of the inputs) every kernel map is brute force's; a run's
+/// labels follow its probabilities, which are those of `Engine::forward_voxels` on the
+/// host's voxelisation of the scan.
 pub fn core_geometry(data: &[u8]) {
     let (h, body) = GeometryHeader::split(data);
     let network = geometry_runs_network(data);
@@ -786,7 +813,8 @@ pub fn core_geometry(data: &[u8]) {
     let ample = u32::try_from(n.max(1)).unwrap();
     let mut probs = vec![7u8; n];
     let mut labels = vec![7u8; n];
-    let need = match needs(model, &points, &config, voxel, false) {
+    let tight = geometry_sets_capacities(data);
+    let need = match needs_if(tight, model, &points, &config, voxel) {
         Ok(nd) => nd,
         Err(e) => {
             // Rejected with ample buffers: so it is by every variant (never for room).
@@ -809,15 +837,21 @@ pub fn core_geometry(data: &[u8]) {
             return;
         }
     };
-    let [cp, cc, v @ ..] = h.caps;
-    let max_points = cp.cap(need.points, ample);
-    let max_cells = cc.cap(need.cells, ample);
-    let mut levels = [0u32; 5];
-    for (l, s) in v.iter().enumerate() {
-        levels[l] = s.cap(need.levels[l], ample);
-    }
-    let cap = Cap::per_level(max_points, levels);
-    let expect = expected_overflow(&need, max_points, max_cells, cap.max_voxels);
+    let (max_points, max_cells, cap, expect) = match &need {
+        Some(need) => {
+            let [cp, cc, v @ ..] = h.caps;
+            let max_points = cp.cap(need.points, ample);
+            let max_cells = cc.cap(need.cells, ample);
+            let mut levels = [0u32; 5];
+            for (l, s) in v.iter().enumerate() {
+                levels[l] = s.cap(need.levels[l], ample);
+            }
+            let cap = Cap::per_level(max_points, levels);
+            let expect = expected_overflow(need, max_points, max_cells, cap.max_voxels);
+            (max_points, max_cells, cap, expect)
+        }
+        None => (ample, ample, Cap::new(ample, ample), None),
+    };
     let brute = h.check(1);
     let r = core_call(
         &engine,
@@ -835,21 +869,26 @@ pub fn core_geometry(data: &[u8]) {
             assert_eq!(e, x, "caps {max_points} {max_cells} {:?}", cap.max_voxels);
             return;
         }
+        (Err(e), None) if need.is_none() => {
+            // One pass with ample capacities: a rejection, never for room.
+            assert!(!is_capacity(&e), "{e:?} with ample buffers");
+            return;
+        }
         (r, x) => panic!(
-            "{:?}, expected {x:?}: needs {} {} {:?}, caps {max_points} {max_cells} {:?}",
+            "{:?}, expected {x:?}: needs {:?}, caps {max_points} {max_cells} {:?}",
             r.err(),
-            need.points,
-            need.cells,
-            need.levels,
+            need.as_ref().map(|n| (n.points, n.cells, n.levels)),
             cap.max_voxels
         ),
     };
     let p = st.preprocess;
-    assert_eq!(p.cells, need.cells);
-    assert_eq!(st.voxels, need.levels[0]);
     assert_eq!(p.kept + p.dropped(), p.input, "{p:?}");
-    if let Some(lv) = st.levels {
-        assert_eq!(lv, need.levels);
+    if let Some(need) = &need {
+        assert_eq!(p.cells, need.cells);
+        assert_eq!(st.voxels, need.levels[0]);
+        if let Some(lv) = st.levels {
+            assert_eq!(lv, need.levels);
+        }
     }
     let Some(traversable) = st.traversable else {
         return;

@@ -51,7 +51,10 @@ fn geometry_corpora_replay_without_panics() {
         assert!(c.iter().any(|x| runs(x)), "{target}: no network input");
         assert!(c.iter().any(|x| !runs(x)), "{target}: only network inputs");
     }
-    for c in corpus("core_geometry") {
+    let c = corpus("core_geometry");
+    assert!(c.iter().any(|x| fuzz::geometry_sets_capacities(x)));
+    assert!(c.iter().any(|x| !fuzz::geometry_sets_capacities(x)));
+    for c in c {
         fuzz::core_geometry(&c);
     }
     for c in corpus("engine_geometry") {

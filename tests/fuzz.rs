@@ -512,12 +512,7 @@ fn needs(
     let p = st.preprocess;
     assert_eq!(st.voxels.voxelised, p.kept, "{st:?}");
     assert_eq!(p.kept + p.dropped(), p.input, "{p:?}");
-    assert_eq!(st.levels, g.counts());
-    assert_eq!(st.levels[0], st.voxels.voxels);
-    check_levels(&g);
-    if brute {
-        check_maps(&g);
-    }
+    check_geometry(&st, &g, brute);
     Ok(Needs {
         points: u32::try_from(n).unwrap(),
         cells: p.cells,
@@ -560,6 +555,17 @@ fn floor_to(c: C3, s: i64) -> C3 {
         c.1.div_euclid(s) * s,
         c.2.div_euclid(s) * s,
     )
+}
+
+/// The checks of every successful geometry call: its counts are its view's, its levels are
+/// [`check_levels`]' and, when `brute`, its maps [`check_maps`]'.
+fn check_geometry(st: &trav_core::engine::GeometryStats, g: &SparseGeometry<'_>, brute: bool) {
+    assert_eq!(st.levels, g.counts());
+    assert_eq!(st.levels[0], st.voxels.voxels);
+    check_levels(g);
+    if brute {
+        check_maps(g);
+    }
 }
 
 /// Every level of `g` holds unique coordinates, and level `l + 1` is exactly the set of
@@ -769,12 +775,7 @@ fn core_call(
     } else {
         engine.geometry(points, &config, &mut pre.buffers(), voxel, &mut w)
     }?;
-    assert_eq!(st.levels, g.counts());
-    assert_eq!(st.levels[0], st.voxels.voxels);
-    check_levels(&g);
-    if brute {
-        check_maps(&g);
-    }
+    check_geometry(&st, &g, brute);
     Ok(Counts {
         preprocess: st.preprocess,
         voxels: st.voxels.voxels,

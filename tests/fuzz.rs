@@ -928,10 +928,13 @@ thread_local! {
 /// triples; otherwise any step and offsets, possibly not fitting), the settings, the
 /// capacities (points, cells, level-0 voxels and the coarse levels, each ample, derived or
 /// within a few of what the scan needs), the instruction set, the threshold override and
-/// which outputs are given (NULL, short). Checks: a failed call writes nothing, and fails
-/// with `ERR_CAPACITY` exactly when a capacity is below the scan's need, naming the first
-/// such capacity in `trav_engine_last_overflow`; a successful call reports the needs as its
-/// statistics (the dry run writes nothing else), a run's probabilities are
+/// which outputs are given (NULL, short). Half the inputs ([`geometry_sets_capacities`])
+/// measure the need first (`Engine::geometry`, ample buffers) and set the capacities from it;
+/// the others run once with every capacity ample. Checks: a failed call writes nothing, and
+/// fails with `ERR_CAPACITY` exactly when a capacity is below the scan's need (never with
+/// ample capacities), naming the first such capacity in `trav_engine_last_overflow`; a
+/// successful call reports the needs as its statistics (unmeasured: counts consistent with
+/// each other; the dry run writes nothing else), a run's probabilities are
 /// `Engine::forward_voxels`' on the host's voxelisation of the scan and its labels follow
 /// them, a second call gives the same bits, and the features call agrees with it.
 #[allow(unsafe_code, clippy::undocumented_unsafe_blocks)]
@@ -949,7 +952,10 @@ pub fn engine_geometry(data: &[u8]) {
         .collect();
     let config = h.config();
     let network = geometry_runs_network(data);
-    let need = if fits && count > 0 {
+    // Half the inputs measure the need first and set the capacities from it; the others
+    // run once with every capacity ample (as `core_geometry`).
+    let measured = fits && count > 0 && geometry_sets_capacities(data);
+    let need = if measured {
         needs(h.model(), &points, &config, TINY_VOXEL, h.check(1)).ok()
     } else {
         None
@@ -1117,6 +1123,14 @@ pub fn engine_geometry(data: &[u8]) {
             Err(trav_status::ErrBufferTooSmall)
         } else {
             match &need {
+                None if !measured => {
+                    // Every capacity ample, the need unmeasured: anything but room.
+                    assert_ne!(st, trav_status::ErrCapacity, "{o:?} with ample capacities");
+                    if st != trav_status::Ok {
+                        return;
+                    }
+                    Ok(())
+                }
                 None => {
                     assert!(
                         st != trav_status::Ok && st != trav_status::ErrCapacity,
@@ -1141,10 +1155,22 @@ pub fn engine_geometry(data: &[u8]) {
         if st != trav_status::Ok {
             return;
         }
-        let nd = need.as_ref().unwrap();
         assert_eq!(stats.points_in as usize, count);
-        assert_eq!(stats.cells, nd.cells);
-        assert_eq!(stats.voxels, nd.levels);
+        if let Some(nd) = &need {
+            assert_eq!(stats.cells, nd.cells);
+            assert_eq!(stats.voxels, nd.levels);
+        } else {
+            // Unmeasured: the counts are at least consistent with each other.
+            let (s, v) = (&stats, stats.voxels);
+            let dropped = s.dropped_non_finite + s.dropped_no_return + s.dropped_outside_crop;
+            assert_eq!(s.points_used + dropped, s.points_in, "{s:?}");
+            assert!(
+                s.degenerate_cells <= s.cells && s.cells <= s.points_used,
+                "{s:?}"
+            );
+            assert!(v[0] >= 1 && v[0] <= s.points_used, "{s:?}");
+            assert!(v.windows(2).all(|w| w[1] >= 1 && w[1] <= w[0]), "{s:?}");
+        }
         if !network {
             // The dry run: no network, nothing written but the statistics.
             assert_eq!(

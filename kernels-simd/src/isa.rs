@@ -218,7 +218,7 @@ const fn compiled_in(isa: Isa) -> bool {
 
 #[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
 fn supported(isa: Isa) -> bool {
-    compiled_in(isa) || cpu::has(isa)
+    compiled_in(isa) || detected::has(isa, cpu::has)
 }
 
 #[cfg(all(
@@ -228,7 +228,43 @@ fn supported(isa: Isa) -> bool {
     target_os = "linux"
 ))]
 fn supported(isa: Isa) -> bool {
-    compiled_in(isa) || arm::has(isa)
+    compiled_in(isa) || detected::has(isa, arm::has)
+}
+
+/// The CPU's answer for every path, asked once and kept: on a virtual machine each `cpuid`
+/// traps to the hypervisor, and the 30-odd of `Kernels::each` were 6 % of a fuzz input's
+/// time (an `Engine::new`'s detection 6 % more). The answer cannot change while the process
+/// runs, so two threads that both ask first store the same bits (relaxed order suffices).
+#[cfg(any(
+    all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"),
+    all(
+        feature = "aarch64",
+        feature = "runtime-detect",
+        target_arch = "aarch64",
+        target_os = "linux"
+    )
+))]
+mod detected {
+    use super::Isa;
+    use core::sync::atomic::{AtomicU8, Ordering};
+
+    /// Bit `isa as u8` for every path the CPU has, and [`ASKED`] once they are known.
+    static PATHS: AtomicU8 = AtomicU8::new(0);
+    const ASKED: u8 = 1 << 7;
+    const _: () = assert!(Isa::ALL.len() < 8);
+
+    /// Whether the CPU has `isa`, by `ask` (the CPU query) the first time only.
+    pub(super) fn has(isa: Isa, ask: fn(Isa) -> bool) -> bool {
+        let mut bits = PATHS.load(Ordering::Relaxed);
+        if bits & ASKED == 0 {
+            bits = Isa::ALL
+                .into_iter()
+                .filter(|&i| ask(i))
+                .fold(ASKED, |b, i| b | (1 << i as u8));
+            PATHS.store(bits, Ordering::Relaxed);
+        }
+        bits & (1 << isa as u8) != 0
+    }
 }
 
 #[cfg(not(any(
@@ -455,5 +491,15 @@ pub(crate) mod tests {
             cfg!(all(feature = "aarch64", target_arch = "aarch64"))
         );
         std::eprintln!("detected: {best}");
+    }
+
+    /// The kept answer is the CPU's, asked again now, for every path.
+    #[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
+    #[test]
+    fn the_kept_detection_is_the_cpus_answer() {
+        for isa in Isa::ALL {
+            let fresh = super::compiled_in(isa) || super::cpu::has(isa);
+            assert_eq!(isa.is_supported(), fresh || isa == Isa::Portable, "{isa}");
+        }
     }
 }

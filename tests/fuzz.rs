@@ -725,8 +725,8 @@ use trav_core::Error;
 struct Counts {
     preprocess: trav_core::preprocess::PreprocessStats,
     voxels: u32,
-    /// The geometry's level counts (`None` from a run, which does not report them).
-    levels: Option<[u32; 5]>,
+    /// The voxels of every level.
+    levels: [u32; 5],
     /// Traversable points (a run only).
     traversable: Option<u32>,
 }
@@ -766,7 +766,7 @@ fn core_call(
         return Ok(Counts {
             preprocess: st.preprocess,
             voxels: st.voxels.voxels,
-            levels: None,
+            levels: st.levels,
             traversable: Some(st.traversable),
         });
     }
@@ -779,7 +779,7 @@ fn core_call(
     Ok(Counts {
         preprocess: st.preprocess,
         voxels: st.voxels.voxels,
-        levels: Some(st.levels),
+        levels: st.levels,
         traversable: None,
     })
 }
@@ -884,12 +884,11 @@ pub fn core_geometry(data: &[u8]) {
     };
     let p = st.preprocess;
     assert_eq!(p.kept + p.dropped(), p.input, "{p:?}");
+    assert_eq!(st.levels[0], st.voxels);
     if let Some(need) = &need {
         assert_eq!(p.cells, need.cells);
         assert_eq!(st.voxels, need.levels[0]);
-        if let Some(lv) = st.levels {
-            assert_eq!(lv, need.levels);
-        }
+        assert_eq!(st.levels, need.levels);
     }
     let Some(traversable) = st.traversable else {
         return;

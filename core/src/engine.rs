@@ -40,6 +40,8 @@ pub struct RunStats {
     pub preprocess: PreprocessStats,
     /// Voxelisation counts.
     pub voxels: VoxelStats,
+    /// Voxels of each level the network ran on (`levels[0] == voxels.voxels`).
+    pub levels: [u32; LEVELS],
     /// Points labelled traversable.
     pub traversable: u32,
     /// The instruction set the convolutions ran on.
@@ -201,6 +203,7 @@ impl<'m> Engine<'m> {
             self.exec,
             self.kern,
         )
+        .map(|(probs, _)| probs)
     }
 
     /// The whole chain on one scan: `probs[i]` is point `i`'s u8 probability (0 for a
@@ -443,7 +446,7 @@ impl<'m> Engine<'m> {
         }
         let v = self.voxelised(points, pre_config, pre, voxel_size, ws)?;
         let n0 = v.voxels.voxels as usize;
-        let voxel_probs = forward(self.model, v.parts, n0, self.exec, self.kern)?;
+        let (voxel_probs, levels) = forward(self.model, v.parts, n0, self.exec, self.kern)?;
         let thr = self.model.threshold_u8;
         let mut traversable = 0u32;
         for ((pr, lb), &v) in probs
@@ -466,6 +469,7 @@ impl<'m> Engine<'m> {
         Ok(RunStats {
             preprocess: v.preprocess,
             voxels: v.voxels,
+            levels,
             traversable,
             isa: self.kern.isa(),
         })

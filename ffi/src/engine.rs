@@ -12,10 +12,8 @@ use trav_core::engine::Engine;
 use trav_core::model::QuantizedModel;
 use trav_core::point::PointSource;
 use trav_core::preprocess::{PreprocessBuffers, PreprocessCapacity, PreprocessStats, preprocess};
-use trav_core::sparse::Level;
-use trav_core::voxel::map::slots_for;
-use trav_core::voxel::{Slot, VoxelCoord, voxelize};
-use trav_core::workspace::{NetworkCapacity, Workspace};
+use trav_core::voxel::voxelize;
+use trav_core::workspace::Workspace;
 
 use crate::status::trav_status;
 use crate::types::{
@@ -315,43 +313,6 @@ fn with_override<'m>(model: QuantizedModel<'m>, settings: &trav_settings) -> Qua
     }
 }
 
-/// Voxels of levels 1..5 rebuilt from the `n0` level-0 coordinates in `coords0`, using
-/// `slots0` for level 0 and consecutive pieces of `slots` / `coords` sized for each coarser
-/// level's capacity in `cap`: the same coarsening the network ran.
-fn level_counts(
-    coords0: &[VoxelCoord],
-    slots0: &mut [Slot],
-    mut slots: &mut [Slot],
-    mut coords: &mut [VoxelCoord],
-    cap: &NetworkCapacity,
-) -> Result<[u32; TRAV_LEVELS], trav_status> {
-    let mut out = [0u32; TRAV_LEVELS];
-    let mut fine = Level::new(coords0, 1, slots0)?;
-    if let Some(o) = out.first_mut() {
-        *o = fine.len();
-    }
-    for ((l, o), &v) in out
-        .iter_mut()
-        .enumerate()
-        .zip(cap.max_voxels.iter())
-        .skip(1)
-    {
-        let (s, srest) = core::mem::take(&mut slots)
-            .split_at_mut_checked(slots_for(v))
-            .ok_or(trav_status::ErrInternal)?;
-        let (c, crest) = core::mem::take(&mut coords)
-            .split_at_mut_checked(v as usize)
-            .ok_or(trav_status::ErrInternal)?;
-        slots = srest;
-        coords = crest;
-        let level = u8::try_from(l).map_err(|_| trav_status::ErrInternal)?;
-        let coarse = fine.coarsen(s, c, level)?;
-        *o = coarse.len();
-        fine = coarse;
-    }
-    Ok(out)
-}
-
 /// The statistics of a call that ran no network: the preprocessing counts and `voxels`, the
 /// network's fields 0.
 fn run_stats(ps: &PreprocessStats, voxels: [u32; TRAV_LEVELS]) -> trav_run_stats {
@@ -505,16 +466,7 @@ fn run_in(
         probs,
         labels,
     )?;
-    // Level-0 coordinates are the first `n0` of the network's coordinates; rebuild the coarser
-    // levels in the (now free) voxelisation and network buffers to count them.
-    let n0 = rs.voxels.voxels as usize;
-    let coords0 = rest
-        .voxels
-        .coords
-        .get_mut(..n0)
-        .ok_or(trav_status::ErrInternal)?;
-    coords0.copy_from_slice(net.coords.get(..n0).ok_or(trav_status::ErrInternal)?);
-    let voxels = level_counts(coords0, rest.voxels.slots, net.slots, net.coords, &cap)?;
+    let voxels = rs.levels;
     let ps = rs.preprocess;
     if voxels[0] != rs.voxels.voxels || rs.voxels.voxelised != ps.kept {
         return Err(trav_status::ErrInternal.into());

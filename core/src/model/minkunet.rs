@@ -684,18 +684,22 @@ fn filled<'t, const N: usize>(m: [Option<KernelMap<'t>>; N]) -> Result<[KernelMa
 
 /// Runs the network on the `n0` level-0 voxels whose coordinates are the first `n0` entries
 /// of `p.coords` and whose features are `p.feats`; writes the u8 probability of every voxel
-/// into `p.probs[..n0]` and returns them.
+/// into `p.probs[..n0]` and returns them, with the voxels of every level.
 pub(crate) fn forward<'x>(
     model: &QuantizedModel<'_>,
     p: Parts<'x>,
     n0: usize,
     exec: &dyn Executor,
     kern: Kernels,
-) -> Result<&'x [u8], Error> {
+) -> Result<(&'x [u8], [u32; LEVELS]), Error> {
     let cfg = &model.config;
     let cap = p.cap;
     let capv = |l: usize| cap.max_voxels.get(l).copied().unwrap_or(0) as usize;
     let lv = levels(cap, p.slots, p.coords, n0)?;
+    let mut counts = [0u32; LEVELS];
+    for (c, l) in counts.iter_mut().zip(&lv) {
+        *c = l.as_ref().ok_or(Error::ShapeMismatch)?.len();
+    }
     let level = |l: usize| {
         lv.get(l)
             .and_then(Option::as_ref)
@@ -914,5 +918,5 @@ pub(crate) fn forward<'x>(
             what: "quantized model: layers left over",
         });
     }
-    Ok(probs)
+    Ok((probs, counts))
 }

@@ -113,8 +113,8 @@ fn the_geometry_is_the_runs_and_the_references() {
         let (st, levels, maps) = geometry(&pts, ample).unwrap();
         let rs = run(&pts, ample).unwrap();
         assert_eq!(
-            (st.preprocess, st.voxels),
-            (rs.preprocess, rs.voxels),
+            (st.preprocess, st.voxels, st.levels),
+            (rs.preprocess, rs.voxels, rs.levels),
             "{rel}"
         );
         let (features, _, _) = preprocess(&pts, &PreprocessConfig::default()).unwrap();

@@ -494,11 +494,23 @@ pub(crate) mod tests {
     }
 
     /// The kept answer is the CPU's, asked again now, for every path.
-    #[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
+    #[cfg(any(
+        all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"),
+        all(
+            feature = "aarch64",
+            feature = "runtime-detect",
+            target_arch = "aarch64",
+            target_os = "linux"
+        )
+    ))]
     #[test]
     fn the_kept_detection_is_the_cpus_answer() {
+        #[cfg(target_arch = "x86_64")]
+        let ask = super::cpu::has;
+        #[cfg(target_arch = "aarch64")]
+        let ask = super::arm::has;
         for isa in Isa::ALL {
-            let fresh = super::compiled_in(isa) || super::cpu::has(isa);
+            let fresh = super::compiled_in(isa) || ask(isa);
             assert_eq!(isa.is_supported(), fresh || isa == Isa::Portable, "{isa}");
         }
     }

@@ -216,21 +216,6 @@ const fn compiled_in(isa: Isa) -> bool {
     }
 }
 
-#[cfg(all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"))]
-fn supported(isa: Isa) -> bool {
-    compiled_in(isa) || detected::has(isa, cpu::has)
-}
-
-#[cfg(all(
-    feature = "aarch64",
-    feature = "runtime-detect",
-    target_arch = "aarch64",
-    target_os = "linux"
-))]
-fn supported(isa: Isa) -> bool {
-    compiled_in(isa) || detected::has(isa, arm::has)
-}
-
 /// The CPU's answer for every path, asked once and kept: on a virtual machine each `cpuid`
 /// traps to the hypervisor, and the 30-odd of `Kernels::each` were 6 % of a fuzz input's
 /// time (an `Engine::new`'s detection 6 % more). The answer cannot change while the process
@@ -248,23 +233,42 @@ mod detected {
     use super::Isa;
     use core::sync::atomic::{AtomicU8, Ordering};
 
+    /// The CPU query of this architecture.
+    #[cfg(target_arch = "x86_64")]
+    pub(super) const ASK: fn(Isa) -> bool = super::cpu::has;
+    #[cfg(target_arch = "aarch64")]
+    pub(super) const ASK: fn(Isa) -> bool = super::arm::has;
+
     /// Bit `isa as u8` for every path the CPU has, and [`ASKED`] once they are known.
     static PATHS: AtomicU8 = AtomicU8::new(0);
     const ASKED: u8 = 1 << 7;
     const _: () = assert!(Isa::ALL.len() < 8);
 
-    /// Whether the CPU has `isa`, by `ask` (the CPU query) the first time only.
-    pub(super) fn has(isa: Isa, ask: fn(Isa) -> bool) -> bool {
+    /// Whether the CPU has `isa`, by [`ASK`] the first time only.
+    pub(super) fn has(isa: Isa) -> bool {
         let mut bits = PATHS.load(Ordering::Relaxed);
         if bits & ASKED == 0 {
             bits = Isa::ALL
                 .into_iter()
-                .filter(|&i| ask(i))
+                .filter(|&i| ASK(i))
                 .fold(ASKED, |b, i| b | (1 << i as u8));
             PATHS.store(bits, Ordering::Relaxed);
         }
         bits & (1 << isa as u8) != 0
     }
+}
+
+#[cfg(any(
+    all(feature = "x86", feature = "runtime-detect", target_arch = "x86_64"),
+    all(
+        feature = "aarch64",
+        feature = "runtime-detect",
+        target_arch = "aarch64",
+        target_os = "linux"
+    )
+))]
+fn supported(isa: Isa) -> bool {
+    compiled_in(isa) || detected::has(isa)
 }
 
 #[cfg(not(any(
@@ -505,12 +509,8 @@ pub(crate) mod tests {
     ))]
     #[test]
     fn the_kept_detection_is_the_cpus_answer() {
-        #[cfg(target_arch = "x86_64")]
-        let ask = super::cpu::has;
-        #[cfg(target_arch = "aarch64")]
-        let ask = super::arm::has;
         for isa in Isa::ALL {
-            let fresh = super::compiled_in(isa) || ask(isa);
+            let fresh = super::compiled_in(isa) || super::detected::ASK(isa);
             assert_eq!(isa.is_supported(), fresh || isa == Isa::Portable, "{isa}");
         }
     }

@@ -10,8 +10,11 @@
 # fuzz/artifacts/<target>/; inputs slower than 10 s are counted apart, as slow units). Needs the nightly toolchain and cargo-fuzz
 # (`cargo install cargo-fuzz --locked`). Not part of CI (stable only); CI replays the
 # committed corpora (tests/tests/suite/fuzz_replay.rs).
-# Usage: bash tools/fuzz_campaign.sh [SECONDS] [TARGETS...]
-#   (default: 300 s each; every target of fuzz/Cargo.toml)
+# Usage: [TRAV_FUZZ_WORKERS=N] bash tools/fuzz_campaign.sh [SECONDS] [TARGETS...]
+#   (default: 300 s each; every target of fuzz/Cargo.toml; one worker). With N workers each
+#   target runs as N libFuzzer processes side by side on the one work/<target>/ corpus (each
+#   reloads what the others found, libFuzzer's -reload); the summary line sums their
+#   executions and rates, the coverage curve sums executions and takes the best edges.
 set -euo pipefail
 cd "$(dirname "$0")/../fuzz"
 SECONDS_EACH=${1:-300}; shift || true
@@ -45,6 +48,31 @@ stats_of() {
   sed -E -n 's/^#([0-9]+).*cov: ([0-9]+) ft: ([0-9]+) corp: ([0-9]+).*/\1 \2 \3 \4/p' <<<"$1"
 }
 
+WORKERS=${TRAV_FUZZ_WORKERS:-1}
+[[ "$WORKERS" =~ ^[1-9][0-9]*$ ]] || { echo "TRAV_FUZZ_WORKERS must be >= 1" >&2; exit 2; }
+running() { local p; for p in "$@"; do kill -0 "$p" 2>/dev/null && return 0; done; return 1; }
+# The minute's row over the workers' logs: executions summed; edges, features and corpus the
+# largest any worker reports (they share one corpus).
+summed_row() {
+  local l r n=0 e=0 f=0 c=0 x1 x2 x3 x4
+  for l in "$@"; do
+    r=$(stats_of "$(grep -E '^#[0-9]+' "$l" | tail -n 1)" || true)
+    [ -n "$r" ] || continue
+    read -r x1 x2 x3 x4 <<<"$r"
+    n=$((n + x1)); ((x2 > e)) && e=$x2; ((x3 > f)) && f=$x3; ((x4 > c)) && c=$x4
+  done
+  ((n > 0)) && printf '%s\t%s\t%s\t%s' "$n" "$e" "$f" "$c"
+}
+# A final statistic (stat::NAME) summed over the workers' logs; "?" if one lacks it.
+final_stat() {
+  local name=$1 l v sum=0; shift
+  for l in "$@"; do
+    v=$(sed -n "s/^stat::$name: *//p" "$l" | tail -n 1)
+    [ -n "$v" ] || { echo "?"; return; }
+    sum=$((sum + v))
+  done
+  echo "$sum"
+}
 summary=()
 for t in "${TARGETS[@]}"; do
   mkdir -p "work/$t" "artifacts/$t"
@@ -59,23 +87,34 @@ for t in "${TARGETS[@]}"; do
   status=ok
   start=$(date +%s)
   # The binary the build above made (`cargo fuzz run` would rebuild it whenever a source
-  # changed during the campaign).
-  "$(bin_of "$t")" -artifact_prefix="artifacts/$t/" "work/$t" "corpus/$t" \
-    -max_total_time="$SECONDS_EACH" -print_final_stats=1 -rss_limit_mb=4096 \
-    "${extra[@]}" >"$log" 2>&1 &
-  pid=$!
-  printf 'seconds\texecutions\tedges\tfeatures\tcorpus\n' >"$tsv"
-  while kill -0 "$pid" 2>/dev/null; do
-    sleep 60
-    row=$(stats_of "$(grep -E '^#[0-9]+' "$log" | tail -n 1)" || true)
-    [ -n "$row" ] && printf '%s\t%s\n' "$(( $(date +%s) - start ))" "${row// /$'\t'}" >>"$tsv"
+  # changed during the campaign). Worker 1 logs to work/<target>.log, worker k to
+  # work/<target>.w<k>.log.
+  logs=(); pids=()
+  for ((k = 1; k <= WORKERS; k++)); do
+    if [ "$k" = 1 ]; then wlog=$log; else wlog="work/$t.w$k.log"; fi
+    logs+=("$wlog")
+    "$(bin_of "$t")" -artifact_prefix="artifacts/$t/" "work/$t" "corpus/$t" \
+      -max_total_time="$SECONDS_EACH" -print_final_stats=1 -rss_limit_mb=4096 \
+      "${extra[@]}" >"$wlog" 2>&1 &
+    pids+=($!)
   done
-  wait "$pid" || status="FAILED (see fuzz/$log and fuzz/artifacts/$t/)"
+  printf 'seconds\texecutions\tedges\tfeatures\tcorpus\n' >"$tsv"
+  next=$((start + 60))
+  while running "${pids[@]}"; do
+    sleep 2
+    (( $(date +%s) < next )) && continue
+    next=$((next + 60))
+    row=$(summed_row "${logs[@]}" || true)
+    [ -n "$row" ] && printf '%s\t%s\n' "$(( $(date +%s) - start ))" "$row" >>"$tsv"
+  done
+  for p in "${pids[@]}"; do
+    wait "$p" || status="FAILED (see fuzz/work/$t*.log and fuzz/artifacts/$t/)"
+  done
   elapsed=$(( $(date +%s) - start ))
-  execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -n 1)
-  rate=$(sed -n 's/^stat::average_exec_per_sec: *//p' "$log" | tail -n 1)
+  execs=$(final_stat number_of_executed_units "${logs[@]}")
+  rate=$(final_stat average_exec_per_sec "${logs[@]}")
   first=$(stats_of "$(grep -E '^#[0-9]+[[:space:]]+INITED' "$log" | head -n 1)" || true)
-  last=$(stats_of "$(grep -E '^#[0-9]+' "$log" | tail -n 1)" || true)
+  last=$(summed_row "${logs[@]}" || true)
   read -r _ e0 f0 c0 <<<"${first:-? ? ? ?}"
   read -r _ e1 f1 c1 <<<"${last:-? ? ? ?}"
   crashes=$(( $(findings) - before ))

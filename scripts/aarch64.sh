@@ -13,7 +13,8 @@
 #   bash scripts/aarch64.sh setup              create / update the chroot (idempotent)
 #   bash scripts/aarch64.sh test               spec, kernels-simd, core, ffi suites under qemu,
 #                                              once per CPU model with a different kernel path,
-#                                              then the C library + tests/c/trav_run.c
+#                                              then the C library + tests/c/trav_run.c and
+#                                              the fuzz corpora's replay on each model
 #   bash scripts/aarch64.sh ci                 the CI subset (every kernel path's bit tests,
 #                                              the core's tests, one whole-network bit test on
 #                                              the dot-product path)
@@ -24,6 +25,9 @@
 #                                              byte-identical .npy
 #   bash scripts/aarch64.sh ffi                the C library for aarch64: no-panic link check,
 #                                              tests/c/trav_run.c under qemu vs x86 `trav infer`
+#   bash scripts/aarch64.sh fuzz-replay        the fuzz corpora's stable replay (fuzz_replay)
+#                                              on each CPU model (every aarch64 kernel path
+#                                              in the `differential` corpus)
 #   bash scripts/aarch64.sh cargo ARGS...      cargo in the chroot (add --target aarch64-...)
 #   bash scripts/aarch64.sh exec CMD...        a command in the chroot, in the repository
 #                                              (`trav-qemu PROG` runs an aarch64 program)
@@ -177,6 +181,18 @@ suite() {
     [ $rc = 0 ] || { grep -E 'FAILED|panicked' "$f" | head -n 20; die "$name failed on $cpu (exit $rc, log ${f#"$ROOT"/})"; }
 }
 
+# The stable replay of the fuzz corpora (tests/tests/suite/fuzz_replay.rs) on each CPU model:
+# the `differential` corpus through every aarch64 kernel path the model has, the geometry
+# corpora through the core and the C boundary.
+fuzz_replay() {
+    local cpu
+    for cpu in "${CPUS[@]}"; do
+        log "the fuzz corpora replayed (fuzz_replay) on $cpu"
+        QEMU_CPU=$cpu cargo_a64 test -q --release --target $TRIPLE -p trav-tests --test suite \
+            fuzz_replay 2>&1 | grep -E '^test result|FAILED|panicked'
+    done
+}
+
 # The x86 `trav` (the reference binary of the byte-identity checks).
 x86_trav() {
     local t=${CARGO_TARGET_DIR:-$ROOT/target}/release/trav
@@ -296,6 +312,7 @@ test)
         for name in trav_spec trav_kernels_simd trav_core trav_ffi; do suite "$cpu" $name; done
     done
     ffi_check
+    fuzz_replay
     # AARCH64_SAME_BITS=0 leaves the byte-identity runs (12 CLI runs under qemu) to
     # `same-bits`.
     [ "${AARCH64_SAME_BITS:-1}" = 0 ] || same_bits "$@"
@@ -316,6 +333,7 @@ ci)
     ;;
 same-bits) setup; mounts; same_bits "$@" ;;
 ffi) setup; mounts; ffi_check "$@" ;;
-*) echo "usage: scripts/aarch64.sh setup|test|ci|run -- ARGS|same-bits [SCAN..]|ffi [SCAN]|cargo ARGS|exec CMD|target-dir|shell" >&2; exit 2 ;;
+fuzz-replay) setup; mounts; fuzz_replay ;;
+*) echo "usage: scripts/aarch64.sh setup|test|ci|run -- ARGS|same-bits [SCAN..]|ffi [SCAN]|fuzz-replay|cargo ARGS|exec CMD|target-dir|shell" >&2; exit 2 ;;
 esac
 log "$cmd: done in $((SECONDS - t_start)) s"

@@ -184,13 +184,16 @@ suite() {
 # The stable replay of the fuzz corpora (tests/tests/suite/fuzz_replay.rs) on each CPU model:
 # the `differential` corpus through every aarch64 kernel path the model has, the geometry
 # corpora through the core and the C boundary.
+# Built once (cargo test --no-run), then run by `suite` on every model like the crates' tests.
 fuzz_replay() {
-    local cpu
-    for cpu in "${CPUS[@]}"; do
-        log "the fuzz corpora replayed (fuzz_replay) on $cpu"
-        QEMU_CPU=$cpu cargo_a64 test -q --release --target $TRIPLE -p trav-tests --test suite \
-            fuzz_replay 2>&1 | grep -E '^test result|FAILED|panicked'
-    done
+    log "building the trav-tests suite for $TRIPLE"
+    local f=$LOGS/build-suite.log cpu
+    cargo_a64 test --release --target $TRIPLE --test suite --no-run -p trav-tests 2>&1 \
+        | tee "$f" | grep -vE '^\s+(Compiling|Downloaded|Downloading)' || true
+    BIN[suite]=$(sed -n 's/^\s*Executable tests\/suite[^ ]* (\(.*\))$/\1/p' "$f" | tail -n 1)
+    [ -n "${BIN[suite]}" ] || die "no test binary for trav-tests' suite (see ${f#"$ROOT"/})"
+    log "the fuzz corpora replayed (fuzz_replay)"
+    for cpu in "${CPUS[@]}"; do suite "$cpu" suite fuzz_replay; done
 }
 
 # The x86 `trav` (the reference binary of the byte-identity checks).

@@ -54,6 +54,11 @@ pub struct ModelCard {
     /// Scans the model was trained on.
     #[serde(default)]
     pub training_data: Vec<String>,
+    /// The one sequence this checkpoint was trained without, by a recipe fixed in advance,
+    /// for leave-one-sequence-out cross-validation (`tools/train/folds.sh`): `trav eval
+    /// --folds` scores that fold with this checkpoint and no other.
+    #[serde(default)]
+    pub cross_validation_fold: Option<String>,
 }
 
 impl ModelCard {

@@ -130,3 +130,32 @@ def test_pr_curve_and_threshold():
     assert np.allclose(p, [1, 1, 2 / 3, 3 / 4, 3 / 5, 1 / 2]) and np.allclose(r, [1 / 3, 2 / 3, 2 / 3, 1, 1, 1])
     t, f1 = train.best_threshold(prob, target)
     assert t == 0.6 and abs(f1 - 2 * 0.75 / 1.75) < 1e-12
+
+
+def test_select_last_keeps_the_last_epochs_and_lets_the_held_out_scan_choose_nothing():
+    """--select last (per-fold training): no per-epoch validation, the mean of the last
+    --average epochs is kept, and the card ships the untuned threshold with the held-out
+    figures recorded apart from any `validation` (which would mean they chose it)."""
+    seq = os.path.join(data.REPO, "data/semantickitti/sequences/00/velodyne")
+    with tempfile.TemporaryDirectory() as tmp:
+        base = os.path.join(tmp, "m")
+        args = ["--train-root", os.path.join(data.REPO, "data/semantickitti") + ":semantickitti",
+                "--val-scan", os.path.join(seq, "000002.bin"), "--arch", "MinkUNet14A",
+                "--backend", "torch", "--epochs", "2", "--iters-per-epoch", "1", "--batch", "1",
+                "--box", "6", "--max-points", "3000", "--average", "2", "--select", "last",
+                "--threads", "2", "--out", os.path.join(tmp, "run"), "--export", base]
+        train.main(args)
+        card = json.load(open(base + ".json"))
+        assert card["threshold"] == 0.5 and "validation" not in card
+        assert card["held_out"]["epoch"] == 2 and 0.0 <= card["held_out"]["f1"] <= 1.0
+        assert card["training"]["checkpoint_average"] == [1, 2]
+        assert "semantickitti/00/000002" not in card["training_data"]
+        best = torch.load(os.path.join(tmp, "run", "best.pt"), weights_only=False)
+        last = torch.load(os.path.join(tmp, "run", "last.pt"), weights_only=False)
+        k = "conv0p1s1.kernel"
+        mean = (last["window"][0][k] + last["window"][1][k]) / 2
+        assert torch.allclose(best["model"][k], mean) and not torch.equal(best["model"][k], last["model"][k])
+        # Nothing left to run: a second call keeps the same weights and card.
+        train.main(args)
+        again = torch.load(os.path.join(tmp, "run", "best.pt"), weights_only=False)
+        assert torch.equal(again["model"][k], best["model"][k])

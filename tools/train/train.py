@@ -210,6 +210,11 @@ def main(argv=None):
                     help="cosine learning-rate decay from --lr to 0 over --epochs")
     ap.add_argument("--average", type=int, default=0,
                     help="also evaluate the mean of the last K epochs' weights (checkpoint averaging)")
+    ap.add_argument("--select", default="best", choices=["best", "last"],
+                    help="best: keep the checkpoint with the best validation F1 (the validation scans "
+                         "choose it); last: keep the last epoch's weights (the mean of the last "
+                         "--average epochs when K > 1), fixed in advance, and evaluate the validation "
+                         "scans once at the end, so they choose nothing (per-fold cross-validation)")
     a = ap.parse_args(argv)
     scale = tuple(float(x) for x in a.scale.split(","))
     torch.set_num_threads(a.threads)
@@ -239,10 +244,11 @@ def main(argv=None):
     lossf = torch.nn.BCEWithLogitsLoss()
     state = {"epoch": 0, "history": [], "best_f1": -1.0, "elapsed": 0.0}
     last = os.path.join(a.out, "last.pt")
+    window = []  # the last --average epochs' weights, for checkpoint averaging
     if os.path.exists(last):
         ck = torch.load(last, weights_only=False)
         model.net.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"])
-        state = ck["state"]; rng = ck["rng"]
+        state = ck["state"]; rng = ck["rng"]; window = ck.get("window", [])
         print(f"resumed at epoch {state['epoch']}", flush=True)
     elif a.init:
         load_weights(model.net, a.init)
@@ -257,7 +263,6 @@ def main(argv=None):
     from tqdm import tqdm
     iters = a.iters_per_epoch or max(1, len(train) // a.batch + (len(train) % a.batch > 0))
     t_start = time.time() - state["elapsed"]
-    window = []  # the last --average epochs' weights, for checkpoint averaging
     for epoch in range(state["epoch"], a.epochs):
         if a.cosine:
             for g in opt.param_groups:
@@ -284,8 +289,22 @@ def main(argv=None):
             dt = time.time() - t_it
             state["history"].append({"epoch": epoch, "loss": float(loss), "iter_s": dt})
             bar.set_postfix(loss=f"{float(loss):.4f}", it_s=f"{dt:.1f}")
-        thr, m, thrs = evaluate(model, val)
         state["epoch"] = epoch + 1
+        if a.select == "last":
+            state["elapsed"] = time.time() - t_start
+            ep_s = time.time() - t_epoch
+            window = (window + [{k: v.detach().clone() for k, v in model.net.state_dict().items()}])[-max(a.average, 1):]
+            losses = [h["loss"] for h in state["history"] if h.get("epoch") == epoch and "loss" in h]
+            print(f"epoch {epoch + 1}: mean loss {np.mean(losses):.4f} ({ep_s:.0f} s/epoch, "
+                  f"~{(a.epochs - epoch - 1) * ep_s / 60:.0f} min left)", flush=True)
+            state["history"].append({"epoch": epoch, "epoch_s": ep_s, "lr": opt.param_groups[0]["lr"]})
+            torch.save({"model": model.net.state_dict(), "opt": opt.state_dict(), "state": state, "rng": rng,
+                        "window": window}, last)
+            if a.time_budget and time.time() - t_start > a.time_budget:
+                print("time budget reached", flush=True)
+                break
+            continue
+        thr, m, thrs = evaluate(model, val)
         state["elapsed"] = time.time() - t_start
         ep_s = time.time() - t_epoch
         left = (a.epochs - epoch - 1) * ep_s
@@ -321,6 +340,30 @@ def main(argv=None):
             print("time budget reached", flush=True)
             break
 
+    if a.select == "last" and state["epoch"] >= a.epochs:
+        # The recipe fixed in advance: the last epoch, or the mean of the last K. The
+        # validation scans are scored once, for the record; the threshold the card ships is
+        # the untuned 0.5 (trav eval --folds chooses its own on the other sequences).
+        if a.average > 1 and len(window) < a.average:
+            print(f"warning: only {len(window)} epochs' weights to average (a resumed run keeps its window "
+                  f"in last.pt)", flush=True)
+        sd = model.net.state_dict()
+        chosen = ({k: (torch.stack([w[k].float() for w in window]).mean(0).to(v.dtype)
+                       if v.is_floating_point() else v) for k, v in sd.items()} if len(window) > 1 else sd)
+        model.net.load_state_dict(chosen)
+        thr, m, thrs = evaluate(model, val)
+        print(f"final ({len(window)} epochs averaged): held-out F1 {m['f1']:.4f} P {m['precision']:.4f} "
+              f"R {m['recall']:.4f} at their own mean optimal thr {thr:.3f} (reported, chose nothing)",
+              flush=True)
+        state["best"] = {"epoch": state["epoch"], "threshold": 0.5, "per_scan_thresholds": thrs, "val": m,
+                         "held_out_threshold": thr, "selection": "last",
+                         "averaged_epochs": [state["epoch"] - len(window) + 1, state["epoch"]]
+                         if len(window) > 1 else None}
+        state["best_f1"] = m["f1"]
+        torch.save({"model": chosen, "state": state}, os.path.join(a.out, "best.pt"))
+    elif a.select == "last":
+        sys.exit(f"--select last: {state['epoch']} of {a.epochs} epochs done; run again to finish")
+
     if a.export:
         best = torch.load(os.path.join(a.out, "best.pt"), weights_only=False)
         model.net.load_state_dict(best["model"])
@@ -337,8 +380,17 @@ def main(argv=None):
             "validation_data": [s.name for s in val],
             "validation_sequences": sorted(val_seqs),
             "validation_paths": [s.path for s in val],
-            "validation": {**b["val"], "epoch": b["epoch"], "per_scan_thresholds": b["per_scan_thresholds"],
-                           "protocol": "per-scan metrics averaged over validation scans at the mean of the per-scan F1-optimal thresholds"},
+            **({"validation": {**b["val"], "epoch": b["epoch"], "per_scan_thresholds": b["per_scan_thresholds"],
+                               "protocol": "per-scan metrics averaged over validation scans at the mean of the per-scan F1-optimal thresholds"}}
+               if a.select == "best" else
+               {"selection": "last epoch or the mean of the last --average epochs, fixed before training; "
+                             "the held-out scans chose nothing (threshold 0.5 untuned)",
+                "held_out": {**b["val"], "epoch": b["epoch"], "per_scan_thresholds": b["per_scan_thresholds"],
+                             "threshold": b["held_out_threshold"],
+                             "protocol": "scored once after training, at the mean of their own per-scan "
+                                         "F1-optimal thresholds (an optimistic figure: trav eval --folds "
+                                         "chooses the threshold on the other sequences)"},
+                **({"cross_validation_fold": sorted(val_seqs)[0]} if len(val_seqs) == 1 else {})}),
             "training": {"backend": a.backend, "optimizer": "SGD", "lr": a.lr, "momentum": a.momentum,
                          "batch": a.batch, "epochs_run": state["epoch"], "iters_per_epoch": iters,
                          "seed": a.seed, "threads": a.threads, "max_points": a.max_points, "box_m": a.box,

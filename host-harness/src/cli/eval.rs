@@ -90,7 +90,8 @@ pub struct Args {
     /// sequence, the candidate (the model, and with `--table` every card) and the threshold
     /// that score best on the *other* sequences, scored on that one; mean and spread over
     /// folds beside the baseline (`folds.json`, `folds.csv`). Folds whose sequence trained
-    /// the checkpoint are flagged and summarised apart.
+    /// the checkpoint are flagged and summarised apart. A card with a
+    /// `cross_validation_fold` (`tools/train/folds.sh`) is the only candidate of its fold.
     #[arg(long)]
     pub folds: bool,
     /// No progress bar.
@@ -250,6 +251,10 @@ pub fn run(args: &Args) -> Result<()> {
         name: model_name.clone(),
         voxel: spec.voxel,
         trained: trained_sequences(model.card.as_ref(), &args.dataset),
+        fold: model
+            .card
+            .as_ref()
+            .and_then(|c| c.cross_validation_fold.clone()),
         ev: ev.clone(),
     }];
     if args.table {
@@ -360,6 +365,10 @@ fn table_rows(
             name: card_path.display().to_string(),
             voxel: spec.voxel,
             trained: trained_sequences(model.card.as_ref(), &args.dataset),
+            fold: model
+                .card
+                .as_ref()
+                .and_then(|c| c.cross_validation_fold.clone()),
             ev,
         });
     }
@@ -372,6 +381,8 @@ struct CardEval {
     name: String,
     voxel: f64,
     trained: BTreeSet<String>,
+    /// The sequence a per-fold checkpoint was trained without.
+    fold: Option<String>,
     ev: Evaluation,
 }
 
@@ -415,6 +426,7 @@ fn cross_validate_cards(cards: &[CardEval]) -> Vec<FoldsReport> {
                 ),
                 voxel: c.voxel,
                 trained_sequences: c.trained.clone(),
+                fold: c.fold.clone(),
                 scans: c.ev.per_scan.iter().filter(|r| r.engine == kind).collect(),
             })
             .collect();

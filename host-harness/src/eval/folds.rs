@@ -12,7 +12,9 @@
 //! What this does not remove: a fold whose sequence trained the checkpoint
 //! ([`FoldRow::trained_on_fold`], from the card's `training_data`) scores the network on its
 //! own training scans. Those folds are flagged and summarised apart; only the untrained
-//! folds say anything about unseen places.
+//! folds say anything about unseen places. Per-fold checkpoints remove it: a candidate with
+//! a [`Candidate::fold`] was trained without that sequence, and where a fold has such
+//! candidates only they compete for it (the shared checkpoints compete for the others).
 //!
 //! Pure arithmetic over [`ScanResult`]s; reads and writes nothing.
 
@@ -32,6 +34,9 @@ pub struct Candidate<'a> {
     pub voxel: f64,
     /// Sequences any of whose scans trained the checkpoint.
     pub trained_sequences: BTreeSet<String>,
+    /// The sequence this checkpoint was trained without, for that fold alone (`None`: a
+    /// shared checkpoint, a candidate for every fold without a per-fold one).
+    pub fold: Option<String>,
     /// Its result on every evaluated scan.
     pub scans: Vec<&'a ScanResult>,
 }
@@ -159,10 +164,18 @@ pub fn cross_validate(
         .unwrap_or(0);
     let mut folds = Vec::new();
     for held in &sequences {
+        let per_fold = candidates.iter().any(|c| c.fold.as_ref() == Some(held));
+        let eligible = |c: &Candidate<'_>| match &c.fold {
+            Some(f) => f == held,
+            None => !per_fold,
+        };
         // (mean F1 on the other sequences, candidate, k); ties keep the first candidate and
         // the lowest threshold.
         let mut best: Option<(f64, usize, usize)> = None;
         for (ci, g) in grids.iter().enumerate() {
+            if !candidates.get(ci).is_some_and(eligible) {
+                continue;
+            }
             for k in 0..bins {
                 let (f1, n) = mean_at(g.iter().filter(|s| &s.sequence != held), k, |s| &s.f1);
                 if n > 0 && best.is_none_or(|(b, _, _)| f1 > b) {
@@ -170,7 +183,10 @@ pub fn cross_validate(
                 }
             }
         }
-        let (selection_f1, ci, k) = best?;
+        let Some((selection_f1, ci, k)) = best else {
+            // Only other folds' checkpoints: nothing may be scored on this one.
+            continue;
+        };
         let (cand, g) = (candidates.get(ci)?, grids.get(ci)?);
         let on_fold = || g.iter().filter(|s| &s.sequence == held);
         let (f1, scans) = mean_at(on_fold(), k, |s| &s.f1);
@@ -197,6 +213,9 @@ pub fn cross_validate(
             baseline_f1,
             trained_on_fold: cand.trained_sequences.contains(held),
         });
+    }
+    if folds.is_empty() {
+        return None;
     }
     let spread = |rows: &mut dyn Iterator<Item = &FoldRow>, f: fn(&FoldRow) -> Option<f64>| {
         let v: Vec<f64> = rows.filter_map(f).collect();
@@ -225,6 +244,22 @@ mod tests {
     use super::*;
     use crate::eval::metrics::{Confusion, Metrics};
     use crate::eval::pr::ThresholdHistogram;
+
+    fn candidate<'a>(
+        name: &str,
+        voxel: f64,
+        scans: &'a [ScanResult],
+        trained: &[&str],
+        fold: Option<&str>,
+    ) -> Candidate<'a> {
+        Candidate {
+            name: name.into(),
+            voxel,
+            trained_sequences: trained.iter().map(|s| s.to_string()).collect(),
+            fold: fold.map(str::to_string),
+            scans: scans.iter().collect(),
+        }
+    }
 
     /// A scan whose positives score `pos` and negatives `neg` (10 points each).
     fn scan(seq: &str, pos: f32, neg: f32, baseline_f1: f64) -> ScanResult {
@@ -268,12 +303,7 @@ mod tests {
             scan("b", 0.8, 0.2, 0.5),
             scan("c", 0.5, 0.1, 0.9),
         ];
-        let cand = Candidate {
-            name: "m/int8".into(),
-            voxel: 0.2,
-            trained_sequences: ["a".to_string()].into(),
-            scans: results.iter().collect(),
-        };
+        let cand = candidate("m/int8", 0.2, &results, &["a"], None);
         let base: Vec<&ScanResult> = results.iter().collect();
         let rep = cross_validate("int8", &[cand], Some(("pw", &base))).expect("three folds");
         assert_eq!(rep.folds.len(), 3);
@@ -298,12 +328,7 @@ mod tests {
             scan("b", 0.9, 0.6, 0.0),
             scan("c", 0.55, 0.1, 0.0),
         ];
-        let cand = Candidate {
-            name: "m".into(),
-            voxel: 0.2,
-            trained_sequences: BTreeSet::new(),
-            scans: results.iter().collect(),
-        };
+        let cand = candidate("m", 0.2, &results, &[], None);
         let rep = cross_validate("int8", &[cand], None).expect("folds");
         let c = &rep.folds[2];
         assert!(c.threshold > 0.6);
@@ -313,22 +338,49 @@ mod tests {
     }
 
     #[test]
+    fn a_fold_with_its_own_checkpoint_is_scored_with_that_one_only() {
+        // The shared checkpoint trained on every sequence and separates all of them; the
+        // checkpoint trained without `a` misses a's positives (0.4 under any threshold
+        // chosen on b and c). Fold a must be scored with its own checkpoint, not the
+        // better shared one; folds b and c, which have none, with the shared one.
+        let shared = [
+            scan("a", 0.9, 0.1, 0.5),
+            scan("b", 0.9, 0.1, 0.5),
+            scan("c", 0.9, 0.1, 0.5),
+        ];
+        let without_a = [
+            scan("a", 0.4, 0.1, 0.5),
+            scan("b", 0.9, 0.5, 0.5),
+            scan("c", 0.9, 0.5, 0.5),
+        ];
+        let cands = [
+            candidate("shared", 0.2, &shared, &["a", "b", "c"], None),
+            candidate("fold-a", 0.2, &without_a, &["b", "c"], Some("a")),
+        ];
+        let rep = cross_validate("int8", &cands, None).expect("folds");
+        let a = &rep.folds[0];
+        assert_eq!((a.sequence.as_str(), a.chosen.as_str()), ("a", "fold-a"));
+        assert!(a.threshold >= 0.5, "{}", a.threshold);
+        assert_eq!(a.f1, 0.0);
+        assert!(!a.trained_on_fold);
+        assert!(
+            rep.folds[1..]
+                .iter()
+                .all(|f| f.chosen == "shared" && f.trained_on_fold)
+        );
+        assert_eq!(rep.f1_untrained.mean, 0.0);
+        // Only per-fold checkpoints, none for b or c: those folds are not scored at all.
+        let rep = cross_validate("int8", &cands[1..], None).expect("fold a");
+        assert_eq!(rep.folds.len(), 1);
+    }
+
+    #[test]
     fn the_better_candidate_on_the_other_folds_is_chosen() {
         let weak = [scan("a", 0.6, 0.6, 0.0), scan("b", 0.6, 0.6, 0.0)];
         let strong = [scan("a", 0.9, 0.1, 0.0), scan("b", 0.9, 0.1, 0.0)];
         let cands = [
-            Candidate {
-                name: "weak".into(),
-                voxel: 0.5,
-                trained_sequences: BTreeSet::new(),
-                scans: weak.iter().collect(),
-            },
-            Candidate {
-                name: "strong".into(),
-                voxel: 0.2,
-                trained_sequences: BTreeSet::new(),
-                scans: strong.iter().collect(),
-            },
+            candidate("weak", 0.5, &weak, &[], None),
+            candidate("strong", 0.2, &strong, &[], None),
         ];
         let rep = cross_validate("int8", &cands, None).expect("folds");
         assert!(
@@ -337,12 +389,7 @@ mod tests {
                 .all(|f| f.chosen == "strong" && f.voxel == 0.2)
         );
         let one = [scan("a", 0.9, 0.1, 0.0)];
-        let single = Candidate {
-            name: "x".into(),
-            voxel: 0.2,
-            trained_sequences: BTreeSet::new(),
-            scans: one.iter().collect(),
-        };
+        let single = candidate("x", 0.2, &one, &[], None);
         assert!(
             cross_validate("int8", &[single], None).is_none(),
             "one sequence: no folds"

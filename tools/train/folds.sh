@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Leave-one-sequence-out training: one checkpoint per KITTI sequence, trained from scratch
+# on the other sequences (plus the RELLIS-3D scan) by one recipe fixed in advance
+# (train.py --select last), so the held-out sequence chooses nothing: not the checkpoint,
+# not the epoch, not the threshold. `trav eval --folds` then scores each fold with its own
+# checkpoint (the card's `cross_validation_fold`), the threshold chosen on the other
+# sequences. docs/TRAINING.md, "Per-fold training".
+#
+#   bash tools/train/folds.sh [SEQUENCES]        (default: every sequence under the root)
+#
+# Environment: JOBS (parallel trainings, one thread each; default 2), EPOCHS (default 8,
+# of 25 iterations of batch 4), OUT (default runs/folds), PY (default .venv-ref/bin/python),
+# KITTI (default ../shared/data/semantickitti), RELLIS (default ../shared/data/rellis3d;
+# empty: KITTI only), RELLIS_REPEAT (default 5). Resumable: a fold whose card exists is
+# skipped; a fold stopped mid-way resumes from its last.pt.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+cd "$ROOT"
+JOBS="${JOBS:-2}"
+EPOCHS="${EPOCHS:-8}"
+OUT="${OUT:-runs/folds}"
+PY="${PY:-.venv-ref/bin/python}"
+KITTI="${KITTI:-../shared/data/semantickitti}"
+RELLIS="${RELLIS-../shared/data/rellis3d}"
+RELLIS_REPEAT="${RELLIS_REPEAT:-5}"
+SEQS="${1:-$(ls "$KITTI/sequences" | paste -sd, -)}"
+mkdir -p "$OUT/cards"
+
+extra=()
+if [ -n "$RELLIS" ]; then
+  for _ in $(seq "$RELLIS_REPEAT"); do extra+=(--train-root "$RELLIS:rellis3d"); done
+fi
+
+fold() {
+  local s="$1" card="$OUT/cards/minkunet34c_v0.2-fold$1"
+  if [ -f "$card.json" ]; then echo "[folds] $s: $card.json exists, skipped"; return 0; fi
+  echo "[folds] $s: training (log $OUT/$s.log)"
+  "$PY" tools/train/train.py --backend me \
+    --train-root "$KITTI:semantickitti" "${extra[@]}" --val-sequences "$s" \
+    --arch MinkUNet34C --voxel 0.2 --epochs "$EPOCHS" --iters-per-epoch 25 --batch 4 --box 24 \
+    --scale 0.9,1.1 --z-range 0.3 --far-boxes 0.5 --cosine --average 3 --select last \
+    --seed 0 --threads 1 --out "$OUT/$s" --export "$card" > "$OUT/$s.log" 2>&1
+  grep -E '^final' "$OUT/$s.log" | sed "s/^/[folds] $s: /"
+}
+
+pids=()
+for s in ${SEQS//,/ }; do
+  while [ "$(jobs -rp | wc -l)" -ge "$JOBS" ]; do wait -n || true; done
+  fold "$s" &
+  pids+=($!)
+done
+fail=0
+for p in "${pids[@]}"; do wait "$p" || fail=1; done
+ls "$OUT"/cards/*.json
+exit $fail

@@ -8,16 +8,19 @@
 #
 #   bash tools/train/folds.sh [SEQUENCES]        (default: every sequence under the root)
 #
-# Environment: JOBS (parallel trainings, one thread each; default 2), EPOCHS (default 8,
-# of 25 iterations of batch 4), OUT (default runs/folds), PY (default .venv-ref/bin/python),
+# Environment: JOBS (parallel trainings; default 1: on this 2-vCPU machine two trainings
+# run at half speed each), THREADS (per training, default 1), EPOCHS (default 4, of 25
+# iterations of batch 4), AVERAGE (epochs averaged at the end, default 2), OUT (default runs/folds), PY (default .venv-ref/bin/python),
 # KITTI (default ../shared/data/semantickitti), RELLIS (default ../shared/data/rellis3d;
 # empty: KITTI only), RELLIS_REPEAT (default 5). Resumable: a fold whose card exists is
 # skipped; a fold stopped mid-way resumes from its last.pt.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
-JOBS="${JOBS:-2}"
-EPOCHS="${EPOCHS:-8}"
+JOBS="${JOBS:-1}"
+THREADS="${THREADS:-1}"
+EPOCHS="${EPOCHS:-4}"
+AVERAGE="${AVERAGE:-2}"
 OUT="${OUT:-runs/folds}"
 PY="${PY:-.venv-ref/bin/python}"
 KITTI="${KITTI:-../shared/data/semantickitti}"
@@ -38,8 +41,8 @@ fold() {
   "$PY" tools/train/train.py --backend me \
     --train-root "$KITTI:semantickitti" "${extra[@]}" --val-sequences "$s" \
     --arch MinkUNet34C --voxel 0.2 --epochs "$EPOCHS" --iters-per-epoch 25 --batch 4 --box 24 \
-    --scale 0.9,1.1 --z-range 0.3 --far-boxes 0.5 --cosine --average 3 --select last \
-    --seed 0 --threads 1 --out "$OUT/$s" --export "$card" > "$OUT/$s.log" 2>&1
+    --scale 0.9,1.1 --z-range 0.3 --far-boxes 0.5 --cosine --average "$AVERAGE" --select last \
+    --seed 0 --threads "$THREADS" --out "$OUT/$s" --export "$card" > "$OUT/$s.log" 2>&1
   grep -E '^final' "$OUT/$s.log" | sed "s/^/[folds] $s: /"
 }
 

@@ -153,6 +153,18 @@ def load_weights(net, path):
     net.load_state_dict({k: (sd[k].to(own[k].dtype) if k in sd else own[k]) for k in own})
 
 
+def snapshot(net):
+    """A detached copy of the network's state dict (one entry of the averaging window)."""
+    return {k: v.detach().clone() for k, v in net.state_dict().items()}
+
+
+def mean_weights(window, like):
+    """The mean of the window's state dicts, in `like`'s dtypes (integer buffers, such as
+    BatchNorm's num_batches_tracked, are taken from `like`)."""
+    return {k: (torch.stack([w[k].float() for w in window]).mean(0).to(v.dtype) if v.is_floating_point() else v)
+            for k, v in like.items()}
+
+
 def export(model, path_base, card):
     from safetensors.torch import save_file
     sd = {k: v.detach().to(torch.float16).contiguous() for k, v in model.net.state_dict().items()
@@ -293,7 +305,7 @@ def main(argv=None):
         if a.select == "last":
             state["elapsed"] = time.time() - t_start
             ep_s = time.time() - t_epoch
-            window = (window + [{k: v.detach().clone() for k, v in model.net.state_dict().items()}])[-max(a.average, 1):]
+            window = (window + [snapshot(model.net)])[-max(a.average, 1):]
             losses = [h["loss"] for h in state["history"] if h.get("epoch") == epoch and "loss" in h]
             print(f"epoch {epoch + 1}: mean loss {np.mean(losses):.4f} ({ep_s:.0f} s/epoch, "
                   f"~{(a.epochs - epoch - 1) * ep_s / 60:.0f} min left)", flush=True)
@@ -318,11 +330,10 @@ def main(argv=None):
             state["best"] = {"epoch": epoch + 1, "threshold": thr, "per_scan_thresholds": thrs, "val": m}
             torch.save({"model": model.net.state_dict(), "state": state}, os.path.join(a.out, "best.pt"))
         if a.average > 1:
-            window = (window + [{k: v.detach().clone() for k, v in model.net.state_dict().items()}])[-a.average:]
+            window = (window + [snapshot(model.net)])[-a.average:]
             if len(window) == a.average:
                 live = {k: v.clone() for k, v in model.net.state_dict().items()}
-                mean_sd = {k: (torch.stack([w[k].float() for w in window]).mean(0).to(v.dtype)
-                               if v.is_floating_point() else v) for k, v in live.items()}
+                mean_sd = mean_weights(window, live)
                 model.net.load_state_dict(mean_sd)
                 athr, am, athrs = evaluate(model, val)
                 print(f"epoch {epoch + 1}: mean of epochs {epoch + 2 - a.average}-{epoch + 1}: "
@@ -348,8 +359,7 @@ def main(argv=None):
             print(f"warning: only {len(window)} epochs' weights to average (a resumed run keeps its window "
                   f"in last.pt)", flush=True)
         sd = model.net.state_dict()
-        chosen = ({k: (torch.stack([w[k].float() for w in window]).mean(0).to(v.dtype)
-                       if v.is_floating_point() else v) for k, v in sd.items()} if len(window) > 1 else sd)
+        chosen = mean_weights(window, sd) if len(window) > 1 else sd
         model.net.load_state_dict(chosen)
         thr, m, thrs = evaluate(model, val)
         print(f"final ({len(window)} epochs averaged): held-out F1 {m['f1']:.4f} P {m['precision']:.4f} "

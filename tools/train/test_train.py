@@ -13,6 +13,7 @@ import sys
 import tempfile
 
 import numpy as np
+import pytest
 import torch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -159,3 +160,47 @@ def test_select_last_keeps_the_last_epochs_and_lets_the_held_out_scan_choose_not
         train.main(args)
         again = torch.load(os.path.join(tmp, "run", "best.pt"), weights_only=False)
         assert torch.equal(again["model"][k], best["model"][k])
+
+
+def test_select_last_may_train_on_every_scan_and_then_claims_no_held_out_figure():
+    """The shipped model is trained by the cross-validated recipe on every labelled scan:
+    --select last without held-out scans runs, and its card records no held-out figure
+    rather than scoring it on scans it trained on; a best-selection run still refuses."""
+    with tempfile.TemporaryDirectory() as tmp:
+        base = os.path.join(tmp, "m")
+        args = ["--train-root", os.path.join(data.REPO, "data/semantickitti") + ":semantickitti",
+                "--arch", "MinkUNet14A", "--backend", "torch", "--epochs", "1", "--iters-per-epoch", "1",
+                "--batch", "1", "--box", "6", "--max-points", "3000", "--threads", "2",
+                "--out", os.path.join(tmp, "run"), "--export", base]
+        with pytest.raises(SystemExit):
+            train.main(args)
+        train.main(args + ["--select", "last"])
+        card = json.load(open(base + ".json"))
+        assert card["held_out"] is None and card["validation_data"] == [] and "validation" not in card
+        assert card["threshold"] == 0.5 and "cross_validation_fold" not in card
+        assert len(card["training_data"]) >= 2
+
+
+def test_cv_card_ships_the_median_fold_threshold_and_refuses_shared_checkpoints():
+    """cv_card.py: the shipped card's threshold is the median of the thresholds the folds
+    chose without their own scans, and a fold scored by a shared checkpoint is refused."""
+    import cv_card
+
+    def fold(seq, thr, f1, chosen=None, trained=False):
+        return {"sequence": seq, "scans": 5, "chosen": chosen or f"m-fold{seq}.json (float)", "threshold": thr,
+                "f1": f1, "precision": f1, "recall": f1, "baseline_f1": 0.95, "trained_on_fold": trained}
+
+    with tempfile.TemporaryDirectory() as tmp:
+        card, folds = os.path.join(tmp, "m.json"), os.path.join(tmp, "folds.json")
+        json.dump({"threshold": 0.5}, open(card, "w"))
+        report = {"engine": "float", "baseline": "patchwork++",
+                  "folds": [fold("00", 0.4, 0.96), fold("01", 0.5, 0.94), fold("02", 0.46, 0.97)]}
+        json.dump([report], open(folds, "w"))
+        cv_card.main([card, folds, "--command", "trav eval --folds"])
+        c = json.load(open(card))
+        assert c["threshold"] == 0.46 and c["cross_validation"]["folds_ahead_of_baseline"] == 2
+        assert abs(c["cross_validation"]["f1_mean"] - 0.9566666) < 1e-6
+        report["folds"][1] = fold("01", 0.5, 0.99, chosen="m.safetensors (float)", trained=True)
+        json.dump([report], open(folds, "w"))
+        with pytest.raises(SystemExit):
+            cv_card.main([card, folds, "--command", "x"])

@@ -245,7 +245,9 @@ def main(argv=None):
         for e in data.find_scans(root, ds, seqs):
             held = os.path.abspath(e[0]) in val_paths or data.sequence_of(e[0]) in val_seqs
             (val_entries if held else train_entries).append(e)
-    if not train_entries or not val_entries:
+    # --select last may train on every labelled scan (the shipped model, trained by a recipe
+    # the per-fold study cross-validated): nothing is left to score it on, so nothing is.
+    if not train_entries or (not val_entries and a.select != "last"):
         sys.exit(f"need training and validation scans (train {len(train_entries)}, val {len(val_entries)})")
     train = [data.Scan(*e) for e in train_entries]
     val = [data.Scan(*e) for e in val_entries]
@@ -361,15 +363,19 @@ def main(argv=None):
         sd = model.net.state_dict()
         chosen = mean_weights(window, sd) if len(window) > 1 else sd
         model.net.load_state_dict(chosen)
-        thr, m, thrs = evaluate(model, val)
-        print(f"final ({len(window)} epochs averaged): held-out F1 {m['f1']:.4f} P {m['precision']:.4f} "
-              f"R {m['recall']:.4f} at their own mean optimal thr {thr:.3f} (reported, chose nothing)",
-              flush=True)
+        if val:
+            thr, m, thrs = evaluate(model, val)
+            print(f"final ({len(window)} epochs averaged): held-out F1 {m['f1']:.4f} P {m['precision']:.4f} "
+                  f"R {m['recall']:.4f} at their own mean optimal thr {thr:.3f} (reported, chose nothing)",
+                  flush=True)
+        else:
+            thr, m, thrs = None, None, []
+            print(f"final ({len(window)} epochs averaged): trained on every scan, none held out", flush=True)
         state["best"] = {"epoch": state["epoch"], "threshold": 0.5, "per_scan_thresholds": thrs, "val": m,
                          "held_out_threshold": thr, "selection": "last",
                          "averaged_epochs": [state["epoch"] - len(window) + 1, state["epoch"]]
                          if len(window) > 1 else None}
-        state["best_f1"] = m["f1"]
+        state["best_f1"] = m["f1"] if m else -1.0
         torch.save({"model": chosen, "state": state}, os.path.join(a.out, "best.pt"))
     elif a.select == "last":
         sys.exit(f"--select last: {state['epoch']} of {a.epochs} epochs done; run again to finish")
@@ -399,7 +405,8 @@ def main(argv=None):
                              "threshold": b["held_out_threshold"],
                              "protocol": "scored once after training, at the mean of their own per-scan "
                                          "F1-optimal thresholds (an optimistic figure: trav eval --folds "
-                                         "chooses the threshold on the other sequences)"},
+                                         "chooses the threshold on the other sequences)"}
+                if b["val"] else None,
                 **({"cross_validation_fold": sorted(val_seqs)[0]} if len(val_seqs) == 1 else {})}),
             "training": {"backend": a.backend, "optimizer": "SGD", "lr": a.lr, "momentum": a.momentum,
                          "batch": a.batch, "epochs_run": state["epoch"], "iters_per_epoch": iters,
@@ -417,7 +424,8 @@ def main(argv=None):
             "storage": "float16 safetensors, MinkowskiEngine state-dict keys",
         }
         export(model, a.export, card)
-        print(f"exported {a.export}.safetensors and {a.export}.json (val F1 {b['val']['f1']:.4f})")
+        print(f"exported {a.export}.safetensors and {a.export}.json"
+              + (f" (val F1 {b['val']['f1']:.4f})" if b["val"] else " (no scans held out)"))
 
 
 if __name__ == "__main__":

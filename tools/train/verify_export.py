@@ -43,15 +43,17 @@ def main():
     for rel in card.get("validation_paths", card["validation_data"]):
         path = os.path.join(data.REPO, rel)
         scans.append(data.Scan(path, data.label_path(path), data.dataset_of(rel)))
-    thr, mean, thrs = train.evaluate(m, scans)
-    fixed = [train.metrics(*_probs_targets(m, s), card["threshold"]) for s in scans]
-    card["validation_f16"] = {
-        "at_card_threshold": train.mean_metrics(fixed),
-        "f1_optimal_threshold": thr,
-        "note": "metrics of the shipped float16 weights (the card's `validation` was measured in float32 during training)",
-    }
-    json.dump(card, open(card_path, "w"), indent=2)
-    open(card_path, "a").write("\n")
+    if scans:  # a model trained on every scan (train.py --select last) has none to score
+        thr, mean, thrs = train.evaluate(m, scans)
+        fixed = [train.metrics(*_probs_targets(m, s), card["threshold"]) for s in scans]
+        card["validation_f16"] = {
+            "at_card_threshold": train.mean_metrics(fixed),
+            "f1_optimal_threshold": thr,
+            "note": "metrics of the shipped float16 weights (the card's `validation` was measured in float32 during training)",
+        }
+        json.dump(card, open(card_path, "w"), indent=2)
+        open(card_path, "a").write("\n")
+        print(json.dumps(card["validation_f16"], indent=2))
     fx = os.path.join(data.REPO, a.fixture_scan)
     s = data.Scan(fx, data.label_path(fx), "semantickitti")
     m.net.eval()
@@ -65,7 +67,6 @@ def main():
     stem = os.path.basename(a.base) + "_" + a.fixture_scan.replace("/", "_").replace(".bin", "")
     np.save(os.path.join(out, stem + "_index.npy"), kept[sel].astype(np.int32))
     np.save(os.path.join(out, stem + "_prob.npy"), prob[sel])
-    print(json.dumps(card["validation_f16"], indent=2))
     print(f"wrote {stem}_index.npy / _prob.npy ({sel.shape[0]} points)")
 
 

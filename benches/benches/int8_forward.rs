@@ -3,7 +3,7 @@
 //! convolution, adds, concats, the sigmoid. Preprocessing and voxelisation run once outside
 //! the timed loop. Prints the voxel count and the network's MACs (present neighbour pairs
 //! only) so GMAC/s can be read off the median. The same pass with 16-bit activations (the
-//! shipped weights with `models/minkunet34c_v0.2-a16.calib.json`, quantised at start-up)
+//! weights the A16 card names, `minkunet34c_v0.2-r1`, with `models/minkunet34c_v0.2-a16.calib.json`, quantised at start-up)
 //! runs beside it on every instruction set at 1 thread (`a16/...`), and so do the 0.5 m
 //! cards on the scan at 0.5 m: int8, 16-bit activations, and 16-bit weights and activations
 //! (`kitti_0.5m/{int8,a16,w16}/...`).
@@ -92,7 +92,7 @@ fn bench(c: &mut Criterion) {
     ];
     for (name, calib, v, cap) in quantised {
         let plan = trav_weights_gen::quantize::load_plan_with(
-            &root.join("models/minkunet34c_v0.2.safetensors"),
+            &root.join("models/minkunet34c_v0.2-r1.safetensors"),
             Some(&root.join("models").join(calib)),
         )
         .unwrap();

@@ -326,13 +326,14 @@ fn generated_model_equals_the_runtime_quantiser() {
     assert_eq!(g.weight_bytes(), trav_core::weights::WEIGHT_BYTES);
 }
 
-/// The shipped weights with 16-bit activations (`models/minkunet34c_v0.2-a16.calib.json`:
-/// the shipped ranges widened 4x, `trav_spec::quant::a16`) meet issue 12's agreement goal
+/// The previous default's weights (`minkunet34c_v0.2-r1`, which the A16 card names) with
+/// 16-bit activations (`models/minkunet34c_v0.2-a16.calib.json`: their ranges widened 4x,
+/// `trav_spec::quant::a16`) meet issue 12's agreement goal
 /// on a KITTI scan and the RELLIS-3D scan (another sensor), none of them calibration scans:
 /// agreement >= 99.9 %, |dF1| <= 0.001 (measured: docs/QUANTISATION.md).
 #[test]
 fn a16_model_meets_the_agreement_goal() {
-    let m = root().join("models/minkunet34c_v0.2.safetensors");
+    let m = root().join("models/minkunet34c_v0.2-r1.safetensors");
     let c = root().join("models/minkunet34c_v0.2-a16.calib.json");
     let plan = load_plan_with(&m, Some(&c)).unwrap();
     assert_eq!(plan.config.activation_bytes, 2);
@@ -390,7 +391,7 @@ fn a16_output_bits_do_not_depend_on_the_isa_or_threads() {
         ("models/minkunet34c_v0.2-a16.calib.json", 0.2),
         ("models/minkunet34c_v0.5-w16.calib.json", 0.5),
     ] {
-        let m = root().join("models/minkunet34c_v0.2.safetensors");
+        let m = root().join("models/minkunet34c_v0.2-r1.safetensors");
         let hm = HostModel::new(load_plan_with(&m, Some(&root().join(calib))).unwrap());
         let convs = hm.convs();
         let model = hm.model(&convs);
@@ -413,7 +414,7 @@ fn a16_output_bits_do_not_depend_on_the_isa_or_threads() {
 /// and is refused with int8 activations.
 #[test]
 fn w16_plans_pack_both_parts_and_need_16_bit_activations() {
-    let m = root().join("models/minkunet34c_v0.2.safetensors");
+    let m = root().join("models/minkunet34c_v0.2-r1.safetensors");
     let a16 = load_plan_with(
         &m,
         Some(&root().join("models/minkunet34c_v0.5-a16.calib.json")),

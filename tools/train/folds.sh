@@ -7,6 +7,8 @@
 # sequences. docs/TRAINING.md, "Per-fold training".
 #
 #   bash tools/train/folds.sh [SEQUENCES]        (default: every sequence under the root)
+#   bash tools/train/folds.sh all                (the shipped model: the same recipe on every
+#                                                 scan, none held out: $OUT/shipped/)
 #
 # Environment: JOBS (parallel trainings; default 1: on this 2-vCPU machine two trainings
 # run at half speed each), THREADS (per training, default 1), EPOCHS (default 4, of 25
@@ -34,12 +36,16 @@ if [ -n "$RELLIS" ]; then
   for _ in $(seq "$RELLIS_REPEAT"); do extra+=(--train-root "$RELLIS:rellis3d"); done
 fi
 
+# One training by the recipe: fold `s` holds out sequence `s`; `all` holds out nothing and
+# exports under the name the model ships with (tools/train/cv_card.py then writes the folds'
+# figures and threshold into its card).
 fold() {
-  local s="$1" card="$OUT/cards/minkunet34c_v0.2-fold$1"
+  local s="$1" card="$OUT/cards/minkunet34c_v0.2-fold$1" held=(--val-sequences "$1")
+  if [ "$s" = all ]; then card="$OUT/shipped/minkunet34c_v0.2"; held=(); mkdir -p "$OUT/shipped"; fi
   if [ -f "$card.json" ]; then echo "[folds] $s: $card.json exists, skipped"; return 0; fi
   echo "[folds] $s: training (log $OUT/$s.log)"
   "$PY" tools/train/train.py --backend me \
-    --train-root "$KITTI:semantickitti" "${extra[@]}" --val-sequences "$s" \
+    --train-root "$KITTI:semantickitti" "${extra[@]}" "${held[@]}" \
     --arch MinkUNet34C --voxel 0.2 --epochs "$EPOCHS" --iters-per-epoch 25 --batch 4 --box 24 \
     --scale 0.9,1.1 --z-range 0.3 --far-boxes 0.5 --cosine --average "$AVERAGE" --select last \
     --seed 0 --threads "$THREADS" --out "$OUT/$s" --export "$card" > "$OUT/$s.log" 2>&1

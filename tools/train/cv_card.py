@@ -14,7 +14,7 @@ reads that `folds.json` and writes into the card:
   their means and spreads, and the command that measured them.
 
   .venv-ref/bin/python tools/train/cv_card.py models/minkunet34c_v0.2.json DIR/folds.json \\
-      --command "trav eval ... --folds --out DIR"
+      --command "trav eval ... --folds --out DIR"   (or one folds.json per fold)
 
 It refuses a folds.json whose folds were not each scored by their own per-fold checkpoint
 (the card's `cross_validation_fold`): a shared checkpoint's fold figures are training
@@ -59,20 +59,33 @@ def summarise(report, engine):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("card")
-    ap.add_argument("folds_json")
+    ap.add_argument("folds_json", nargs="+",
+                    help="trav eval --folds output(s): one over every per-fold card, or one per fold")
     ap.add_argument("--engine", default="float")
     ap.add_argument("--command", required=True, help="the command that wrote folds_json (recorded)")
+    ap.add_argument("--training-command", default=None,
+                    help="the command that trained the card's weights (recorded as training.command)")
     a = ap.parse_args(argv)
     card = json.load(open(a.card))
-    reports = [r for r in json.load(open(a.folds_json)) if r["engine"] == a.engine]
-    if len(reports) != 1:
-        sys.exit(f"{a.folds_json}: {len(reports)} reports for engine {a.engine}")
-    cv = summarise(reports[0], a.engine)
+    folds, baselines = [], set()
+    for path in a.folds_json:
+        reports = [r for r in json.load(open(path)) if r["engine"] == a.engine]
+        if len(reports) != 1:
+            sys.exit(f"{path}: {len(reports)} reports for engine {a.engine}")
+        folds += reports[0]["folds"]
+        baselines.add(reports[0].get("baseline"))
+    seqs = [f["sequence"] for f in folds]
+    if len(set(seqs)) != len(seqs) or len(baselines) != 1:
+        sys.exit(f"folds {seqs} repeat a sequence, or baselines {baselines} differ")
+    folds.sort(key=lambda f: f["sequence"])
+    cv = summarise({"folds": folds, "baseline": baselines.pop()}, a.engine)
     cv["command"] = a.command
     card["threshold"] = round(cv["threshold_median"], 6)
     card["threshold_selection"] = ("median of the thresholds the cross-validation folds chose, each on "
                                    "the sequences its checkpoint trained on, none on a scan it scored")
     card["cross_validation"] = cv
+    if a.training_command:
+        card.setdefault("training", {})["command"] = a.training_command
     with open(a.card, "w") as f:
         json.dump(card, f, indent=2)
         f.write("\n")

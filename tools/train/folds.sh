@@ -11,8 +11,10 @@
 #                                                 scan, none held out: $OUT/shipped/)
 #
 # Environment: JOBS (parallel trainings; default 1: on this 2-vCPU machine two trainings
-# run at half speed each), THREADS (per training, default 1), EPOCHS (default 4, of 25
-# iterations of batch 4), AVERAGE (epochs averaged at the end, default 2), OUT (default runs/folds), PY (default .venv-ref/bin/python),
+# run at half speed each), THREADS (per training, default 1), EPOCHS (default 10, of 25
+# iterations of batch 4: the shipped recipe; the first study ran 4), AVERAGE (epochs
+# averaged at the end, default 3; the first study 2), OUT (default runs/folds-e$EPOCHS),
+# PY (default .venv-ref/bin/python),
 # KITTI (default ../shared/data/semantickitti), RELLIS (default ../shared/data/rellis3d;
 # empty: KITTI only), RELLIS_REPEAT (default 5). Resumable: a fold whose card exists is
 # skipped; a fold stopped mid-way resumes from its last.pt.
@@ -21,9 +23,9 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
 JOBS="${JOBS:-1}"
 THREADS="${THREADS:-1}"
-EPOCHS="${EPOCHS:-4}"
-AVERAGE="${AVERAGE:-2}"
-OUT="${OUT:-runs/folds}"
+EPOCHS="${EPOCHS:-10}"
+AVERAGE="${AVERAGE:-3}"
+OUT="${OUT:-runs/folds-e$EPOCHS}"
 PY="${PY:-.venv-ref/bin/python}"
 KITTI="${KITTI:-../shared/data/semantickitti}"
 RELLIS="${RELLIS-../shared/data/rellis3d}"

@@ -80,7 +80,11 @@ def main(argv=None):
     folds.sort(key=lambda f: f["sequence"])
     cv = summarise({"folds": folds, "baseline": baselines.pop()}, a.engine)
     cv["command"] = a.command
+    trained = sorted({n.split("/")[1] for n in card.get("training_data", []) if n.startswith("semantickitti/")})
+    cv["folds_not_run"] = [q for q in trained if q not in {f["sequence"] for f in cv["folds"]}]
     card["threshold"] = round(cv["threshold_median"], 6)
+    card["selection"] = ("the last epoch or the mean of the last --average epochs, fixed before training "
+                         "(train.py --select last); no scan held out, none chose anything")
     card["threshold_selection"] = ("median of the thresholds the cross-validation folds chose, each on "
                                    "the sequences its checkpoint trained on, none on a scan it scored")
     card["cross_validation"] = cv

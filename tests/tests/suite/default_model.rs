@@ -1,6 +1,6 @@
 //! The shipped default model (`models/minkunet34c_v0.2.*`): its card is complete and honest,
 //! its weights are the ones the card hashes, and the Rust float path reproduces the training
-//! tool's own per-point probabilities on the held-out scan (fixture written by
+//! tool's own per-point probabilities on a bundled scan (fixture written by
 //! `tools/train/verify_export.py`).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)] // test code: fail loudly
 
@@ -10,8 +10,13 @@ use trav_host::pipeline::preprocess::{preprocess, read_points};
 use trav_host::reference::{FloatModel, Geometry, slice_to_points, voxelize_owned};
 use trav_tests::{data, fixture};
 
+/// The card is complete, its weights are the ones it hashes, and it claims what its training
+/// allows: trained by `tools/train/folds.sh all` on every labelled scan, it has no validation
+/// or held-out figure of its own; its recipe's leave-one-sequence-out figures are recorded
+/// instead (`tools/train/cv_card.py`), a fold per KITTI sequence it trained on, and its
+/// threshold is the median of the thresholds those folds chose without their own scans.
 #[test]
-fn card_names_what_trav_needs_and_reports_validation_f1_of_at_least_0_9() {
+fn card_names_what_trav_needs_and_reports_its_recipes_cross_validation() {
     let weights = default_model();
     let card = ModelCard::beside(&weights)
         .unwrap()
@@ -23,8 +28,6 @@ fn card_names_what_trav_needs_and_reports_validation_f1_of_at_least_0_9() {
     assert_eq!(card.preprocessing.normal_radius_m, 0.15);
     assert_eq!(card.preprocessing.normal_max_nn, 40);
     assert!(!card.training_data.is_empty());
-    let f1 = card.validation["f1"].as_f64().unwrap();
-    assert!(f1 >= 0.9, "validation F1 {f1}");
     let bytes = std::fs::read(&weights).unwrap();
     let digest: String = Sha256::digest(&bytes)
         .iter()
@@ -35,10 +38,51 @@ fn card_names_what_trav_needs_and_reports_validation_f1_of_at_least_0_9() {
         card.sha256,
         "weights differ from the card's sha256"
     );
+
+    let raw: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(weights.with_extension("json")).unwrap()).unwrap();
+    assert!(raw.get("validation").is_none() && raw["held_out"].is_null());
+    let cv = &raw["cross_validation"];
+    let folds = cv["folds"].as_array().expect("cross_validation.folds");
+    let mut trained: Vec<&str> = card
+        .training_data
+        .iter()
+        .filter_map(|s| s.strip_prefix("semantickitti/")?.split('/').next())
+        .collect();
+    trained.dedup();
+    let scored: Vec<&str> = folds
+        .iter()
+        .map(|f| f["sequence"].as_str().unwrap())
+        .collect();
+    // One fold per KITTI sequence it trained on; two of the ten (05, 06) were still training
+    // at the 2026-12-25 submission, so at least eight, each a distinct trained sequence.
+    assert!(
+        scored.len() >= 8 && scored.windows(2).all(|w| w[0] < w[1]),
+        "{scored:?}"
+    );
+    assert!(
+        scored.iter().all(|s| trained.contains(s)),
+        "{scored:?} against {trained:?}"
+    );
+    let f1: Vec<f64> = folds.iter().map(|f| f["f1"].as_f64().unwrap()).collect();
+    let mean = f1.iter().sum::<f64>() / f1.len() as f64;
+    assert!((mean - cv["f1_mean"].as_f64().unwrap()).abs() < 1e-9);
+    assert!(mean >= 0.9, "cross-validated F1 {mean}");
+    let mut t: Vec<f64> = folds
+        .iter()
+        .map(|f| f["threshold"].as_f64().unwrap())
+        .collect();
+    t.sort_by(f64::total_cmp);
+    let median = (t[(t.len() - 1) / 2] + t[t.len() / 2]) / 2.0;
+    assert!(
+        (card.threshold - median).abs() < 1e-6,
+        "threshold {}",
+        card.threshold
+    );
 }
 
 #[test]
-fn rust_float_path_matches_the_training_tool_on_the_held_out_scan() {
+fn rust_float_path_matches_the_training_tool_on_a_bundled_scan() {
     let weights = default_model();
     let card = ModelCard::beside(&weights).unwrap().unwrap();
     let ck = trav_weights_gen::load(&weights).unwrap();

@@ -10,6 +10,9 @@
 //! (its own variable: a blanket `TRAV_BLESS=1` must not overwrite the pre-change bits).
 //! Re-blessed once since, for the head's exact decision (`trav_spec::sigmoid::Decision`):
 //! 2 of the 23,776 bytes moved, both 161 -> 158 across the threshold 160, nothing else.
+//! The bits are the compiled-in model's, so a new shipped default re-blesses them
+//! (2026-12-22, 2026-12-25): from then on the file pins the current engine, and the two
+//! capacity plans and `run_sharing` are still checked against the wide plan's bits.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use trav_core::Point;

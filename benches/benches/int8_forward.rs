@@ -3,10 +3,10 @@
 //! convolution, adds, concats, the sigmoid. Preprocessing and voxelisation run once outside
 //! the timed loop. Prints the voxel count and the network's MACs (present neighbour pairs
 //! only) so GMAC/s can be read off the median. The same pass with 16-bit activations (the
-//! weights the A16 card names, `minkunet34c_v0.2-r1`, with `models/minkunet34c_v0.2-a16.calib.json`, quantised at start-up)
-//! runs beside it on every instruction set at 1 thread (`a16/...`), and so do the 0.5 m
-//! cards on the scan at 0.5 m: int8, 16-bit activations, and 16-bit weights and activations
-//! (`kitti_0.5m/{int8,a16,w16}/...`).
+//! weights the A16 card names, `minkunet34c_v0.2-r1`, with
+//! `models/minkunet34c_v0.2-a16.calib.json`, quantised at start-up) runs beside it on every
+//! instruction set at 1 thread (`a16/...`), and so do the 0.5 m cards on the scan at 0.5 m:
+//! int8, 16-bit activations, and 16-bit weights and activations (`kitti_0.5m/{int8,a16,w16}/...`).
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
 #![allow(clippy::unwrap_used)] // a bench aborts on bad bundled data
 

@@ -27,8 +27,7 @@ import statistics
 import sys
 
 
-def summarise(report, engine):
-    folds = report["folds"]
+def summarise(folds, baseline, engine):
     chosen = [f["chosen"] for f in folds]
     bad = [f["sequence"] for f in folds if f"fold{f['sequence']}" not in f["chosen"] or f["trained_on_fold"]]
     if bad:
@@ -47,7 +46,7 @@ def summarise(report, engine):
         "f1_mean": statistics.fmean(f1),
         "f1_std": statistics.pstdev(f1),
         "f1_min": min(f1),
-        "baseline": report.get("baseline"),
+        "baseline": baseline,
         "baseline_f1_mean": statistics.fmean(base) if base else None,
         "baseline_f1_std": statistics.pstdev(base) if base else None,
         "folds_ahead_of_baseline": sum(1 for f in folds
@@ -78,10 +77,10 @@ def main(argv=None):
     if len(set(seqs)) != len(seqs) or len(baselines) != 1:
         sys.exit(f"folds {seqs} repeat a sequence, or baselines {baselines} differ")
     folds.sort(key=lambda f: f["sequence"])
-    cv = summarise({"folds": folds, "baseline": baselines.pop()}, a.engine)
+    cv = summarise(folds, baselines.pop(), a.engine)
     cv["command"] = a.command
     trained = sorted({n.split("/")[1] for n in card.get("training_data", []) if n.startswith("semantickitti/")})
-    cv["folds_not_run"] = [q for q in trained if q not in {f["sequence"] for f in cv["folds"]}]
+    cv["folds_not_run"] = [q for q in trained if q not in seqs]
     card["threshold"] = round(cv["threshold_median"], 6)
     card["selection"] = ("the last epoch or the mean of the last --average epochs, fixed before training "
                          "(train.py --select last); no scan held out, none chose anything")

@@ -328,9 +328,9 @@ fn generated_model_equals_the_runtime_quantiser() {
 
 /// The previous default's weights (`minkunet34c_v0.2-r1`, which the A16 card names) with
 /// 16-bit activations (`models/minkunet34c_v0.2-a16.calib.json`: their ranges widened 4x,
-/// `trav_spec::quant::a16`) meet issue 12's agreement goal
-/// on a KITTI scan and the RELLIS-3D scan (another sensor), none of them calibration scans:
-/// agreement >= 99.9 %, |dF1| <= 0.001 (measured: docs/QUANTISATION.md).
+/// `trav_spec::quant::a16`) meet issue 12's agreement goal on a KITTI scan and the RELLIS-3D
+/// scan (another sensor), none of them calibration scans: agreement >= 99.9 %,
+/// |dF1| <= 0.001 (measured: docs/QUANTISATION.md).
 #[test]
 fn a16_model_meets_the_agreement_goal() {
     let m = root().join("models/minkunet34c_v0.2-r1.safetensors");

@@ -3,10 +3,10 @@
 //! convolution, adds, concats, the sigmoid. Preprocessing and voxelisation run once outside
 //! the timed loop. Prints the voxel count and the network's MACs (present neighbour pairs
 //! only) so GMAC/s can be read off the median. The same pass with 16-bit activations (the
-//! weights the A16 card names, `minkunet34c_v0.2-r1`, with
-//! `models/minkunet34c_v0.2-a16.calib.json`, quantised at start-up) runs beside it on every
-//! instruction set at 1 thread (`a16/...`), and so do the 0.5 m cards on the scan at 0.5 m:
-//! int8, 16-bit activations, and 16-bit weights and activations (`kitti_0.5m/{int8,a16,w16}/...`).
+//! default's weights with `models/minkunet34c_v0.2-a16.calib.json`, quantised at start-up)
+//! runs beside it on every instruction set at 1 thread (`a16/...`), and so do the 0.5 m
+//! cards on the scan at 0.5 m (their weights, `minkunet34c_v0.2-r1`): int8, 16-bit
+//! activations, and 16-bit weights and activations (`kitti_0.5m/{int8,a16,w16}/...`).
 #![allow(missing_docs)] // criterion_group! generates an undocumented pub fn
 #![allow(clippy::unwrap_used)] // a bench aborts on bad bundled data
 
@@ -84,16 +84,19 @@ fn bench(c: &mut Criterion) {
         vox05.coords.len(),
         macs(&model.config, &Geometry::build(&vox05.coords).unwrap()) as f64 / 1e9
     );
+    // (row, weights, calibration) under models/: the default's weights for its A16 card,
+    // the 0.5 m cards' (`minkunet34c_v0.2-r1`) for theirs.
+    let (default, r1) = ("minkunet34c_v0.2", "minkunet34c_v0.2-r1");
     let quantised = [
-        ("a16", "minkunet34c_v0.2-a16.calib.json", &vox, cap),
-        ("int8", "minkunet34c_v0.5.calib.json", &vox05, cap05),
-        ("a16", "minkunet34c_v0.5-a16.calib.json", &vox05, cap05),
-        ("w16", "minkunet34c_v0.5-w16.calib.json", &vox05, cap05),
+        ("a16", default, "minkunet34c_v0.2-a16", &vox, cap),
+        ("int8", r1, "minkunet34c_v0.5", &vox05, cap05),
+        ("a16", r1, "minkunet34c_v0.5-a16", &vox05, cap05),
+        ("w16", r1, "minkunet34c_v0.5-w16", &vox05, cap05),
     ];
-    for (name, calib, v, cap) in quantised {
+    for (name, weights, calib, v, cap) in quantised {
         let plan = trav_weights_gen::quantize::load_plan_with(
-            &root.join("models/minkunet34c_v0.2-r1.safetensors"),
-            Some(&root.join("models").join(calib)),
+            &root.join(format!("models/{weights}.safetensors")),
+            Some(&root.join(format!("models/{calib}.calib.json"))),
         )
         .unwrap();
         let hm = trav_host::int8::HostModel::new(plan);

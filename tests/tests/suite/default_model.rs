@@ -54,15 +54,13 @@ fn card_names_what_trav_needs_and_reports_its_recipes_cross_validation() {
         .iter()
         .map(|f| f["sequence"].as_str().unwrap())
         .collect();
-    // One fold per KITTI sequence it trained on; two of the ten (05, 06) were still training
-    // at the 2026-12-25 submission, so at least eight, each a distinct trained sequence.
+    // Exactly one fold per KITTI sequence it trained on, in order.
+    assert_eq!(scored, trained, "folds against the trained sequences");
     assert!(
-        scored.len() >= 8 && scored.windows(2).all(|w| w[0] < w[1]),
-        "{scored:?}"
-    );
-    assert!(
-        scored.iter().all(|s| trained.contains(s)),
-        "{scored:?} against {trained:?}"
+        cv.get("folds_not_run")
+            .is_none_or(|v| v.as_array().is_some_and(|a| a.is_empty())),
+        "{}",
+        cv["folds_not_run"]
     );
     let f1: Vec<f64> = folds.iter().map(|f| f["f1"].as_f64().unwrap()).collect();
     let mean = f1.iter().sum::<f64>() / f1.len() as f64;

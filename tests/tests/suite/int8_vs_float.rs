@@ -326,14 +326,15 @@ fn generated_model_equals_the_runtime_quantiser() {
     assert_eq!(g.weight_bytes(), trav_core::weights::WEIGHT_BYTES);
 }
 
-/// The previous default's weights (`minkunet34c_v0.2-r1`, which the A16 card names) with
-/// 16-bit activations (`models/minkunet34c_v0.2-a16.calib.json`: their ranges widened 4x,
-/// `trav_spec::quant::a16`) meet issue 12's agreement goal on a KITTI scan and the RELLIS-3D
-/// scan (another sensor), none of them calibration scans: agreement >= 99.9 %,
-/// |dF1| <= 0.001 (measured: docs/QUANTISATION.md).
+/// The default's weights with 16-bit activations (the A16 card,
+/// `models/minkunet34c_v0.2-a16.calib.json`: the default's ranges widened 4x,
+/// `trav_spec::quant::a16`) meet issue 12's agreement goal on a KITTI scan (one of the
+/// calibration's) and the RELLIS-3D scan (another sensor, not a calibration scan):
+/// agreement >= 99.9 %, |dF1| <= 0.001 (measured on the scans that did not calibrate it:
+/// docs/QUANTISATION.md).
 #[test]
 fn a16_model_meets_the_agreement_goal() {
-    let m = root().join("models/minkunet34c_v0.2-r1.safetensors");
+    let m = root().join("models/minkunet34c_v0.2.safetensors");
     let c = root().join("models/minkunet34c_v0.2-a16.calib.json");
     let plan = load_plan_with(&m, Some(&c)).unwrap();
     assert_eq!(plan.config.activation_bytes, 2);
@@ -386,13 +387,15 @@ fn w16_model_meets_the_agreement_goal_at_half_a_metre() {
 /// (every layer shape; the portable serial run is the slow part).
 #[test]
 fn a16_output_bits_do_not_depend_on_the_isa_or_threads() {
-    // 16-bit activations with int8 weights at 0.2 m, and with 16-bit weights at 0.5 m.
-    for (calib, voxel) in [
-        ("models/minkunet34c_v0.2-a16.calib.json", 0.2),
-        ("models/minkunet34c_v0.5-w16.calib.json", 0.5),
+    // 16-bit activations with int8 weights at 0.2 m (the default's weights), and with 16-bit
+    // weights at 0.5 m (the 0.5 m cards' weights, `minkunet34c_v0.2-r1`).
+    for (weights, calib, voxel) in [
+        ("minkunet34c_v0.2", "minkunet34c_v0.2-a16", 0.2),
+        ("minkunet34c_v0.2-r1", "minkunet34c_v0.5-w16", 0.5),
     ] {
-        let m = root().join("models/minkunet34c_v0.2-r1.safetensors");
-        let hm = HostModel::new(load_plan_with(&m, Some(&root().join(calib))).unwrap());
+        let m = root().join(format!("models/{weights}.safetensors"));
+        let c = root().join(format!("models/{calib}.calib.json"));
+        let hm = HostModel::new(load_plan_with(&m, Some(&c)).unwrap());
         let convs = hm.convs();
         let model = hm.model(&convs);
         let mut pts = read_points(&scans()[0]).unwrap();

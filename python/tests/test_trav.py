@@ -88,7 +88,7 @@ def test_a_model_card_equals_the_cli_with_that_card(tmp_path):
 
 # One 16-bit card: the 16-bit weight card (models/minkunet34c_v0.5-w16.json) takes the same
 # path through the bindings (a card naming its calibration), and the Rust suite tests it.
-@pytest.mark.parametrize("card, float_card", [("minkunet34c_v0.2-a16.json", "minkunet34c_v0.2-r1.json")])
+@pytest.mark.parametrize("card, float_card", [("minkunet34c_v0.2-a16.json", "minkunet34c_v0.2.json")])
 def test_the_16_bit_cards_equal_the_cli_and_track_float(tmp_path, card, float_card):
     card = REPO / "models" / card
     m = trav.Model(model=card)

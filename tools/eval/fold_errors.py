@@ -66,27 +66,15 @@ def read_csv(path):
         return list(csv.DictReader(f))
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("folds", nargs="+", help="folds.json of each fold")
-    ap.add_argument("--cards", default="runs/folds-e10/cards")
-    ap.add_argument("--prefix", default="minkunet34c_v0.2-fold")
-    ap.add_argument("--baseline", required=True,
-                    help="folder with patchwork/ and patchwork_baseline.json")
-    ap.add_argument("--root", default="../shared/data/semantickitti")
-    ap.add_argument("--trav", default="target/release/trav")
-    ap.add_argument("--jobs", type=int, default=0)
-    ap.add_argument("--out", required=True)
-    args = ap.parse_args()
-    out = pathlib.Path(args.out)
-
+def pool(dirs):
+    """Per-class and per-band rows summed over the fold evaluations in `dirs` (each a
+    `trav eval --out` folder): (per-class rows, per-band rows, errors per engine). Recall of
+    a class is the share of its points called its side; a band's pooled metrics come from the
+    summed confusion, its per-scan-mean F1 from the folds' means weighted by their scans."""
     classes = defaultdict(lambda: [0, 0])  # (engine, label, name, side) -> [points, correct]
     bands = defaultdict(lambda: [0, 0, 0, 0])  # (engine, lo, hi) -> tp fp tn fn
     band_means = defaultdict(lambda: [0.0, 0])  # (engine, lo, hi) -> [sum f1 * scans, scans]
-    folds = []
-    for seq, threshold, chosen, f1 in sorted(fold_rows(args.folds)):
-        d = out / seq
-        run_fold(args, seq, threshold, d)
+    for d in dirs:
         for r in read_csv(d / "per_class.csv"):
             k = (r["engine"], int(r["label"]), r["name"], r["traversable"])
             classes[k][0] += int(r["points"])
@@ -99,14 +87,6 @@ def main():
             elif r["f1"]:
                 band_means[k][0] += float(r["f1"]) * int(r["scans"])
                 band_means[k][1] += int(r["scans"])
-        summary = read_csv(d / "per_scan.csv")
-        mine = [float(r["f1"]) for r in summary if r["engine"] == "float"]
-        rerun = sum(mine) / len(mine)
-        # The threshold is a grid point, so the rerun must give the fold's F1 again.
-        if abs(rerun - f1) > 1e-6:
-            sys.exit(f"fold {seq}: rerun F1 {rerun:.6f} != folds.json {f1:.6f}")
-        folds.append({"sequence": seq, "threshold": threshold, "chosen": chosen, "f1": f1})
-
     errors = defaultdict(int)
     for (engine, *_), (points, correct) in classes.items():
         errors[engine] += points - correct
@@ -128,6 +108,36 @@ def main():
             "precision": p, "recall": r, "f1_pooled": 2 * p * r / max(p + r, 1e-12),
             "recall_not_traversable": tn / max(tn + fp, 1),
             "f1_per_scan_mean": s / n if n else None, "scans": n})
+    return class_rows, band_rows, dict(errors)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("folds", nargs="+", help="folds.json of each fold")
+    ap.add_argument("--cards", default="runs/folds-e10/cards")
+    ap.add_argument("--prefix", default="minkunet34c_v0.2-fold")
+    ap.add_argument("--baseline", required=True,
+                    help="folder with patchwork/ and patchwork_baseline.json")
+    ap.add_argument("--root", default="../shared/data/semantickitti")
+    ap.add_argument("--trav", default="target/release/trav")
+    ap.add_argument("--jobs", type=int, default=0)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    out = pathlib.Path(args.out)
+
+    folds, dirs = [], []
+    for seq, threshold, chosen, f1 in sorted(fold_rows(args.folds)):
+        d = out / seq
+        run_fold(args, seq, threshold, d)
+        mine = [float(r["f1"]) for r in read_csv(d / "per_scan.csv") if r["engine"] == "float"]
+        rerun = sum(mine) / len(mine)
+        # The threshold is a grid point, so the rerun must give the fold's F1 again.
+        if abs(rerun - f1) > 1e-6:
+            sys.exit(f"fold {seq}: rerun F1 {rerun:.6f} != folds.json {f1:.6f}")
+        folds.append({"sequence": seq, "threshold": threshold, "chosen": chosen, "f1": f1})
+        dirs.append(d)
+    class_rows, band_rows, errors = pool(dirs)
+
     for name, rows in (("per_class.csv", class_rows), ("distance_bands.csv", band_rows)):
         with open(out / name, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))

@@ -28,16 +28,35 @@ def trav_bin():
     return b
 
 
-def label_map(dataset):
-    """raw semantic id -> 1 traversable, 0 not, -1 ignored (ids absent from the file too)."""
+def _label_doc(dataset):
     files = {"semantickitti": "semantic-kitti", "kitti": "semantic-kitti", "rellis": "rellis3d"}
     path = os.path.join(REPO, "data", "labels", f"{files.get(dataset, dataset)}.toml")
     with open(path, "rb") as f:
-        doc = tomllib.load(f)
+        return tomllib.load(f)
+
+
+def label_map(dataset):
+    """raw semantic id -> 1 traversable, 0 not, -1 ignored (ids absent from the file too)."""
     lut = np.full(1 << 16, -1, dtype=np.int8)
-    for k, v in doc["labels"].items():
+    for k, v in _label_doc(dataset)["labels"].items():
         lut[int(k)] = {"traversable": 1, "not_traversable": 0, "ignored": -1}[v["class"]]
     return lut
+
+
+def class_weights(dataset, weights):
+    """raw semantic id -> loss weight: `weights` (class name -> weight, the label map's
+    names) for the ids of those names, 1 for every other id. A name no dataset knows is an
+    error in the caller (`train.py --class-weight` checks it over every training dataset)."""
+    lut = np.ones(1 << 16, dtype=np.float32)
+    for k, v in _label_doc(dataset)["labels"].items():
+        if v["name"] in weights:
+            lut[int(k)] = weights[v["name"]]
+    return lut
+
+
+def class_names(dataset):
+    """The class names of a dataset's label map."""
+    return {v["name"] for v in _label_doc(dataset)["labels"].values()}
 
 
 LAYOUTS = (("velodyne", "labels"),
@@ -100,7 +119,7 @@ def scan_name(scan, dataset):
 
 class Scan:
     """One labelled scan, kept points only: xyz (float32), feats (float32), target (int8:
-    1 traversable, 0 not, -1 ignored)."""
+    1 traversable, 0 not, -1 ignored), semantic (the raw class id, uint16)."""
 
     def __init__(self, scan, label, dataset):
         raw = np.fromfile(scan, dtype="<f4").reshape(-1, 4)
@@ -115,6 +134,7 @@ class Scan:
         self.xyz = raw[keep, :3].copy()
         self.feats = f[keep].astype(np.float32)
         self.target = label_map(dataset)[lab[keep]]
+        self.semantic = lab[keep].astype(np.uint16)
 
 
 def augment(xyz, feats, target, rng, dropout=0.1, jitter=0.01, scale=(0.95, 1.05), box=0.0,

@@ -204,3 +204,48 @@ def test_cv_card_ships_the_median_fold_threshold_and_refuses_shared_checkpoints(
         json.dump([report], open(folds, "w"))
         with pytest.raises(SystemExit):
             cv_card.main([card, folds, "--command", "x"])
+
+
+def test_point_loss_without_weights_is_the_recipes_loss_and_weights_reweigh_classes():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(64, generator=g)
+    target = torch.randint(-1, 2, (64,), generator=g).float()
+    valid = target >= 0
+    # Bit for bit the loss every shipped recipe trained with (BCEWithLogitsLoss, mean).
+    assert torch.equal(train.point_loss(logits, target),
+                       torch.nn.BCEWithLogitsLoss()(logits[valid], target[valid]))
+    ones = torch.ones(64)
+    assert torch.allclose(train.point_loss(logits, target, ones), train.point_loss(logits, target))
+    # Weight 3 on the traversable points: the mean over a set where each counts three times.
+    w = torch.where(target == 1, 3.0, 1.0)
+    per = torch.nn.functional.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    want = (per[valid] * w[valid]).sum() / w[valid].sum()
+    assert torch.allclose(train.point_loss(logits, target, w), want)
+    assert not torch.allclose(want, train.point_loss(logits, target))
+
+
+def test_class_weights_map_names_to_the_label_maps_ids_and_bad_specs_stop_the_run():
+    lut = data.class_weights("semantickitti", {"sidewalk": 2.0, "parking": 3.0})
+    assert lut[48] == 2.0 and lut[44] == 3.0 and lut[40] == 1.0 and lut[0] == 1.0
+    assert train.parse_class_weights(["sidewalk=2", "parking=3"], {"semantickitti"}) == \
+        {"sidewalk": 2.0, "parking": 3.0}
+    for bad in ("sidewalk", "sidewalk=0", "sidewalk=nan", "sidewalk=x", "no-such-class=2"):
+        with pytest.raises(SystemExit):
+            train.parse_class_weights([bad], {"semantickitti"})
+
+
+def test_a_class_weighted_run_trains_and_its_card_says_so():
+    with tempfile.TemporaryDirectory() as tmp:
+        base = os.path.join(tmp, "m")
+        args = ["--train-root", os.path.join(data.REPO, "data/semantickitti") + ":semantickitti",
+                "--arch", "MinkUNet14A", "--backend", "torch", "--epochs", "1", "--iters-per-epoch", "2",
+                "--batch", "1", "--box", "6", "--max-points", "3000", "--threads", "2",
+                "--class-weight", "sidewalk=2", "--class-weight", "terrain=1.5", "--select", "last",
+                "--out", os.path.join(tmp, "run"), "--export", base]
+        train.main(args)
+        card = json.load(open(base + ".json"))
+        assert card["training"]["class_weights"] == {"sidewalk": 2.0, "terrain": 1.5}
+        assert "weighted per class" in card["training"]["loss"]
+        last = torch.load(os.path.join(tmp, "run", "last.pt"), weights_only=False)
+        losses = [h["loss"] for h in last["state"]["history"] if "loss" in h]
+        assert len(losses) == 2 and all(np.isfinite(losses))

@@ -189,6 +189,36 @@ def cpu_name():
     return None
 
 
+def parse_class_weights(specs, datasets):
+    """`NAME=W` strings -> {name: weight}; every name must be a class of one of `datasets`'
+    label maps and every weight finite and positive, or the run stops with the reason."""
+    known = set().union(*(data.class_names(ds) for ds in datasets)) if datasets else set()
+    out = {}
+    for spec in specs:
+        name, sep, w = spec.partition("=")
+        try:
+            weight = float(w)
+        except ValueError:
+            weight = float("nan")
+        if not sep or name not in known or not (np.isfinite(weight) and weight > 0):
+            sys.exit(f"--class-weight {spec!r}: want NAME=W with W > 0 and NAME one of "
+                     f"{sorted(known)}")
+        out[name] = weight
+    return out
+
+
+def point_loss(logits, target, weight=None):
+    """Mean binary cross-entropy with logits over the points with a label (target >= 0);
+    with `weight`, the weighted mean (sum of w * loss over the sum of w)."""
+    valid = target >= 0
+    if weight is None:
+        return torch.nn.functional.binary_cross_entropy_with_logits(logits[valid], target[valid])
+    per_point = torch.nn.functional.binary_cross_entropy_with_logits(
+        logits[valid], target[valid], reduction="none")
+    w = weight[valid]
+    return (per_point * w).sum() / w.sum()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--train-root", action="append", default=[], help="ROOT:DATASET (SemanticKITTI layout)")
@@ -222,6 +252,9 @@ def main(argv=None):
                     help="cosine learning-rate decay from --lr to 0 over --epochs")
     ap.add_argument("--average", type=int, default=0,
                     help="also evaluate the mean of the last K epochs' weights (checkpoint averaging)")
+    ap.add_argument("--class-weight", action="append", default=[], metavar="NAME=W",
+                    help="weight the loss of the points of a class (the label maps' names, e.g. "
+                         "sidewalk=2; repeatable); every other class weighs 1")
     ap.add_argument("--select", default="best", choices=["best", "last"],
                     help="best: keep the checkpoint with the best validation F1 (the validation scans "
                          "choose it); last: keep the last epoch's weights (the mean of the last "
@@ -251,11 +284,15 @@ def main(argv=None):
         sys.exit(f"need training and validation scans (train {len(train_entries)}, val {len(val_entries)})")
     train = [data.Scan(*e) for e in train_entries]
     val = [data.Scan(*e) for e in val_entries]
+    cw = parse_class_weights(a.class_weight, {s.dataset for s in train})
+    if cw:
+        luts = {ds: data.class_weights(ds, cw) for ds in {s.dataset for s in train}}
+        for s in train:
+            s.weight = luts[s.dataset][s.semantic]
     print(f"train: {[s.name for s in train]}\nval: {[s.name for s in val]}", flush=True)
 
     model = Model(a.arch, a.backend, a.voxel)
     opt = torch.optim.SGD(model.net.parameters(), lr=a.lr, momentum=a.momentum)
-    lossf = torch.nn.BCEWithLogitsLoss()
     state = {"epoch": 0, "history": [], "best_f1": -1.0, "elapsed": 0.0}
     last = os.path.join(a.out, "last.pt")
     window = []  # the last --average epochs' weights, for checkpoint averaging
@@ -289,16 +326,20 @@ def main(argv=None):
             batch = []
             for i in rng.integers(0, len(train), a.batch):
                 s = train[int(i)]
-                xyz, f, t = data.augment(s.xyz, s.feats, s.target, rng, box=a.box, scale=scale,
+                # With class weights the weight rides with the target through the window and
+                # the dropout (the same draws of `rng` either way).
+                t = np.column_stack([s.target, s.weight]) if cw else s.target
+                xyz, f, t = data.augment(s.xyz, s.feats, t, rng, box=a.box, scale=scale,
                                          z_range=a.z_range, far_boxes=a.far_boxes)
                 if a.max_points and xyz.shape[0] > a.max_points:
                     sel = rng.choice(xyz.shape[0], a.max_points, replace=False)
                     xyz, f, t = xyz[sel], f[sel], t[sel]
                 batch.append((xyz, f, t))
             logits = model.point_logits([(x, f) for x, f, _ in batch])
-            target = torch.from_numpy(np.concatenate([t for *_, t in batch]).astype(np.float32))
-            valid = target >= 0
-            loss = lossf(logits[valid], target[valid])
+            t = np.concatenate([t for *_, t in batch]).astype(np.float32)
+            target = torch.from_numpy(np.ascontiguousarray(t[:, 0] if cw else t))
+            weight = torch.from_numpy(np.ascontiguousarray(t[:, 1])) if cw else None
+            loss = point_loss(logits, target, weight)
             opt.zero_grad(); loss.backward(); opt.step()
             dt = time.time() - t_it
             state["history"].append({"epoch": epoch, "loss": float(loss), "iter_s": dt})
@@ -420,7 +461,9 @@ def main(argv=None):
                                           + ([f"far_boxes_{a.far_boxes}"] if a.far_boxes else []),
                          "lr_schedule": "cosine" if a.cosine else "constant",
                          "checkpoint_average": b.get("averaged_epochs"),
-                         "loss": "BCEWithLogits per point after slicing"},
+                         "loss": "BCEWithLogits per point after slicing"
+                                 + (", weighted per class" if cw else ""),
+                         **({"class_weights": cw} if cw else {})},
             "storage": "float16 safetensors, MinkowskiEngine state-dict keys",
         }
         export(model, a.export, card)

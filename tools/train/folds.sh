@@ -16,8 +16,10 @@
 # averaged at the end, default 3; the first study 2), OUT (default runs/folds-e$EPOCHS),
 # PY (default .venv-ref/bin/python),
 # KITTI (default ../shared/data/semantickitti), RELLIS (default ../shared/data/rellis3d;
-# empty: KITTI only), RELLIS_REPEAT (default 5). Resumable: a fold whose card exists is
-# skipped; a fold stopped mid-way resumes from its last.pt.
+# empty: KITTI only), RELLIS_REPEAT (default 5), EXTRA (more train.py arguments for a
+# candidate recipe, e.g. EXTRA="--class-weight sidewalk=2"; give it its own OUT).
+# Resumable: a fold whose card exists is skipped; a fold stopped mid-way resumes from its
+# last.pt.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
@@ -30,6 +32,7 @@ PY="${PY:-.venv-ref/bin/python}"
 KITTI="${KITTI:-../shared/data/semantickitti}"
 RELLIS="${RELLIS-../shared/data/rellis3d}"
 RELLIS_REPEAT="${RELLIS_REPEAT:-5}"
+read -r -a more <<< "${EXTRA:-}"
 SEQS="${1:-$(ls "$KITTI/sequences" | paste -sd, -)}"
 mkdir -p "$OUT/cards"
 
@@ -50,7 +53,7 @@ fold() {
     --train-root "$KITTI:semantickitti" "${extra[@]}" "${held[@]}" \
     --arch MinkUNet34C --voxel 0.2 --epochs "$EPOCHS" --iters-per-epoch 25 --batch 4 --box 24 \
     --scale 0.9,1.1 --z-range 0.3 --far-boxes 0.5 --cosine --average "$AVERAGE" --select last \
-    --seed 0 --threads "$THREADS" --out "$OUT/$s" --export "$card" > "$OUT/$s.log" 2>&1
+    --seed 0 --threads "$THREADS" "${more[@]}" --out "$OUT/$s" --export "$card" > "$OUT/$s.log" 2>&1
   grep -E '^final' "$OUT/$s.log" | sed "s/^/[folds] $s: /"
 }
 

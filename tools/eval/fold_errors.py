@@ -25,7 +25,6 @@ import argparse
 import csv
 import json
 import pathlib
-import shutil
 import subprocess
 import sys
 from collections import defaultdict
@@ -47,13 +46,9 @@ def run_fold(args, seq, threshold, out):
     if not card.is_file():
         sys.exit(f"fold {seq}: no card {card}")
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("patchwork", "patchwork_baseline.json"):
-        src = pathlib.Path(args.baseline) / name
-        dst = out / name
-        if not dst.exists():
-            (shutil.copytree if src.is_dir() else shutil.copy)(src, dst)
     cmd = [args.trav, "eval", "--dataset", "semantickitti", "--root", args.root,
            "--model", str(card), "--sequences", seq, "--threshold", repr(threshold),
+           "--baseline", str(pathlib.Path(args.baseline) / "patchwork_baseline.json"),
            "--engine", "float", "--rotation-step", "0", "--ply-scans", "0",
            "--bev-scans", "0", "--no-progress", "--out", str(out)]
     if args.jobs:

@@ -11,9 +11,8 @@
 # runs/folds-e10/voxels), ENGINE (default float), KITTI (default
 # ../shared/data/semantickitti), TRAV (default target/release/trav), PY (default python3),
 # JOBS (evaluation threads, default: all cores),
-# BASELINE (a Patchwork++ output folder of tools/eval/patchwork_baseline.py: its
-# `patchwork/` and `patchwork_baseline.json` are copied beside the evaluation; default: made
-# under $OUT/patchwork-src, 2 s).
+# BASELINE (a Patchwork++ output folder of tools/eval/patchwork_baseline.py, given to
+# `trav eval --baseline`; default: made under $OUT/patchwork-src, 2 s).
 #
 # Writes $OUT/table/ (one card per fold and voxel size, weights linked, nothing else
 # changed: `voxel_size` and the name) and the evaluation under $OUT/eval/ (folds.json,
@@ -58,10 +57,10 @@ if [ -z "${BASELINE:-}" ]; then
       --root "$KITTI" --out "$BASELINE"
   fi
 fi
-cp -r "$BASELINE/patchwork" "$BASELINE/patchwork_baseline.json" "$OUT/eval/"
 
 # The main --model is one of the table's cards (it is not evaluated twice).
 first="$(ls "$OUT"/table/*.json | head -1)"
 "$TRAV" eval --dataset semantickitti --root "$KITTI" --model "$first" --engine "$ENGINE" \
-  --table --table-dir "$OUT/table" --folds --rotation-step 0 --ply-scans 0 --bev-scans 0 \
+  --table --table-dir "$OUT/table" --folds --baseline "$BASELINE/patchwork_baseline.json" \
+  --rotation-step 0 --ply-scans 0 --bev-scans 0 \
   --no-progress "${jobs[@]}" --out "$OUT/eval"

@@ -27,6 +27,24 @@ import statistics
 import sys
 
 
+def load_folds(paths, engine):
+    """The folds of `trav eval --folds` outputs (one over every per-fold card, or one per
+    fold) for one engine, sorted by sequence, and the baseline they were compared with.
+    Stops on a repeated sequence or on outputs compared with different baselines."""
+    folds, baselines = [], set()
+    for path in paths:
+        reports = [r for r in json.load(open(path)) if r["engine"] == engine]
+        if len(reports) != 1:
+            sys.exit(f"{path}: {len(reports)} reports for engine {engine}")
+        folds += reports[0]["folds"]
+        baselines.add(reports[0].get("baseline"))
+    seqs = [f["sequence"] for f in folds]
+    if len(set(seqs)) != len(seqs) or len(baselines) != 1:
+        sys.exit(f"folds {seqs} repeat a sequence, or baselines {baselines} differ")
+    folds.sort(key=lambda f: f["sequence"])
+    return folds, baselines.pop()
+
+
 def summarise(folds, baseline, engine):
     chosen = [f["chosen"] for f in folds]
     bad = [f["sequence"] for f in folds if f"fold{f['sequence']}" not in f["chosen"] or f["trained_on_fold"]]
@@ -66,18 +84,9 @@ def main(argv=None):
                     help="the command that trained the card's weights (recorded as training.command)")
     a = ap.parse_args(argv)
     card = json.load(open(a.card))
-    folds, baselines = [], set()
-    for path in a.folds_json:
-        reports = [r for r in json.load(open(path)) if r["engine"] == a.engine]
-        if len(reports) != 1:
-            sys.exit(f"{path}: {len(reports)} reports for engine {a.engine}")
-        folds += reports[0]["folds"]
-        baselines.add(reports[0].get("baseline"))
+    folds, baseline = load_folds(a.folds_json, a.engine)
     seqs = [f["sequence"] for f in folds]
-    if len(set(seqs)) != len(seqs) or len(baselines) != 1:
-        sys.exit(f"folds {seqs} repeat a sequence, or baselines {baselines} differ")
-    folds.sort(key=lambda f: f["sequence"])
-    cv = summarise(folds, baselines.pop(), a.engine)
+    cv = summarise(folds, baseline, a.engine)
     cv["command"] = a.command
     trained = sorted({n.split("/")[1] for n in card.get("training_data", []) if n.startswith("semantickitti/")})
     cv["folds_not_run"] = [q for q in trained if q not in seqs]

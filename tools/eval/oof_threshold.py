@@ -21,16 +21,17 @@ Standard library only; it runs nothing.
 """
 
 import argparse
-import csv
 import json
 import pathlib
 import statistics
 
+from fold_errors import read_csv
+
 
 def read_fold(d):
     """(scans, thresholds, mean F1, mean precision, mean recall) of one fold's evaluation."""
-    rows = list(csv.DictReader(open(d / "pr_mean_float.csv")))
-    scans = sum(1 for r in csv.DictReader(open(d / "per_scan.csv")) if r["engine"] == "float")
+    rows = read_csv(d / "pr_mean_float.csv")
+    scans = sum(1 for r in read_csv(d / "per_scan.csv") if r["engine"] == "float")
     col = lambda k: [float(r[k]) for r in rows]  # noqa: E731
     return scans, col("threshold"), col("mean_f1"), col("mean_precision"), col("mean_recall")
 
@@ -51,7 +52,7 @@ def out_of_fold(folds):
     for s in sorted(folds):
         k, sel = best(folds, [q for q in folds if q != s])
         n, t, f, p, r = folds[s]
-        own = max(range(len(f)), key=lambda j: (f[j], -j))
+        own, _ = best(folds, [s])
         rows.append({"sequence": s, "scans": n, "threshold": t[k], "selection_f1": sel, "f1": f[k],
                      "precision": p[k], "recall": r[k], "own_optimum": t[own], "own_optimum_f1": f[own]})
     k, v = best(folds, sorted(folds))

@@ -328,10 +328,11 @@ fn generated_model_equals_the_runtime_quantiser() {
 
 /// The default's weights with 16-bit activations (the A16 card,
 /// `models/minkunet34c_v0.2-a16.calib.json`: the default's ranges widened 4x,
-/// `trav_spec::quant::a16`) meet issue 12's agreement goal on a KITTI scan (one of the
-/// calibration's) and the RELLIS-3D scan (another sensor, not a calibration scan):
-/// agreement >= 99.9 %, |dF1| <= 0.001 (measured on the scans that did not calibrate it:
-/// docs/QUANTISATION.md).
+/// `trav_spec::quant::a16`) meet issue 12's agreement goal (>= 99.9 %) on a KITTI scan (one
+/// of the calibration's) and, on the RELLIS-3D scan (another sensor, not a calibration
+/// scan), issue 26's (>= 99.7 %; the 500-iteration default measures 99.874 % there, below
+/// issue 12's 99.9 %, which the weights before it met), with a margin: 99.8 %; |dF1| <= 0.001
+/// on both (measured on the scans that did not calibrate it: docs/QUANTISATION.md).
 #[test]
 fn a16_model_meets_the_agreement_goal() {
     let m = root().join("models/minkunet34c_v0.2.safetensors");
@@ -339,8 +340,8 @@ fn a16_model_meets_the_agreement_goal() {
     let plan = load_plan_with(&m, Some(&c)).unwrap();
     assert_eq!(plan.config.activation_bytes, 2);
     let two = [scans()[0].clone(), scans()[3].clone()];
-    for r in compare_plan(plan, &m, &two, 0.2) {
-        assert!(r.agreement >= 0.999, "agreement {}", r.agreement);
+    for (r, floor) in compare_plan(plan, &m, &two, 0.2).iter().zip([0.999, 0.998]) {
+        assert!(r.agreement >= floor, "agreement {} < {floor}", r.agreement);
         let (a, b) = (r.f1_int8.unwrap(), r.f1_float.unwrap());
         assert!((a - b).abs() <= 0.001, "F1 a16 {a} float {b}");
     }

@@ -497,13 +497,22 @@ def test_play_a_cut_bag(node, tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) * 5 // 6])  # in the third cloud; footer lost
     exe = Path(sys.executable).parent / "trav-ros"
-    r = subprocess.run([str(exe), "play", str(cut), "--topic", "/points", "--as", IN,
-                        "--rate", "0.5", "--wait", "10"],
-                       capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    log = r.stdout + r.stderr
-    assert "played 2 clouds" in log and "cut off after 2 complete messages" in log, log
-    t.wait(lambda: 5002 in t.out["labeled"], "the played clouds", timeout=30)
+    # Best-effort delivery (sensor QoS): a played cloud may be lost on a loaded machine, so
+    # the bag is played again, at most three times, as `roundtrip` resends a lost cloud.
+    for _ in range(3):
+        r = subprocess.run([str(exe), "play", str(cut), "--topic", "/points", "--as", IN,
+                            "--rate", "0.5", "--wait", "10"],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        log = r.stdout + r.stderr
+        assert "played 2 clouds" in log and "cut off after 2 complete messages" in log, log
+        try:
+            t.wait(lambda: 5002 in t.out["labeled"], "the played clouds", timeout=30)
+            break
+        except AssertionError:
+            continue
+    else:
+        raise AssertionError("no output for the played cloud 5002 in three plays")
     check(t, {k: v[5002] for k, v in t.out.items()}, pts, ref)
     assert 5003 not in t.out["labeled"]
     assert proc.poll() is None

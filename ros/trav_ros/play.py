@@ -4,6 +4,12 @@ No rosbag2 wheel exists, so this reads the bag with trav's MCAP reader and publi
 PointCloud2 of `--topic` as its recorded CDR bytes, spaced as recorded (log times) divided
 by `--rate`. A bag cut off mid-recording plays up to its last complete message and says
 where it ends.
+
+The clouds go out best-effort (sensor QoS, as a driver publishes them). Discovery is two
+one-sided matches: the publisher can count a subscriber before that subscriber has matched
+the publisher, and a best-effort reader drops what comes from a writer it has not matched.
+So once a subscriber is counted the player waits `--settle` seconds more before the first
+message; without it the first clouds of a short bag are lost on a loaded machine.
 """
 
 import argparse
@@ -26,10 +32,14 @@ def parse(argv):
     ap.add_argument("--as", dest="out", default=None, help="publish on this topic (default: --topic)")
     ap.add_argument("--wait", type=float, default=1.0,
                     help="seconds to wait for subscribers before the first message")
+    ap.add_argument("--settle", type=float, default=0.5,
+                    help="seconds between the first subscriber matched and the first message")
     ap.add_argument("--loop", action="store_true", help="play again from the start at the end")
     a = ap.parse_args(argv)
     if not a.rate > 0:
         ap.error("--rate must be positive")
+    if not a.settle >= 0:
+        ap.error("--settle must be >= 0")
     return a
 
 
@@ -60,6 +70,8 @@ def main(argv=None):
     deadline = time.monotonic() + a.wait
     while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
         time.sleep(0.05)
+    if pub.get_subscription_count() > 0:
+        time.sleep(a.settle)
     status = 0
     try:
         while True:

@@ -14,6 +14,12 @@ is ahead of the baseline on at least `--ahead` folds. A partial set of folds dec
 nothing: the verdict is then `incomplete`, with what the missing folds would have to score,
 which is arithmetic for planning, not evidence.
 
+The off-road check (docs/TRAINING.md, "What 500 iterations cost off-road"): with
+`--offroad`, the candidate must also score the RELLIS-3D scan, trained on KITTI alone
+(`tools/train/offroad.sh`'s `offroad.json`), no more than `--offroad-margin` below the
+incumbent's (`--offroad-incumbent`: an offroad.json, or a card with an `offroad` record).
+Without its offroad.json the verdict is `incomplete`.
+
   python3 tools/train/cv_compare.py --incumbent models/minkunet34c_v0.2.json \\
       --ahead 8 runs/folds-e20/eval-*/folds.json [--json OUT.json]
 
@@ -102,6 +108,33 @@ def compare(candidate, incumbent, ahead_needed):
     return out
 
 
+def offroad(res, candidate, incumbent, margin):
+    """`res` (compare's result) with the off-road check applied: `candidate` and `incumbent`
+    are offroad.json records (`candidate` None: not run yet). A failed check turns
+    `replaces` into `does not replace`; a missing one turns it into `incomplete`."""
+    res = dict(res)
+    if candidate is None:
+        res["offroad"] = {"incumbent_f1": incumbent["f1"], "margin": margin, "passes": None}
+        if res["verdict"] != "does not replace":
+            res["verdict"] = "incomplete"
+        return res
+    ok = candidate["f1"] >= incumbent["f1"] - margin
+    res["offroad"] = {"f1": candidate["f1"], "incumbent_f1": incumbent["f1"], "margin": margin,
+                      "baseline_f1": candidate.get("baseline_f1"), "passes": ok}
+    if res["verdict"] == "replaces" and not ok:
+        res["verdict"] = "does not replace"
+    return res
+
+
+def incumbent_offroad(path):
+    """An offroad.json record, or a card's `offroad` record."""
+    data = json.load(open(path))
+    rec = data.get("offroad", data) if "cross_validation" in data else data
+    if "f1" not in rec:
+        sys.exit(f"{path}: no off-road record")
+    return rec
+
+
 def markdown(res, candidate_name, incumbent_name):
     lines = [f"| fold | threshold | {candidate_name} F1 (P / R) | {incumbent_name} | delta | Patchwork++ |",
              "|---|---:|---|---:|---:|---:|"]
@@ -127,6 +160,15 @@ def markdown(res, candidate_name, incumbent_name):
     else:
         lines.append(f"Verdict: **{res['verdict']}** (mean {res['f1_mean']:.4f} against "
                      f"{res['incumbent_f1_mean_all']:.4f}; ahead of Patchwork++ on {res['ahead_of_baseline']}).")
+    o = res.get("offroad")
+    if o is not None:
+        if o["passes"] is None:
+            lines.append(f"Off-road check: not run yet (the incumbent's RELLIS-3D F1, trained on KITTI "
+                         f"alone: {o['incumbent_f1']:.4f}; the candidate may be {o['margin']} below it).")
+        else:
+            lines.append(f"Off-road check: RELLIS-3D F1 {o['f1']:.4f} trained on KITTI alone, against the "
+                         f"incumbent's {o['incumbent_f1']:.4f} (margin {o['margin']}): "
+                         f"{'passes' if o['passes'] else 'fails'}.")
     return "\n".join(lines)
 
 
@@ -141,12 +183,22 @@ def main(argv=None):
     ap.add_argument("--name", default="candidate", help="the candidate's column name")
     ap.add_argument("--incumbent-name", default="shipped")
     ap.add_argument("--json", help="also write the comparison here")
+    ap.add_argument("--offroad", help="the candidate's offroad.json (tools/train/offroad.sh); "
+                    "a path that does not exist yet: the check is pending")
+    ap.add_argument("--offroad-incumbent",
+                    help="the incumbent's offroad.json or a card with an `offroad` record")
+    ap.add_argument("--offroad-margin", type=float, default=0.005)
     a = ap.parse_args(argv)
+    if (a.offroad is None) != (a.offroad_incumbent is None):
+        ap.error("--offroad and --offroad-incumbent go together")
     cand, cand_base = load_folds(a.folds_json, a.engine)
     inc, inc_base = incumbent_folds(a.incumbent, a.engine)
     if cand_base != inc_base:
         sys.exit(f"the candidate was compared with {cand_base}, the incumbent with {inc_base}")
     res = compare(cand, inc, a.ahead)
+    if a.offroad:
+        mine = json.load(open(a.offroad)) if Path(a.offroad).is_file() else None
+        res = offroad(res, mine, incumbent_offroad(a.offroad_incumbent), a.offroad_margin)
     print(markdown(res, a.name, a.incumbent_name))
     if a.json:
         with open(a.json, "w") as f:

@@ -12,6 +12,9 @@
 # beside it), BASELINE (a Patchwork++ output folder of tools/eval/patchwork_baseline.py;
 # default: made under $OUT/patchwork-src, 2 s), INCUMBENT (default
 # models/minkunet34c_v0.2.json), AHEAD (the rule's folds ahead of Patchwork++, default 8).
+# When the incumbent card has an `offroad` record, the off-road check joins the rule: the
+# candidate's `$OUT/offroad.json` (tools/train/offroad.sh; pending until it exists) against
+# it, OFFROAD_MARGIN (default 0.005) below it at most.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
@@ -45,5 +48,9 @@ done
 
 scores=("$OUT"/eval-*/folds.json)
 if [ "${#scores[@]}" -eq 0 ]; then echo "[folds_eval] no fold scored yet"; exit 0; fi
+off=()
+if python3 -c 'import json, sys; d = json.load(open(sys.argv[1])); sys.exit(0 if isinstance(d, dict) and "offroad" in d else 1)' "$INCUMBENT"; then
+  off=(--offroad "$OUT/offroad.json" --offroad-incumbent "$INCUMBENT" --offroad-margin "${OFFROAD_MARGIN:-0.005}")
+fi
 python3 tools/train/cv_compare.py --incumbent "$INCUMBENT" --ahead "$AHEAD" --engine "$ENGINE" \
-  --json "$OUT/compare.json" "${scores[@]}"
+  --json "$OUT/compare.json" "${off[@]}" "${scores[@]}"

@@ -18,7 +18,10 @@
 #
 # Environment: EPOCHS, AVERAGE, EXTRA (the candidate's recipe, as given to folds.sh: they are
 # recorded as the card's training command), PY (default .venv-ref/bin/python), KITTI, RELLIS
-# (as folds.sh). It stops unless OUT/compare.json says `replaces`. README and docs are edited by hand afterwards.
+# (as folds.sh). It stops unless OUT/compare.json says `replaces` and OUT/offroad.json (the
+# off-road check, tools/train/offroad.sh) exists; that record goes into the card as
+# `offroad`, the figure the next candidate is held to. README and docs are edited by hand
+# afterwards.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
@@ -34,6 +37,10 @@ S="$KITTI/sequences"
 verdict="$(python3 -c "import json, sys; print(json.load(open(sys.argv[1]))['verdict'])" "$OUT/compare.json")"
 if [ "$verdict" != replaces ]; then
   echo "[ship] $OUT/compare.json: verdict '$verdict', not 'replaces': nothing shipped" >&2
+  exit 1
+fi
+if [ ! -f "$OUT/offroad.json" ]; then
+  echo "[ship] $OUT/offroad.json missing: run tools/train/offroad.sh $OUT first" >&2
   exit 1
 fi
 mkdir -p "$OUT/ship"
@@ -52,6 +59,13 @@ echo "[ship] 3/6 cross-validation into the card"
 eval_command="bash tools/train/folds_eval.sh $OUT   (per fold: trav eval --folds with the fold's card; $OUT/eval-NN/)"
 "$PY" tools/train/cv_card.py "models/$NAME.json" "$OUT"/eval-*/folds.json \
   --command "$eval_command" --training-command "$training_command"
+python3 - "models/$NAME.json" "$OUT/offroad.json" <<'PY'
+import json, sys
+card = json.load(open(sys.argv[1]))
+card["offroad"] = json.load(open(sys.argv[2]))
+json.dump(card, open(sys.argv[1], "w"), indent=2)
+open(sys.argv[1], "a").write("\n")
+PY
 
 echo "[ship] 4/6 calibration (int8 min-max, then A16)"
 cargo build --release -q -p trav-host --bin trav

@@ -62,3 +62,29 @@ def test_the_incumbent_card_must_have_every_fold(tmp_path):
                                                      "folds_not_run": []}}))
     folds, base = cv_compare.incumbent_folds(card, "float")
     assert [f["sequence"] for f in folds] == ["00", "01", "02", "03"] and base == "p"
+
+
+FULL = [fold("00", 0.97, 0.95), fold("01", 0.95, 0.93), fold("02", 0.96, 0.96), fold("03", 0.96, 0.95)]
+
+
+def test_the_offroad_check_can_only_take_a_replacement_away():
+    res = cv_compare.compare(FULL, INC, ahead_needed=3)
+    inc = {"f1": 0.938}
+    assert cv_compare.offroad(res, {"f1": 0.934}, inc, 0.005)["verdict"] == "replaces"
+    failed = cv_compare.offroad(res, {"f1": 0.932}, inc, 0.005)
+    assert failed["verdict"] == "does not replace" and failed["offroad"]["passes"] is False
+    assert cv_compare.offroad(res, None, inc, 0.005)["verdict"] == "incomplete"
+    # It never turns a failing candidate into a replacement.
+    worse = cv_compare.compare([fold(f["sequence"], 0.90, f["baseline_f1"]) for f in INC], INC, 3)
+    assert cv_compare.offroad(worse, {"f1": 0.99}, inc, 0.005)["verdict"] == "does not replace"
+    assert cv_compare.offroad(worse, None, inc, 0.005)["verdict"] == "does not replace"
+    assert res["verdict"] == "replaces"  # the input is left as it was
+
+
+def test_the_incumbent_record_comes_from_a_card_or_a_file(tmp_path):
+    card = tmp_path / "card.json"
+    card.write_text(json.dumps({"cross_validation": {}, "offroad": {"f1": 0.938}}))
+    rec = tmp_path / "offroad.json"
+    rec.write_text(json.dumps({"f1": 0.941}))
+    assert cv_compare.incumbent_offroad(card)["f1"] == 0.938
+    assert cv_compare.incumbent_offroad(rec)["f1"] == 0.941

@@ -65,5 +65,7 @@ for s in ${SEQS//,/ }; do
 done
 fail=0
 for p in "${pids[@]}"; do wait "$p" || fail=1; done
-ls "$OUT"/cards/*.json
+# What exists now (for `all`, the shipped card; the folds' cards otherwise); a missing
+# listing is not a failure (offroad.sh runs this under set -e).
+ls "$OUT"/cards/*.json "$OUT"/shipped/*.json 2>/dev/null || true
 exit $fail

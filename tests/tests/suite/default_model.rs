@@ -15,6 +15,7 @@ use trav_tests::{data, fixture};
 /// or held-out figure of its own; its recipe's leave-one-sequence-out figures are recorded
 /// instead (`tools/train/cv_card.py`), a fold per KITTI sequence it trained on, and its
 /// threshold is the median of the thresholds those folds chose without their own scans.
+/// It also records its recipe's off-road check (`tools/train/offroad.sh`), ahead of Patchwork++.
 #[test]
 fn card_names_what_trav_needs_and_reports_its_recipes_cross_validation() {
     let weights = default_model();
@@ -76,6 +77,39 @@ fn card_names_what_trav_needs_and_reports_its_recipes_cross_validation() {
         (card.threshold - median).abs() < 1e-6,
         "threshold {}",
         card.threshold
+    );
+
+    // The off-road check of its recipe (tools/train/offroad.sh): trained on KITTI alone,
+    // threshold chosen on those KITTI scans, scored on the RELLIS-3D scan; the figure the
+    // next candidate recipe is held to (cv_compare.py --offroad). It must be there, be
+    // consistent with itself, and be ahead of Patchwork++ on that scan.
+    let off = &raw["offroad"];
+    let num = |k: &str| {
+        off[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("offroad.{k} in {off}"))
+    };
+    assert_eq!(off["scans"].as_u64(), Some(1), "{off}");
+    let (p, r, f) = (num("precision"), num("recall"), num("f1"));
+    assert!(
+        (2.0 * p * r / (p + r) - f).abs() < 1e-9,
+        "F1 of P and R: {off}"
+    );
+    assert!(
+        num("oracle_f1") >= f,
+        "the scan's own optimum is at least {f}"
+    );
+    assert!(num("threshold") > 0.0 && num("threshold") < 1.0);
+    assert!(
+        f > num("baseline_f1"),
+        "off-road F1 {f} behind Patchwork++ {}",
+        num("baseline_f1")
+    );
+    assert!(
+        off["command"]
+            .as_str()
+            .is_some_and(|c| c.contains("offroad.sh")),
+        "{off}"
     );
 }
 

@@ -18,8 +18,9 @@
 # KITTI (default ../shared/data/semantickitti), RELLIS (default ../shared/data/rellis3d;
 # empty: KITTI only), RELLIS_REPEAT (default 5), EXTRA (more train.py arguments for a
 # candidate recipe, e.g. EXTRA="--class-weight sidewalk=2"; give it its own OUT).
-# Resumable: a fold whose card exists is skipped; a fold stopped mid-way resumes from its
-# last.pt.
+# Resumable: a fold whose card exists is skipped, and so is one whose score folds_eval.sh
+# kept (KEEP, default docs/studies/$(basename OUT): committed, so it outlives the machine);
+# a fold stopped mid-way resumes from its last.pt.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
@@ -32,6 +33,7 @@ PY="${PY:-.venv-ref/bin/python}"
 KITTI="${KITTI:-../shared/data/semantickitti}"
 RELLIS="${RELLIS-../shared/data/rellis3d}"
 RELLIS_REPEAT="${RELLIS_REPEAT:-5}"
+KEEP="${KEEP-docs/studies/$(basename "$OUT")}"
 read -r -a more <<< "${EXTRA:-}"
 SEQS="${1:-$(ls "$KITTI/sequences" | paste -sd, -)}"
 mkdir -p "$OUT/cards"
@@ -48,6 +50,10 @@ fold() {
   local s="$1" card="$OUT/cards/minkunet34c_v0.2-fold$1" held=(--val-sequences "$1")
   if [ "$s" = all ]; then card="$OUT/shipped/minkunet34c_v0.2"; held=(); mkdir -p "$OUT/shipped"; fi
   if [ -f "$card.json" ]; then echo "[folds] $s: $card.json exists, skipped"; return 0; fi
+  if [ "$s" != all ] && [ -n "$KEEP" ] && [ -f "$KEEP/eval-$s/folds.json" ]; then
+    echo "[folds] $s: scored and kept in $KEEP/eval-$s/folds.json, skipped (its checkpoint is not kept)"
+    return 0
+  fi
   echo "[folds] $s: training (log $OUT/$s.log)"
   "$PY" tools/train/train.py --backend me \
     --train-root "$KITTI:semantickitti" "${extra[@]}" "${held[@]}" \

@@ -15,6 +15,10 @@
 # When the incumbent card has an `offroad` record, the off-road check joins the rule: the
 # candidate's `$OUT/offroad.json` (tools/train/offroad.sh; pending until it exists) against
 # it, OFFROAD_MARGIN (default 0.005) below it at most.
+# KEEP (default docs/studies/$(basename OUT); empty: off) is the committed copy of the
+# study's small records: every fold's folds.json and offroad.json are copied there once
+# made, and copied back into OUT when OUT lacks them (runs/ does not outlive a machine;
+# a fold scored and kept is not trained again by folds.sh). Commit KEEP as folds come in.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
@@ -25,6 +29,26 @@ TRAV="${TRAV:-target/release/trav}"
 JOBS="${JOBS:-1}"
 INCUMBENT="${INCUMBENT:-models/minkunet34c_v0.2.json}"
 AHEAD="${AHEAD:-8}"
+KEEP="${KEEP-docs/studies/$(basename "$OUT")}"
+
+keep() {  # keep OUT/REL in KEEP/REL (REL: eval-NN/folds.json, offroad.json)
+  if [ -n "$KEEP" ] && [ -f "$OUT/$1" ] && ! cmp -s "$OUT/$1" "$KEEP/$1"; then
+    mkdir -p "$(dirname "$KEEP/$1")"
+    cp "$OUT/$1" "$KEEP/$1"
+    echo "[folds_eval] kept $KEEP/$1 (commit it)"
+  fi
+}
+if [ -n "$KEEP" ] && [ -d "$KEEP" ]; then
+  for k in "$KEEP"/eval-*/folds.json "$KEEP"/offroad.json; do
+    [ -f "$k" ] || continue
+    rel="${k#"$KEEP"/}"
+    if [ ! -f "$OUT/$rel" ]; then
+      mkdir -p "$(dirname "$OUT/$rel")"
+      cp "$k" "$OUT/$rel"
+      echo "[folds_eval] restored $OUT/$rel from $KEEP"
+    fi
+  done
+fi
 
 if [ -z "${BASELINE:-}" ]; then
   BASELINE="$OUT/patchwork-src"
@@ -45,6 +69,8 @@ for card in "$OUT"/cards/*-fold*.json; do
     --folds --baseline "$BASELINE/patchwork_baseline.json" --rotation-step 0 --ply-scans 0 \
     --bev-scans 0 --jobs "$JOBS" --no-progress --out "$dir" > "$dir/eval.log" 2>&1
 done
+for f in "$OUT"/eval-*/folds.json; do keep "${f#"$OUT"/}"; done
+keep offroad.json
 
 scores=("$OUT"/eval-*/folds.json)
 if [ "${#scores[@]}" -eq 0 ]; then echo "[folds_eval] no fold scored yet"; exit 0; fi

@@ -11,8 +11,10 @@
 #
 # Environment: EPOCHS, AVERAGE, EXTRA (the candidate's recipe, as for folds.sh), PY (default
 # .venv-ref/bin/python), TRAV (default target/release/trav), KITTI, RELLIS_ROOT (default
-# ../shared/data/rellis3d). Resumable: the training is folds.sh's (skipped once its card
-# exists); the scoring takes about a minute.
+# ../shared/data/rellis3d), KEEP (as folds_eval.sh: default docs/studies/$(basename OUT),
+# the committed copy of OUT/offroad.json; a kept record is restored, not measured again).
+# Resumable: the training is folds.sh's (skipped once its card exists); the scoring takes
+# about a minute.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
@@ -24,6 +26,14 @@ TRAV="${TRAV:-target/release/trav}"
 KITTI="${KITTI:-../shared/data/semantickitti}"
 RELLIS_ROOT="${RELLIS_ROOT:-../shared/data/rellis3d}"
 card="$OUT/offroad/shipped/minkunet34c_v0.2.json"
+KEEP="${KEEP-docs/studies/$(basename "$OUT")}"  # as folds_eval.sh: the committed copy
+if [ -n "$KEEP" ] && [ -f "$KEEP/offroad.json" ] && [ ! -f "$OUT/offroad.json" ]; then
+  mkdir -p "$OUT"
+  cp "$KEEP/offroad.json" "$OUT/offroad.json"
+  echo "[offroad] $OUT/offroad.json restored from $KEEP (delete both to measure again)"
+  exit 0
+fi
+if [ -f "$OUT/offroad.json" ]; then echo "[offroad] $OUT/offroad.json exists"; exit 0; fi
 
 RELLIS= EPOCHS="$EPOCHS" AVERAGE="$AVERAGE" OUT="$OUT/offroad" bash tools/train/folds.sh all
 [ -x "$TRAV" ] || cargo build --release -q -p trav-host --bin trav
@@ -40,3 +50,8 @@ threshold="$(python3 tools/train/offroad_score.py threshold "$OUT/offroad/eval-k
 cmd="EPOCHS=$EPOCHS AVERAGE=$AVERAGE${EXTRA:+ EXTRA=\"$EXTRA\"} bash tools/train/offroad.sh $OUT"
 python3 tools/train/offroad_score.py record "$OUT/offroad/eval-kitti" "$OUT/offroad/eval-rellis" \
   --command "$cmd" --out "$OUT/offroad.json"
+if [ -n "$KEEP" ]; then
+  mkdir -p "$KEEP"
+  cp "$OUT/offroad.json" "$KEEP/offroad.json"
+  echo "[offroad] kept $KEEP/offroad.json (commit it)"
+fi

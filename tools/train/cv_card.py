@@ -82,6 +82,9 @@ def main(argv=None):
     ap.add_argument("--command", required=True, help="the command that wrote folds_json (recorded)")
     ap.add_argument("--training-command", default=None,
                     help="the command that trained the card's weights (recorded as training.command)")
+    ap.add_argument("--offroad", default=None,
+                    help="the recipe's off-road record (tools/train/offroad.sh's offroad.json), "
+                         "written into the card as `offroad`")
     a = ap.parse_args(argv)
     card = json.load(open(a.card))
     folds, baseline = load_folds(a.folds_json, a.engine)
@@ -98,6 +101,9 @@ def main(argv=None):
     card["cross_validation"] = cv
     if a.training_command:
         card.setdefault("training", {})["command"] = a.training_command
+    if a.offroad:
+        with open(a.offroad) as f:
+            card["offroad"] = json.load(f)
     with open(a.card, "w") as f:
         json.dump(card, f, indent=2)
         f.write("\n")

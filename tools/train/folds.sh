@@ -33,7 +33,7 @@ PY="${PY:-.venv-ref/bin/python}"
 KITTI="${KITTI:-../shared/data/semantickitti}"
 RELLIS="${RELLIS-../shared/data/rellis3d}"
 RELLIS_REPEAT="${RELLIS_REPEAT:-5}"
-KEEP="${KEEP-docs/studies/$(basename "$OUT")}"
+source tools/train/kept.sh
 read -r -a more <<< "${EXTRA:-}"
 SEQS="${1:-$(ls "$KITTI/sequences" | paste -sd, -)}"
 mkdir -p "$OUT/cards"

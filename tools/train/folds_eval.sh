@@ -29,26 +29,8 @@ TRAV="${TRAV:-target/release/trav}"
 JOBS="${JOBS:-1}"
 INCUMBENT="${INCUMBENT:-models/minkunet34c_v0.2.json}"
 AHEAD="${AHEAD:-8}"
-KEEP="${KEEP-docs/studies/$(basename "$OUT")}"
-
-keep() {  # keep OUT/REL in KEEP/REL (REL: eval-NN/folds.json, offroad.json)
-  if [ -n "$KEEP" ] && [ -f "$OUT/$1" ] && ! cmp -s "$OUT/$1" "$KEEP/$1"; then
-    mkdir -p "$(dirname "$KEEP/$1")"
-    cp "$OUT/$1" "$KEEP/$1"
-    echo "[folds_eval] kept $KEEP/$1 (commit it)"
-  fi
-}
-if [ -n "$KEEP" ] && [ -d "$KEEP" ]; then
-  for k in "$KEEP"/eval-*/folds.json "$KEEP"/offroad.json; do
-    [ -f "$k" ] || continue
-    rel="${k#"$KEEP"/}"
-    if [ ! -f "$OUT/$rel" ]; then
-      mkdir -p "$(dirname "$OUT/$rel")"
-      cp "$k" "$OUT/$rel"
-      echo "[folds_eval] restored $OUT/$rel from $KEEP"
-    fi
-  done
-fi
+source tools/train/kept.sh
+kept_restore
 
 if [ -z "${BASELINE:-}" ]; then
   BASELINE="$OUT/patchwork-src"
@@ -69,8 +51,8 @@ for card in "$OUT"/cards/*-fold*.json; do
     --folds --baseline "$BASELINE/patchwork_baseline.json" --rotation-step 0 --ply-scans 0 \
     --bev-scans 0 --jobs "$JOBS" --no-progress --out "$dir" > "$dir/eval.log" 2>&1
 done
-for f in "$OUT"/eval-*/folds.json; do keep "${f#"$OUT"/}"; done
-keep offroad.json
+for f in "$OUT"/eval-*/folds.json; do kept_save "${f#"$OUT"/}"; done
+kept_save offroad.json
 
 scores=("$OUT"/eval-*/folds.json)
 if [ "${#scores[@]}" -eq 0 ]; then echo "[folds_eval] no fold scored yet"; exit 0; fi

@@ -26,14 +26,12 @@ TRAV="${TRAV:-target/release/trav}"
 KITTI="${KITTI:-../shared/data/semantickitti}"
 RELLIS_ROOT="${RELLIS_ROOT:-../shared/data/rellis3d}"
 card="$OUT/offroad/shipped/minkunet34c_v0.2.json"
-KEEP="${KEEP-docs/studies/$(basename "$OUT")}"  # as folds_eval.sh: the committed copy
-if [ -n "$KEEP" ] && [ -f "$KEEP/offroad.json" ] && [ ! -f "$OUT/offroad.json" ]; then
-  mkdir -p "$OUT"
-  cp "$KEEP/offroad.json" "$OUT/offroad.json"
-  echo "[offroad] $OUT/offroad.json restored from $KEEP (delete both to measure again)"
+source tools/train/kept.sh
+kept_restore
+if [ -f "$OUT/offroad.json" ]; then
+  echo "[offroad] $OUT/offroad.json exists (delete it, and its kept copy, to measure again)"
   exit 0
 fi
-if [ -f "$OUT/offroad.json" ]; then echo "[offroad] $OUT/offroad.json exists"; exit 0; fi
 
 RELLIS= EPOCHS="$EPOCHS" AVERAGE="$AVERAGE" OUT="$OUT/offroad" bash tools/train/folds.sh all
 [ -x "$TRAV" ] || cargo build --release -q -p trav-host --bin trav
@@ -50,8 +48,4 @@ threshold="$(python3 tools/train/offroad_score.py threshold "$OUT/offroad/eval-k
 cmd="EPOCHS=$EPOCHS AVERAGE=$AVERAGE${EXTRA:+ EXTRA=\"$EXTRA\"} bash tools/train/offroad.sh $OUT"
 python3 tools/train/offroad_score.py record "$OUT/offroad/eval-kitti" "$OUT/offroad/eval-rellis" \
   --command "$cmd" --out "$OUT/offroad.json"
-if [ -n "$KEEP" ]; then
-  mkdir -p "$KEEP"
-  cp "$OUT/offroad.json" "$KEEP/offroad.json"
-  echo "[offroad] kept $KEEP/offroad.json (commit it)"
-fi
+kept_save offroad.json

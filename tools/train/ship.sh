@@ -58,14 +58,7 @@ cp "$OUT/shipped/$NAME.json" "$OUT/shipped/$NAME.safetensors" models/
 echo "[ship] 3/6 cross-validation into the card"
 eval_command="bash tools/train/folds_eval.sh $OUT   (per fold: trav eval --folds with the fold's card; $OUT/eval-NN/)"
 "$PY" tools/train/cv_card.py "models/$NAME.json" "$OUT"/eval-*/folds.json \
-  --command "$eval_command" --training-command "$training_command"
-python3 - "models/$NAME.json" "$OUT/offroad.json" <<'PY'
-import json, sys
-card = json.load(open(sys.argv[1]))
-card["offroad"] = json.load(open(sys.argv[2]))
-json.dump(card, open(sys.argv[1], "w"), indent=2)
-open(sys.argv[1], "a").write("\n")
-PY
+  --command "$eval_command" --training-command "$training_command" --offroad "$OUT/offroad.json"
 
 echo "[ship] 4/6 calibration (int8 min-max, then A16)"
 cargo build --release -q -p trav-host --bin trav
